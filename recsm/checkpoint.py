@@ -1,0 +1,111 @@
+"""Weights as safetensors, with the config in the file's metadata. Nothing is ever unpickled."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from .config import RecSMConfig
+from .model import RecSM
+
+FORMAT = "recsm-weights/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be loaded; the message names the file and the first problem."""
+
+
+def save_checkpoint(model: RecSM, path: str | os.PathLike, extra_metadata: dict[str, str] | None = None) -> Path:
+    """Write model weights + config atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    tensors = {name: t.detach().cpu().contiguous() for name, t in model.state_dict().items()}
+    metadata = {"format": FORMAT, "recsm_config": model.cfg.to_json(), **(extra_metadata or {})}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=metadata)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a checkpoint is meant to be shared
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except (SafetensorError, OSError, ValueError) as error:
+        raise CheckpointError(f"{path}: not a readable safetensors checkpoint ({error})") from error
+
+
+def load_checkpoint(
+    path: str | os.PathLike, config: RecSMConfig | None = None, map_location: str = "cpu"
+) -> RecSM:
+    """Build the model from the config stored in the file and load its weights (eval mode).
+
+    With `config`, the stored config must equal it. Raises CheckpointError naming the first
+    mismatching config field or tensor.
+    """
+    path = Path(path)
+    metadata = read_checkpoint_metadata(path)
+    if metadata.get("format") != FORMAT or "recsm_config" not in metadata:
+        raise CheckpointError(f"{path}: not a RecSM checkpoint (metadata format={metadata.get('format')!r}, expected {FORMAT!r})")
+    try:
+        stored = RecSMConfig.from_json(metadata["recsm_config"])
+    except (ValueError, TypeError) as error:
+        raise CheckpointError(f"{path}: stored config is invalid ({error})") from error
+    if config is not None and config != stored:
+        field_name, want, have = _first_config_difference(config, stored)
+        raise CheckpointError(f"{path}: config mismatch at {field_name!r}: expected {want!r}, checkpoint has {have!r}")
+    model = RecSM(stored)
+    expected = model.state_dict()
+    try:
+        with safe_open(str(path), framework="pt", device=map_location) as f:
+            names = set(f.keys())
+            for name, tensor in expected.items():
+                if name not in names:
+                    raise CheckpointError(f"{path}: tensor {name!r} is missing from the checkpoint")
+                if tuple(f.get_slice(name).get_shape()) != tuple(tensor.shape):
+                    raise CheckpointError(
+                        f"{path}: tensor {name!r} has shape {tuple(f.get_slice(name).get_shape())}, model expects {tuple(tensor.shape)}"
+                    )
+            unexpected = sorted(names - set(expected))
+            if unexpected:
+                raise CheckpointError(f"{path}: unexpected tensor {unexpected[0]!r} in the checkpoint")
+            state = {name: f.get_tensor(name) for name in expected}
+    except (SafetensorError, OSError, RuntimeError) as error:
+        raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
+    model.load_state_dict(state)
+    return model.eval()
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _first_config_difference(a, b, prefix: str = ""):
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(va) and dataclasses.is_dataclass(vb):
+            if va != vb:
+                return _first_config_difference(va, vb, f"{prefix}{f.name}.")
+        elif va != vb:
+            return f"{prefix}{f.name}", va, vb
+    return prefix or "<config>", a, b

@@ -1,0 +1,68 @@
+"""recsm-train: train RecSM on generated clips (or KITTI) with the paper's loss and LR shape."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from ..config import RecSMConfig
+from ..training.trainer import TrainConfig, train
+
+app = typer.Typer(add_completion=False, help=__doc__)
+console = Console(stderr=True)
+
+
+@app.command()
+def run(
+    preset: str = typer.Option("lite", help=f"model preset: {', '.join(RecSMConfig.preset_names())}"),
+    k: int = typer.Option(3, help="number of stacked SCS blocks to train"),
+    data: str = typer.Option("synthetic", help="'synthetic' (generated clips) or 'kitti'"),
+    data_root: Optional[Path] = typer.Option(None, help="KITTI training folder (with --data kitti)"),
+    steps: int = typer.Option(20_000, help="optimizer steps (the LR schedule spans them)"),
+    batch_size: int = typer.Option(4),
+    crop: tuple[int, int] = typer.Option((192, 384), help="training crop H W"),
+    out: Path = typer.Option(Path("runs/lite"), help="folder for checkpoints and logs"),
+    resume: bool = typer.Option(False, help="continue from OUT/train_state.safetensors"),
+    seed: int = typer.Option(0),
+    sequence_length: int = typer.Option(3, help="frames unrolled per sample (keyframe + steps)"),
+    pool_clips: int = typer.Option(160, help="generated training clips kept in the pool"),
+    eval_every: int = typer.Option(500),
+    checkpoint_every: int = typer.Option(250),
+    threads: int = typer.Option(0, help="torch threads (0: default)"),
+) -> None:
+    if preset not in RecSMConfig.preset_names():
+        raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}")
+    cfg = TrainConfig(
+        preset=preset, k=k, data=data, data_root=str(data_root) if data_root else None, steps=steps,
+        batch_size=batch_size, crop=tuple(crop), out=str(out), resume=resume, seed=seed,
+        sequence_length=sequence_length, pool_clips=pool_clips, eval_every=eval_every,
+        checkpoint_every=checkpoint_every, threads=threads,
+    )
+    columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.3f}"),
+               TextColumn("{task.fields[speed]:.2f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn())
+    import time
+
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task("train", total=steps, loss=float("nan"), speed=0.0)
+        started = [time.time(), None]
+
+        def on_step(step: int, total: int, loss: float) -> None:
+            if started[1] is None:
+                started[1] = step - 1
+            rate = (step - started[1]) / max(time.time() - started[0], 1e-6)
+            bar.update(task, completed=step, loss=loss, speed=rate)
+
+        try:
+            result = train(cfg, progress=on_step, log=lambda m: bar.console.print(m))
+        except (ValueError, FileNotFoundError) as error:
+            console.print(f"[red]error:[/red] {error}")
+            raise typer.Exit(2)
+    console.print(f"done: {result.steps_done} steps in {result.seconds:.0f} s, final loss {result.final_loss:.3f}; weights at {result.checkpoint}")
+
+
+def main() -> None:
+    app()

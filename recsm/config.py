@@ -1,0 +1,163 @@
+"""RecSM configuration: every architectural choice is data, and presets are named instances."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+# Paper, table 3: residual range R per SCS, as (small 1/16, medium 1/8, large 1/4) in pixels of
+# each branch's own scale, so every branch of SCS_1 covers +-64 px at full resolution.
+PAPER_RESIDUAL_RANGES: tuple[tuple[int, int, int], ...] = ((4, 8, 16), (2, 4, 8), (1, 2, 4))
+
+BRANCH_NAMES = ("small", "medium", "large")
+BRANCH_STRIDES = (16, 8, 4)
+
+# ImageNet statistics; the graph takes RGB in 0..255 and normalises internally.
+IMAGE_MEAN = (0.485, 0.456, 0.406)
+IMAGE_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """Feature pyramid: a residual CNN with stages at 1/4, 1/8, 1/16 (and 1/32 for ResNet-50) + FPN."""
+
+    block: str = "basic"  # "basic" (two 3x3) or "bottleneck" (ResNet-50 style, expansion 4)
+    stem: str = "conv3x2"  # "conv3x2": two stride-2 3x3 convs; "conv7_pool": ResNet's 7x7 s2 + max-pool
+    stem_channels: int = 32
+    stage_channels: tuple[int, ...] = (32, 48, 64)  # width per stage (before bottleneck expansion)
+    stage_blocks: tuple[int, ...] = (1, 2, 2)
+    fpn_channels: int = 32
+
+    @property
+    def stride(self) -> int:
+        """Coarsest stride of the pyramid's stages: 4 * 2 ** (number of stages - 1)."""
+        return 4 * 2 ** (len(self.stage_channels) - 1)
+
+
+@dataclass(frozen=True)
+class RecSMConfig:
+    preset: str = "lite"
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    num_scs: int = 3
+    # Per SCS: (small, medium, large). SCS beyond the table repeat its last row.
+    residual_ranges: tuple[tuple[int, int, int], ...] = PAPER_RESIDUAL_RANGES
+    max_disparity: int = 192
+    aggregation_channels: int = 32  # 2-D cost aggregation width in each MREM branch
+    aggregation_layers: int = 3
+    attention_channels: int = 16
+    dom_channels: int = 16
+    dom_dilations: tuple[int, ...] = (1, 2, 4, 8, 1, 1)
+    # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
+    dom_stride: int = 2
+    dom_photometric: bool = True  # feed |left - warp(right, d)| to the DOM
+    keyframe_channels: int = 32
+    # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
+    branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
+    scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
+    dom_loss_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.num_scs < 1:
+            raise ValueError(f"num_scs must be >= 1, got {self.num_scs}")
+        if not self.residual_ranges or any(len(r) != 3 or min(r) < 1 for r in self.residual_ranges):
+            raise ValueError(f"residual_ranges must be rows of 3 positive ints, got {self.residual_ranges}")
+        if self.max_disparity % 16 or self.max_disparity <= 0:
+            raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
+        if self.dom_stride not in (1, 2, 4):
+            raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
+
+    # --- derived facts -------------------------------------------------------------------------
+    def range_for(self, scs_index: int) -> tuple[int, int, int]:
+        """(small, medium, large) residual range of SCS number scs_index (0-based)."""
+        rows = self.residual_ranges
+        return tuple(rows[min(scs_index, len(rows) - 1)])  # type: ignore[return-value]
+
+    def scs_weight(self, scs_index: int) -> float:
+        weights = self.scs_loss_weights
+        return weights[min(scs_index, len(weights) - 1)]
+
+    @property
+    def size_multiple(self) -> int:
+        """H and W must be multiples of this (the coarsest feature stride)."""
+        return max(16, self.backbone.stride)
+
+    # --- presets and serialisation ------------------------------------------------------------
+    @staticmethod
+    def preset_names() -> tuple[str, ...]:
+        return tuple(_PRESETS)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "RecSMConfig":
+        if name not in _PRESETS:
+            raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(_PRESETS)}")
+        return dataclasses.replace(_PRESETS[name], **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "RecSMConfig":
+        data = dict(data)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown RecSMConfig fields: {', '.join(sorted(unknown))}")
+        backbone = BackboneConfig(**_tuplify(data.pop("backbone", {})))
+        return cls(backbone=backbone, **_tuplify(data))
+
+    @classmethod
+    def from_json(cls, text: str) -> "RecSMConfig":
+        return cls.from_dict(json.loads(text))
+
+
+def _tuplify(data: dict[str, Any]) -> dict[str, Any]:
+    """JSON turns tuples into lists; frozen configs compare equal only with tuples."""
+
+    def convert(value: Any) -> Any:
+        if isinstance(value, list):
+            return tuple(convert(v) for v in value)
+        return value
+
+    return {k: convert(v) for k, v in data.items()}
+
+
+_PRESETS: dict[str, RecSMConfig] = {
+    # As in the paper: ResNet-50 bottleneck stages [3, 4, 6, 3] + FPN.
+    "paper": RecSMConfig(
+        preset="paper",
+        backbone=BackboneConfig(
+            block="bottleneck",
+            stem="conv7_pool",
+            stem_channels=64,
+            stage_channels=(64, 128, 256, 512),
+            stage_blocks=(3, 4, 6, 3),
+            fpn_channels=128,
+        ),
+        aggregation_channels=64,
+        aggregation_layers=4,
+        attention_channels=32,
+        dom_channels=32,
+        dom_stride=1,
+        keyframe_channels=64,
+    ),
+    # Sized for a 2-core CPU.
+    "lite": RecSMConfig(preset="lite"),
+    # The smallest network that still runs every module; for tests.
+    "tiny": RecSMConfig(
+        preset="tiny",
+        backbone=BackboneConfig(
+            stem_channels=8, stage_channels=(8, 12, 16), stage_blocks=(1, 1, 1), fpn_channels=8
+        ),
+        aggregation_channels=8,
+        aggregation_layers=1,
+        attention_channels=4,
+        dom_channels=4,
+        dom_dilations=(1, 2, 4, 8, 1, 1),
+        keyframe_channels=8,
+    ),
+}

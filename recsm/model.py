@@ -1,0 +1,111 @@
+"""RecSM: the recursive video stereo network (paper section 3).
+
+    d_n = SCS_K( ... SCS_1(I_l, I_r, d_{n-1}) ... ),   SCS_i = DOM(MREM_i(I_l, I_r, context_i))
+
+Each SCS has its own MREM (its own residual ranges) and all share one DOM. Every SCS emits a
+full-resolution disparity, so a model trained with K = 3 runs with k = 1 or 2 as well.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from .dom import DOM
+from .extractor import FeaturePyramid
+from .keyframe import KeyframeHead
+from .mrem import MREM
+
+
+@dataclass
+class SCSOutput:
+    branches: dict[str, torch.Tensor]  # "small", "medium", "large": MREM estimates, full resolution
+    mrem: torch.Tensor  # MREM output (= the large branch), full resolution
+    dom: torch.Tensor  # the SCS output
+
+
+@dataclass
+class Intermediates:
+    scs: list[SCSOutput]  # one per SCS that ran
+    keyframe: torch.Tensor | None = None  # the keyframe head's coarse full-range estimate
+
+
+class RecSM(nn.Module):
+    def __init__(self, cfg: RecSMConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.features = FeaturePyramid(cfg.backbone)
+        channels = self.features.channels
+        self.mrems = nn.ModuleList(
+            MREM(channels, cfg.range_for(i), cfg.aggregation_channels, cfg.aggregation_layers, cfg.attention_channels)
+            for i in range(cfg.num_scs)
+        )
+        self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity)
+        self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
+        self.register_buffer("mean", 255.0 * torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", 255.0 * torch.tensor(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
+
+    # --- public API ---------------------------------------------------------------------------
+    def forward(self, left: torch.Tensor, right: torch.Tensor, prev_disp: torch.Tensor, k: int | None = None):
+        """left/right [B,3,H,W] RGB 0..255, prev_disp [B,1,H,W] px -> [B,1,H,W] px.
+
+        In training mode returns (disparity, Intermediates) for the loss.
+        """
+        self._check_inputs(left, right, prev_disp)
+        disparity, stages = self._run(left, right, prev_disp, self._check_k(k), keep_branches=self.training)
+        return (disparity, stages) if self.training else disparity
+
+    def keyframe(self, left: torch.Tensor, right: torch.Tensor, k: int | None = None):
+        """Full-range path for the first frame: needs only the images. Same return convention."""
+        self._check_inputs(left, right, None)
+        disparity, stages = self._run(left, right, None, self._check_k(k), keep_branches=self.training)
+        return (disparity, stages) if self.training else disparity
+
+    def forward_with_intermediates(self, left, right, prev_disp=None, k: int | None = None):
+        """(disparity, Intermediates) in any mode; prev_disp None runs the keyframe path."""
+        self._check_inputs(left, right, prev_disp)
+        return self._run(left, right, prev_disp, self._check_k(k), keep_branches=True)
+
+    # --- internals ----------------------------------------------------------------------------
+    def _run(self, left, right, context, k: int, keep_branches: bool):
+        left_n = (left - self.mean) / self.std
+        right_n = (right - self.mean) / self.std
+        # One pass through the shared backbone for both views.
+        both = self.features(torch.cat([left_n, right_n], dim=0))
+        batch = left.shape[0]
+        left_f = {name: f[:batch] for name, f in both.items()}
+        right_f = {name: f[batch:] for name, f in both.items()}
+        stages = Intermediates(scs=[])
+        if context is None:
+            context = self.keyframe_head(left_f["small"], right_f["small"])
+            stages.keyframe = context
+        for mrem in self.mrems[:k]:
+            out = mrem(left_f, right_f, context, keep_branches=keep_branches)
+            context = self.dom(out.disparity, left_n, right_n)
+            if keep_branches:
+                stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=context))
+        return context, stages
+
+    def _check_k(self, k: int | None) -> int:
+        if k is None:
+            return self.cfg.num_scs
+        if not 1 <= int(k) <= self.cfg.num_scs:
+            raise ValueError(f"k must be between 1 and num_scs={self.cfg.num_scs}, got {k}")
+        return int(k)
+
+    def _check_inputs(self, left, right, prev_disp) -> None:
+        if torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+            return
+        if left.dim() != 4 or left.shape[1] != 3:
+            raise ValueError(f"left must be [B,3,H,W], got {tuple(left.shape)}")
+        if right.shape != left.shape:
+            raise ValueError(f"right {tuple(right.shape)} must match left {tuple(left.shape)}")
+        h, w = left.shape[-2:]
+        m = self.cfg.size_multiple
+        if h % m or w % m:
+            raise ValueError(f"image size {h}x{w} is not a multiple of {m} (preset {self.cfg.preset!r}); pad to {-(-h // m) * m}x{-(-w // m) * m}")
+        if prev_disp is not None and tuple(prev_disp.shape) != (left.shape[0], 1, h, w):
+            raise ValueError(f"prev_disp must be [{left.shape[0]},1,{h},{w}], got {tuple(prev_disp.shape)}")

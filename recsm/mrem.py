@@ -1,0 +1,87 @@
+"""Multi-scale residual estimation module (MREM, paper section 3.2.2).
+
+Coarse to fine (small 1/16 -> medium 1/8 -> large 1/4), each branch builds a residual cost volume
+around the current estimate, aggregates it with 2-D convolutions (left features and the estimate
+as extra input) and turns the logits into a residual by soft-argmin over the offsets.
+
+The residual is what travels between branches: each branch's estimate is the context at its own
+scale plus the upsampled residual accumulated so far. Upsampling the residual rather than the
+estimate keeps the fine detail of the context (object edges) that a coarse branch cannot carry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .attention import TemporalAttention
+from .config import BRANCH_NAMES, BRANCH_STRIDES
+from .extractor import conv_bn_relu
+from .resample import downsample_disparity, upsample_disparity
+from .warp import residual_cost_volume, residual_offsets
+
+
+class ResidualBranch(nn.Module):
+    """One scale: (features, estimate) -> residual epsilon in pixels of this scale."""
+
+    def __init__(self, feature_channels: int, radius: int, channels: int, layers: int, attention_channels: int = 0):
+        super().__init__()
+        self.radius = radius
+        offsets = 2 * radius + 1
+        self.attention = TemporalAttention(offsets, attention_channels) if attention_channels else None
+        body = [conv_bn_relu(offsets + feature_channels + 1, channels)]
+        body += [conv_bn_relu(channels, channels, dilation=2 if i % 2 else 1) for i in range(layers - 1)]
+        self.aggregate = nn.Sequential(*body)
+        self.logits = nn.Conv2d(channels, offsets, 3, 1, 1)
+        # Zero logits give a uniform softmax over symmetric offsets: the branch starts as "no change".
+        nn.init.zeros_(self.logits.weight)
+        nn.init.zeros_(self.logits.bias)
+        self.register_buffer("offsets", residual_offsets(radius).view(1, offsets, 1, 1), persistent=False)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        cost = residual_cost_volume(left, right, estimate, self.radius)
+        if self.attention is not None:
+            cost = cost * self.attention(context)
+        # The estimate enters as a scale-free value: disparity / width of the search window.
+        x = torch.cat([cost, left, estimate / (4.0 * self.radius)], dim=1)
+        probabilities = torch.softmax(self.logits(self.aggregate(x)), dim=1)
+        return (probabilities * self.offsets).sum(dim=1, keepdim=True)
+
+
+@dataclass
+class MREMOutput:
+    disparity: torch.Tensor  # full resolution, pixels: context + all residuals
+    branches: dict[str, torch.Tensor]  # full-resolution estimate after each branch (for the loss)
+
+
+class MREM(nn.Module):
+    def __init__(self, feature_channels: int, ranges: tuple[int, int, int], channels: int, layers: int, attention_channels: int):
+        super().__init__()
+        self.branches = nn.ModuleDict(
+            {
+                name: ResidualBranch(feature_channels, radius, channels, layers, attention_channels if name == "large" else 0)
+                for name, radius in zip(BRANCH_NAMES, ranges)
+            }
+        )
+
+    def forward(
+        self, left: dict[str, torch.Tensor], right: dict[str, torch.Tensor], context: torch.Tensor, keep_branches: bool = False
+    ) -> MREMOutput:
+        residual = None  # accumulated residual at the current branch's scale
+        full_res_residual = torch.zeros_like(context)
+        branches: dict[str, torch.Tensor] = {}
+        previous_stride = None
+        for name, stride in zip(BRANCH_NAMES, BRANCH_STRIDES):
+            context_here = downsample_disparity(context, stride)
+            if residual is not None:
+                residual = upsample_disparity(residual, previous_stride // stride)
+            estimate = context_here if residual is None else context_here + residual
+            epsilon = self.branches[name](left[name], right[name], estimate, context_here)
+            residual = epsilon if residual is None else residual + epsilon
+            previous_stride = stride
+            if keep_branches or name == BRANCH_NAMES[-1]:
+                full_res_residual = upsample_disparity(residual, stride)
+                branches[name] = context + full_res_residual
+        return MREMOutput(disparity=context + full_res_residual, branches=branches)

@@ -1,0 +1,1 @@
+"""Training RecSM: schedule, temporal-context simulation, data sampling, the training loop."""

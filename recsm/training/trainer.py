@@ -1,0 +1,218 @@
+"""The training loop behind `recsm-train`.
+
+Each step draws sequences of `sequence_length` frames and unrolls them as deployed: the keyframe
+path on the first frame, then the step model, whose context is either the previous frame's ground
+truth degraded like an estimate or the model's own (detached) previous output. The keyframe path
+is trained on every first frame.
+
+Checkpoints: `model.safetensors` (weights + config, what load_checkpoint reads) and
+`train_state.safetensors` (weights, Adam state, step, RNG state) for --resume; both written
+atomically, so a killed run leaves the previous complete pair.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from ..checkpoint import CheckpointError, save_checkpoint
+from ..config import RecSMConfig
+from ..data.synthetic import VALIDATION_SEEDS, generate_clip
+from ..evaluation import run_closed_loop, sequence_metrics
+from ..loss import recsm_loss
+from ..model import RecSM
+from .context import degrade_disparity
+from .schedule import PaperSchedule
+
+STATE_FORMAT = "recsm-train-state/1"
+
+
+@dataclass
+class TrainConfig:
+    preset: str = "lite"
+    k: int = 3
+    data: str = "synthetic"  # "synthetic" or "kitti"
+    data_root: str | None = None
+    steps: int = 20_000
+    batch_size: int = 4
+    crop: tuple[int, int] = (192, 384)
+    out: str = "runs/lite"
+    resume: bool = False
+    seed: int = 0
+    sequence_length: int = 3
+    own_output_probability: float = 0.5  # context of the 2nd frame: own output vs degraded ground truth
+    pool_clips: int = 160
+    clip_size: tuple[int, int] = (256, 512)
+    clip_frames: int = 10
+    eval_every: int = 500
+    checkpoint_every: int = 250
+    eval_frames: int = 10
+    threads: int = 0  # 0: torch's default
+
+
+@dataclass
+class TrainResult:
+    steps_done: int
+    final_loss: float
+    seconds: float
+    checkpoint: Path
+    history: list[dict] = field(default_factory=list)
+
+
+def build_source(cfg: TrainConfig):
+    if cfg.data == "synthetic":
+        from .synthetic_source import SyntheticSource
+
+        cache = Path(cfg.out) / "clip_cache"
+        return SyntheticSource(cfg.pool_clips, *cfg.clip_size, cfg.clip_frames, cache, base_seed=cfg.seed)
+    if cfg.data == "kitti":
+        from ..data.kitti import KittiSource
+
+        if not cfg.data_root:
+            raise ValueError("--data kitti needs --data-root PATH")
+        return KittiSource(cfg.data_root)
+    raise ValueError(f"unknown data source {cfg.data!r}; use 'synthetic' or 'kitti'")
+
+
+def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_output_probability: float) -> torch.Tensor:
+    """Unroll one batch of sequences and sum the per-frame losses (averaged over frames)."""
+    cfg = model.cfg
+    total, previous = 0.0, None
+    frames = batch.left.shape[0]
+    for t in range(frames):
+        left, right, gt, valid = batch.left[t], batch.right[t], batch.disparity[t], batch.valid[t]
+        if t == 0 and batch.context is None:
+            previous, out = model.keyframe(left, right)
+        else:
+            if t == 0:
+                context = batch.context
+            elif t == 1 and rng.random() >= own_output_probability:
+                context = degrade_disparity(batch.disparity[0])
+            else:
+                context = previous.detach()
+            previous, out = model(left, right, context, k=k)
+        total = total + recsm_loss(cfg, out, gt, valid)
+    return total / frames
+
+
+def validate(model: RecSM, clips, k: int) -> dict:
+    results = [sequence_metrics(run_closed_loop(model, clip, k=k), clip)["mean"] for clip in clips]
+    model.train()
+    return {key: float(np.mean([r[key] for r in results])) for key in results[0]}
+
+
+def _atomic_save(tensors: dict, metadata: dict, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata=metadata)
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a checkpoint is meant to be shared
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, step: int, rng: np.random.Generator, train_cfg: TrainConfig, history: list) -> None:
+    tensors = {f"model/{n}": t.detach().contiguous() for n, t in model.state_dict().items()}
+    names = {id(p): n for n, p in model.named_parameters()}
+    for group in optimizer.param_groups:
+        for p in group["params"]:
+            for key, value in optimizer.state.get(p, {}).items():
+                tensors[f"adam/{names[id(p)]}/{key}"] = torch.as_tensor(value).detach().clone().contiguous()
+    tensors["rng/torch"] = torch.get_rng_state()
+    metadata = {
+        "format": STATE_FORMAT,
+        "step": str(step),
+        "recsm_config": model.cfg.to_json(),
+        "train_config": json.dumps(asdict(train_cfg)),
+        "numpy_rng": json.dumps(rng.bit_generator.state),
+        "history": json.dumps(history[-200:]),
+    }
+    _atomic_save(tensors, metadata, path)
+
+
+def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, rng: np.random.Generator) -> tuple[int, list]:
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            metadata = f.metadata() or {}
+            if metadata.get("format") != STATE_FORMAT:
+                raise CheckpointError(f"{path}: not a RecSM training state")
+            if RecSMConfig.from_json(metadata["recsm_config"]) != model.cfg:
+                raise CheckpointError(f"{path}: training state was made for a different model config")
+            tensors = {key: f.get_tensor(key) for key in f.keys()}
+    except CheckpointError:
+        raise
+    except Exception as error:  # safetensors raises several types for damaged files
+        raise CheckpointError(f"{path}: cannot read training state ({error})") from error
+    model.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")})
+    params = dict(model.named_parameters())
+    for key, value in tensors.items():
+        if key.startswith("adam/"):
+            name, state_key = key[len("adam/"):].rsplit("/", 1)
+            optimizer.state[params[name]][state_key] = value
+    torch.set_rng_state(tensors["rng/torch"])
+    rng.bit_generator.state = json.loads(metadata["numpy_rng"])
+    return int(metadata["step"]), json.loads(metadata.get("history", "[]"))
+
+
+def train(cfg: TrainConfig, progress=None, log=print) -> TrainResult:
+    """Run (or resume) training; returns where the final weights are."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k)
+    model = RecSM(model_cfg).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=PaperSchedule(cfg.steps).start_lr, betas=(0.9, 0.999))
+    schedule = PaperSchedule(cfg.steps)
+    state_path = out / "train_state.safetensors"
+    step, history = 0, []
+    if cfg.resume:
+        if not state_path.exists():
+            raise FileNotFoundError(f"--resume: no training state at {state_path}")
+        step, history = load_train_state(state_path, model, optimizer, rng)
+        log(f"resumed at step {step}")
+    source = build_source(cfg)
+    validation_clips = [generate_clip(s, *cfg.clip_size, cfg.eval_frames) for s in VALIDATION_SEEDS[:2]]
+    log_path = out / "train_log.jsonl"
+    started, recent = time.time(), []
+    loss_value = float("nan")
+    while step < cfg.steps:
+        for group in optimizer.param_groups:
+            group["lr"] = schedule.lr(step)
+        batch = source.sample(rng, cfg.batch_size, cfg.crop, cfg.sequence_length)
+        loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss is {loss.item()} at step {step}; lower the learning rate or check the data")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        step += 1
+        loss_value = float(loss.item())
+        recent.append(loss_value)
+        record = {"step": step, "loss": loss_value, "lr": schedule.lr(step - 1), "elapsed_s": round(time.time() - started, 1)}
+        if step % cfg.eval_every == 0 or step == cfg.steps:
+            record["validation"] = validate(model, validation_clips, cfg.k)
+            log(f"step {step}: validation {record['validation']}")
+        with open(log_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        history.append({"step": step, "loss": float(np.mean(recent[-50:]))})
+        if progress is not None:
+            progress(step, cfg.steps, float(np.mean(recent[-20:])))
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            save_train_state(state_path, model, optimizer, step, rng, cfg, history)
+            save_checkpoint(model, out / "model.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
+    return TrainResult(step, loss_value, time.time() - started, out / "model.safetensors", history)
