@@ -11,6 +11,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .extractor import near_zero_
+
 _SOBEL_X = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
 
 
@@ -34,9 +36,8 @@ class TemporalAttention(nn.Module):
             nn.ReLU(inplace=True),
             nn.Conv2d(channels, num_offsets, 3, 1, 1),
         )
-        # Zero-initialised output: weights start at exactly 1, so attention begins as the identity.
-        nn.init.zeros_(self.net[-1].weight)
-        nn.init.zeros_(self.net[-1].bias)
+        # Near-zero output: weights start at ~1, so attention begins as the identity.
+        near_zero_(self.net[-1])
 
     def forward(self, context: torch.Tensor) -> torch.Tensor:
         # tanh bounds the edge strength: a 40 px depth edge and a 4 px one both read as "edge".

@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .extractor import near_zero_
+
 from .resample import downsample_disparity, upsample_disparity
 from .warp import warp_horizontal
 
@@ -44,8 +46,7 @@ class DOM(nn.Module):
         )
         self.blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations))
         self.residual = nn.Conv2d(channels, 1, 3, 1, 1)
-        nn.init.zeros_(self.residual.weight)  # starts as the identity: relu(d + 0)
-        nn.init.zeros_(self.residual.bias)
+        near_zero_(self.residual)  # starts as the identity: relu(d + ~0)
 
     def forward(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         """disparity [B,1,H,W] px at full resolution; left/right normalised images [B,3,H,W]."""

@@ -42,3 +42,46 @@ def sequence_metrics(predictions: np.ndarray, clip: StereoClip) -> dict:
     keys = frames[0].keys() | {"tepe"}
     mean = {key: float(np.nanmean([f[key] for f in frames if key in f])) for key in sorted(keys)}
     return {"frames": frames, "mean": mean}
+
+
+def _summary(per_clip: list[dict], first_frame: int) -> dict:
+    """Means over frames >= first_frame of every clip, and the drift ratio (last 10 vs first 10 D1)."""
+    rows = [f for clip in per_clip for f in clip["frames"][first_frame:]]
+    keys = sorted({k for row in rows for k in row})
+    mean = {k: float(np.nanmean([row[k] for row in rows if k in row])) for k in keys}
+    drifts = []
+    for clip in per_clip:
+        d1 = [f["d1"] for f in clip["frames"]]
+        if len(d1) >= 20:
+            drifts.append(float(np.mean(d1[-10:]) / max(np.mean(d1[:10]), 1e-9)))
+    mean["drift_d1_last10_over_first10_max"] = max(drifts) if drifts else float("nan")
+    return mean
+
+
+def evaluate_clips(model: RecSM, clips: list[StereoClip], ks: list[int]) -> dict:
+    """Closed-loop RecSM for each k, StereoSGBM and copy-previous on the same frames.
+
+    Means are over frames 1..N-1 (where a previous frame exists, so every method is judged on the
+    same frames); frame 0 (the keyframe) is reported separately.
+    """
+    from .baselines import sgbm_disparity, sgbm_matcher
+
+    methods: dict[str, list[dict]] = {f"recsm_k{k}": [] for k in ks}
+    methods["sgbm"], methods["copy_previous"] = [], []
+    keyframe = []
+    for clip in clips:
+        for k in ks:
+            predictions = run_closed_loop(model, clip, k=k)
+            methods[f"recsm_k{k}"].append(sequence_metrics(predictions, clip))
+        keyframe.append(methods[f"recsm_k{ks[-1]}"][-1]["frames"][0])
+        matcher = sgbm_matcher(float(clip.disparity.max()))
+        sgbm = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
+        methods["sgbm"].append(sequence_metrics(sgbm, clip))
+        copy = np.concatenate([clip.disparity[:1] * 0, clip.disparity[:-1]])  # frame 0 has no previous
+        methods["copy_previous"].append(sequence_metrics(copy, clip))
+    return {
+        "clips": [{"seed": c.seed, "frames": len(c), "height": c.left.shape[1], "width": c.left.shape[2]} for c in clips],
+        "summary": {name: _summary(per_clip, first_frame=1) for name, per_clip in methods.items()},
+        "keyframe_frame0": {k: float(np.nanmean([f[k] for f in keyframe])) for k in keyframe[0]},
+        "per_clip": {name: [{"seed": c.seed, **r} for c, r in zip(clips, per_clip)] for name, per_clip in methods.items()},
+    }

@@ -110,3 +110,13 @@ class FeaturePyramid(nn.Module):
         fused = fused[::-1]  # fine to coarse: 1/4, 1/8, 1/16[, 1/32]
         large, medium, small = (s(f) for s, f in zip(self.smooth, fused[:3]))
         return {"small": small, "medium": medium, "large": large}
+
+
+def near_zero_(conv: nn.Conv2d, std: float = 1e-3) -> None:
+    """Initialise an output layer so the module starts as (almost) the identity.
+
+    Not exactly zero: a zero layer blocks the gradient of everything before it for the first
+    step, and stacked zero layers (attention -> logits) block it for several.
+    """
+    nn.init.normal_(conv.weight, std=std)
+    nn.init.zeros_(conv.bias)

@@ -18,7 +18,7 @@ from torch import nn
 
 from .attention import TemporalAttention
 from .config import BRANCH_NAMES, BRANCH_STRIDES
-from .extractor import conv_bn_relu
+from .extractor import conv_bn_relu, near_zero_
 from .resample import downsample_disparity, upsample_disparity
 from .warp import residual_cost_volume, residual_offsets
 
@@ -35,9 +35,8 @@ class ResidualBranch(nn.Module):
         body += [conv_bn_relu(channels, channels, dilation=2 if i % 2 else 1) for i in range(layers - 1)]
         self.aggregate = nn.Sequential(*body)
         self.logits = nn.Conv2d(channels, offsets, 3, 1, 1)
-        # Zero logits give a uniform softmax over symmetric offsets: the branch starts as "no change".
-        nn.init.zeros_(self.logits.weight)
-        nn.init.zeros_(self.logits.bias)
+        # Near-zero logits give a uniform softmax over symmetric offsets: the branch starts as "no change".
+        near_zero_(self.logits)
         self.register_buffer("offsets", residual_offsets(radius).view(1, offsets, 1, 1), persistent=False)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:

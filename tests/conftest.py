@@ -1,0 +1,33 @@
+import numpy as np
+import pytest
+import torch
+
+from recsm import RecSM, RecSMConfig
+from recsm.data.synthetic import generate_clip
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="session")
+def tiny_cfg() -> RecSMConfig:
+    return RecSMConfig.preset("tiny")
+
+
+@pytest.fixture()
+def tiny_model(tiny_cfg) -> RecSM:
+    torch.manual_seed(0)
+    return RecSM(tiny_cfg).eval()
+
+
+@pytest.fixture(scope="session")
+def small_clip():
+    """A generated 64x128 clip of 4 frames, shared by tests that only read it."""
+    return generate_clip(seed=11, height=64, width=128, frames=4)
+
+
+def stereo_batch(clip, index: int = 0):
+    def t(img):
+        return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).unsqueeze(0).float()
+
+    disp = torch.from_numpy(clip.disparity[index]).view(1, 1, *clip.disparity.shape[1:])
+    return t(clip.left[index]), t(clip.right[index]), disp

@@ -1,0 +1,51 @@
+import dataclasses
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from recsm import CheckpointError, RecSM, RecSMConfig, load_checkpoint, save_checkpoint
+
+
+def test_round_trip_gives_identical_outputs(tiny_model, tmp_path):
+    path = save_checkpoint(tiny_model, tmp_path / "m.safetensors")
+    loaded = load_checkpoint(path)
+    assert loaded.cfg == tiny_model.cfg
+    x = torch.rand(1, 3, 64, 128) * 255
+    d = torch.full((1, 1, 64, 128), 3.0)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(x, x, d), tiny_model(x, x, d), rtol=0, atol=0)
+
+
+def test_config_mismatch_names_the_field(tiny_model, tmp_path):
+    path = save_checkpoint(tiny_model, tmp_path / "m.safetensors")
+    with pytest.raises(CheckpointError, match=r"config mismatch at 'num_scs': expected 2, checkpoint has 3"):
+        load_checkpoint(path, config=RecSMConfig.preset("tiny", num_scs=2))
+    other_backbone = dataclasses.replace(tiny_model.cfg.backbone, fpn_channels=12)
+    with pytest.raises(CheckpointError, match=r"'backbone.fpn_channels': expected 12, checkpoint has 8"):
+        load_checkpoint(path, config=RecSMConfig.preset("tiny", backbone=other_backbone))
+
+
+def test_shape_mismatch_names_the_first_tensor(tiny_model, tmp_path):
+    state = {n: t.contiguous() for n, t in tiny_model.state_dict().items()}
+    first = next(iter(state))
+    state[first] = torch.zeros(7, 7)
+    path = tmp_path / "bad.safetensors"
+    save_file(state, str(path), metadata={"format": "recsm-weights/1", "recsm_config": tiny_model.cfg.to_json()})
+    with pytest.raises(CheckpointError, match=rf"tensor '{first}' has shape \(7, 7\)"):
+        load_checkpoint(path)
+
+
+def test_truncated_and_foreign_files_are_refused(tiny_model, tmp_path):
+    path = save_checkpoint(tiny_model, tmp_path / "m.safetensors")
+    data = path.read_bytes()
+    truncated = tmp_path / "cut.safetensors"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="cut.safetensors"):
+        load_checkpoint(truncated)
+    pickle_like = tmp_path / "model.pt"
+    pickle_like.write_bytes(b"\x80\x04\x95 not a safetensors file")
+    with pytest.raises(CheckpointError, match="not a readable safetensors checkpoint"):
+        load_checkpoint(pickle_like)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "absent.safetensors")

@@ -1,0 +1,95 @@
+import pytest
+import torch
+
+from recsm import RecSM, RecSMConfig
+from recsm.loss import recsm_loss
+
+from .conftest import stereo_batch
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_forward_shapes_for_each_k(tiny_model, small_clip, k):
+    left, right, disp = stereo_batch(small_clip)
+    with torch.no_grad():
+        out = tiny_model(left, right, disp, k=k)
+    assert out.shape == (1, 1, 64, 128)
+    assert torch.isfinite(out).all() and (out >= 0).all()
+
+
+def test_keyframe_needs_only_images(tiny_model, small_clip):
+    left, right, _ = stereo_batch(small_clip)
+    with torch.no_grad():
+        out = tiny_model.keyframe(left, right)
+    assert out.shape == (1, 1, 64, 128)
+    assert torch.isfinite(out).all()
+    assert out.max() <= tiny_model.cfg.max_disparity + 1
+
+
+def test_residual_schedule_is_the_papers_and_repeats_beyond_three():
+    cfg = RecSMConfig.preset("lite")
+    assert cfg.num_scs == 3
+    assert cfg.residual_ranges == ((4, 8, 16), (2, 4, 8), (1, 2, 4))
+    deep = RecSM(RecSMConfig.preset("tiny", num_scs=5))
+    assert [m.branches["large"].radius for m in deep.mrems] == [16, 8, 4, 4, 4]
+
+
+def test_k1_equals_first_scs_of_full_forward(tiny_model, small_clip):
+    left, right, disp = stereo_batch(small_clip, 1)
+    with torch.no_grad():
+        direct = tiny_model(left, right, disp, k=1)
+        full, stages = tiny_model.forward_with_intermediates(left, right, disp)
+    assert len(stages.scs) == 3
+    torch.testing.assert_close(direct, stages.scs[0].dom)
+    torch.testing.assert_close(full, stages.scs[-1].dom)
+
+
+def test_one_dom_instance_serves_every_scs(tiny_model):
+    doms = [m for m in tiny_model.modules() if type(m).__name__ == "DOM"]
+    assert len(doms) == 1
+    calls = []
+    handle = doms[0].register_forward_hook(lambda *a: calls.append(1))
+    x = torch.rand(1, 3, 64, 128) * 255
+    with torch.no_grad():
+        tiny_model(x, x, torch.full((1, 1, 64, 128), 4.0))
+    handle.remove()
+    assert len(calls) == tiny_model.cfg.num_scs
+
+
+def test_gradients_reach_every_parameter(tiny_cfg, small_clip):
+    torch.manual_seed(0)
+    model = RecSM(tiny_cfg).train()
+    left, right, disp = stereo_batch(small_clip, 1)
+    valid = torch.from_numpy(small_clip.valid[1]).view(1, 1, 64, 128)
+    _, out = model(left, right, stereo_batch(small_clip, 0)[2] + 1.5)
+    _, key_out = model.keyframe(left, right)
+    (recsm_loss(tiny_cfg, out, disp, valid) + recsm_loss(tiny_cfg, key_out, disp, valid)).backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert missing == []
+
+
+def test_training_forward_returns_every_intermediate(tiny_cfg, small_clip):
+    model = RecSM(tiny_cfg).train()
+    left, right, disp = stereo_batch(small_clip)
+    final, out = model(left, right, disp)
+    assert [set(s.branches) for s in out.scs] == [{"small", "medium", "large"}] * 3
+    assert all(s.dom.shape == (1, 1, 64, 128) for s in out.scs)
+    assert final is out.scs[-1].dom
+
+
+def test_bad_sizes_and_k_raise_value_errors(tiny_model):
+    x = torch.rand(1, 3, 60, 128) * 255
+    with pytest.raises(ValueError, match=r"60x128 is not a multiple of 16"):
+        tiny_model(x, x, torch.zeros(1, 1, 60, 128))
+    y = torch.rand(1, 3, 64, 128)
+    with pytest.raises(ValueError, match="k must be between 1 and num_scs=3"):
+        tiny_model(y, y, torch.zeros(1, 1, 64, 128), k=4)
+    with pytest.raises(ValueError, match="prev_disp"):
+        tiny_model(y, y, torch.zeros(1, 1, 32, 128))
+
+
+def test_presets_are_data_and_unknown_preset_is_refused():
+    assert RecSMConfig.preset("paper").backbone.stage_blocks == (3, 4, 6, 3)
+    assert RecSMConfig.preset("paper").size_multiple == 32
+    assert RecSMConfig.from_json(RecSMConfig.preset("lite").to_json()) == RecSMConfig.preset("lite")
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        RecSMConfig.preset("huge")
