@@ -165,8 +165,11 @@ def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
     return int(metadata["step"]), json.loads(metadata.get("history", "[]"))
 
 
-def train(cfg: TrainConfig, progress=None, log=print) -> TrainResult:
-    """Run (or resume) training; returns where the final weights are."""
+def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = None) -> TrainResult:
+    """Run (or resume) training; returns where the final weights are.
+
+    stop_after ends the run early at that step (after its checkpoint), as if it had been killed.
+    """
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
@@ -215,4 +218,6 @@ def train(cfg: TrainConfig, progress=None, log=print) -> TrainResult:
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             save_train_state(state_path, model, optimizer, step, rng, cfg, history)
             save_checkpoint(model, out / "model.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
+        if stop_after is not None and step >= stop_after:
+            break
     return TrainResult(step, loss_value, time.time() - started, out / "model.safetensors", history)

@@ -1,0 +1,113 @@
+"""Stage 5: the deployable bundle directory (DESIGN section 3), written atomically.
+
+Everything is written into a temporary sibling directory; only a complete, validated bundle is
+renamed into place. An existing bundle at the destination is left untouched by a failed export
+and replaced as a whole by a successful one. Verification lives in runtime.py (load_manifest), so
+the standalone runner.py and the toolkit verify bundles with the same code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from . import runtime
+from .runtime import (  # noqa: F401  (re-exported: the toolkit's view of the bundle errors)
+    SCHEMA_VERSION, BundleChecksumError, BundleError, BundleMissingFileError, BundleSchemaError, BundleUnsafePathError,
+)
+
+RUNNER_FILE = "runner.py"
+
+
+def load(path: str | os.PathLike) -> dict:
+    """Verify a bundle (schema, presence, sizes, sha256, paths inside it) and return its manifest."""
+    return runtime.load_manifest(path)
+
+
+@contextmanager
+def staging_directory(destination: Path):
+    """A temporary sibling of `destination`, removed unless `commit` moved it into place."""
+    destination = Path(destination)
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{destination.name}.partial-", dir=destination.parent))
+    try:
+        yield staging
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def commit(staging: Path, destination: Path) -> Path:
+    """Move a complete staging directory to `destination`, replacing an older bundle there."""
+    destination = Path(destination)
+    if destination.exists() and not destination.is_dir():
+        raise FileExistsError(f"{destination} exists and is not a directory; refusing to replace it")
+    os.chmod(staging, 0o755)  # mkdtemp makes it private; a bundle is meant to be shared
+    backup = None
+    if destination.exists():
+        backup = destination.with_name(f".{destination.name}.old-{os.getpid()}")
+        os.rename(destination, backup)
+    try:
+        os.rename(staging, destination)
+    except OSError:
+        if backup is not None:
+            os.rename(backup, destination)
+        raise
+    if backup is not None:
+        shutil.rmtree(backup, ignore_errors=True)
+    return destination
+
+
+def write_runner(staging: Path) -> Path:
+    """runner.py: a verbatim copy of recsm_export/runtime.py (numpy + onnxruntime only)."""
+    target = staging / RUNNER_FILE
+    shutil.copyfile(runtime.__file__, target)
+    return target
+
+
+def file_table(staging: Path, names: list[str]) -> dict:
+    return {name: {"sha256": runtime.sha256_file(staging / name), "bytes": (staging / name).stat().st_size} for name in sorted(names)}
+
+
+def write_json(path: Path, data) -> None:
+    path.write_text(json.dumps(data, indent=1, sort_keys=False, default=str) + "\n")
+
+
+def bundle_readme(manifest: dict) -> str:
+    def what(graph: dict) -> str:
+        if graph.get("k") is None:
+            return "keyframe: (left, right) -> disp"
+        return "step K=%d: (left, right, prev_disp) -> disp" % graph["k"]
+
+    graphs = "\n".join(f"| `{g['file']}` | {what(g)} | {g['nodes_after']} |" for g in manifest["graphs"].values())
+    inp = manifest["input"]
+    size = "dynamic (multiple of %d)" % inp["padding_multiple"] if inp["dynamic"] else f"{inp['height']}x{inp['width']}"
+    trained = manifest["model"]["weights"]
+    return f"""# RecSM bundle
+
+Recursive video stereo matching (RecSM), exported by recsm-deploy {manifest['provenance']['versions'].get('recsm-deploy')}.
+Weights: {trained}. Opset {manifest['opset']}. Input size: {size}.
+
+| graph | what | nodes |
+|---|---|---|
+{graphs}
+
+Inputs: RGB (not BGR), float32 in 0..255, NCHW, rectified; normalisation happens inside the graphs.
+Output: left-view disparity in pixels.
+
+## Run it (numpy + onnxruntime only)
+
+```python
+from runner import StreamRunner          # this folder's runner.py, a copy of recsm_export/runtime.py
+runner = StreamRunner.open(".")          # verifies every file's sha256 first
+disp = runner.step(left_rgb, right_rgb)  # HxWx3 uint8 -> HxW float32 pixels; state is kept inside
+runner.reset()                           # e.g. after a scene cut; the next frame runs init.onnx
+```
+
+`validation.json` holds the torch-vs-ONNX Runtime comparison (open and closed loop), `profile.json`
+the timings per provider, `manifest.json` what to load, how to preprocess and where it came from.
+"""

@@ -1,0 +1,100 @@
+"""recsm-export: RecSM -> per-K ONNX step graphs + keyframe graph, simplified, validated against
+torch (open and closed loop), profiled, and written as a self-contained bundle."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from recsm import CheckpointError
+
+from ..export import ExportError
+from ..pipeline import ExportOptions, ExportReport, export_bundle
+from ..validate import ValidationError
+
+app = typer.Typer(add_completion=False, help=__doc__)
+console = Console(stderr=True)
+
+
+def parse_k(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"--k takes an integer or a comma-separated list such as 1,2,3, got {text!r}")
+    if not values or min(values) < 1:
+        raise typer.BadParameter(f"--k values must be >= 1, got {text!r}")
+    return values
+
+
+def summary_tables(report: ExportReport) -> list[Table]:
+    graphs = Table(title=f"bundle {report.bundle} ({report.seconds:.1f} s)")
+    for column in ("graph", "nodes before", "after", "simplified", "worst |onnx - torch| px", "closed loop, last frame px", "MB"):
+        graphs.add_column(column, justify="right")
+    validation = report.manifest["validation"]["graphs"]
+    for name, g in report.manifest["graphs"].items():
+        v = validation[g["file"]]
+        closed = v["closed_loop_final_max_abs_px"]
+        graphs.add_row(g["file"], str(g["nodes_before"]), str(g["nodes_after"]), "yes" if g["simplified"] else "NO",
+                       f"{v['worst_max_abs_px']:.2e}", "-" if closed is None else f"{closed:.2e}",
+                       f"{report.manifest['files'][g['file']]['bytes'] / 1e6:.2f}")
+    tables = [graphs]
+    if report.profile is not None:
+        timing = Table(title="profile (median of timed runs)")
+        for column in ("graph", "provider", "threads", "ms", "p90 ms", "fps", "torch eager ms", "torch / ORT"):
+            timing.add_column(column, justify="right")
+        for g in report.profile.graphs:
+            timing.add_row(g.file, g.provider.replace("ExecutionProvider", ""), str(g.threads), f"{g.onnxruntime.median_ms:.1f}",
+                           f"{g.onnxruntime.p90_ms:.1f}", f"{g.onnxruntime.fps:.2f}", f"{g.torch_eager.median_ms:.1f}",
+                           f"{g.torch_over_onnxruntime:.2f}")
+        tables.append(timing)
+        for p in report.profile.providers:
+            if not p.available:
+                console.print(f"provider {p.name}: absent ({p.reason})")
+    return tables
+
+
+@app.command()
+def run(
+    k: str = typer.Option("3", help="K per step graph: one value or a list such as 1,2,3"),
+    opset: int = typer.Option(17, help="ONNX opset; the export fails if the file has another"),
+    checkpoint: Optional[Path] = typer.Option(None, help="weights (default: the shipped artifacts/recsm-lite.safetensors)"),
+    height: int = typer.Option(384),
+    width: int = typer.Option(1248),
+    dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
+    out: Path = typer.Option(Path("bundle"), help="bundle directory (replaced only by a complete, validated bundle)"),
+    providers: Optional[str] = typer.Option(None, help="comma-separated providers to profile (default: all available)"),
+    frames: int = typer.Option(10, help="closed-loop validation length"),
+    atol: float = typer.Option(0.05, help="max |onnx - torch| in pixels allowed at any frame"),
+    no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
+    skip_profile: bool = typer.Option(False, "--skip-profile"),
+    random_init: bool = typer.Option(False, "--random-init", help="untrained weights of --preset (profiling only)"),
+    preset: str = typer.Option("lite", help="preset for --random-init"),
+    profile_runs: int = typer.Option(10, help="timed runs per graph and provider"),
+    threads: int = typer.Option(0, help="intra-op threads for ONNX Runtime and torch (0: their defaults)"),
+) -> None:
+    options = ExportOptions(
+        k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
+        providers=[p.strip() for p in providers.split(",") if p.strip()] if providers else None, frames=frames, atol=atol,
+        simplify=not no_simplify, profile=not skip_profile, random_init=random_init, preset=preset,
+        profile_runs=profile_runs, threads=threads,
+    )
+    if random_init and checkpoint:
+        raise typer.BadParameter("--random-init and --checkpoint exclude each other")
+    try:
+        report = export_bundle(options, log=lambda m: console.print(f"[dim]{m}[/dim]"))
+    except (ValidationError, ExportError, CheckpointError, FileNotFoundError, FileExistsError, ValueError) as error:
+        console.print(f"[red]error:[/red] {error}")
+        raise typer.Exit(1)
+    for table in summary_tables(report):
+        console.print(table)
+    if not report.manifest["model"]["trained"]:
+        console.print("[bold yellow]WARNING: this bundle holds UNTRAINED random weights (--random-init); its disparities are meaningless.[/bold yellow]")
+    console.print(f"bundle written to {report.bundle}")
+
+
+def main() -> None:
+    app()

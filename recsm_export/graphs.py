@@ -1,0 +1,73 @@
+"""The torch modules that become ONNX graphs: one step graph per K and the keyframe graph.
+
+Graph inputs are RGB 0..255 float32 [1,3,H,W] and the previous disparity [1,1,H,W] in pixels;
+normalisation happens inside the model, so no application can get it wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from recsm import RecSM
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """What one exported graph is: its file name, its K (None for the keyframe) and its I/O."""
+
+    name: str
+    k: int | None
+
+    @property
+    def file(self) -> str:
+        return f"{self.name}.onnx"
+
+    @property
+    def is_keyframe(self) -> bool:
+        return self.k is None
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return ("left", "right") if self.is_keyframe else ("left", "right", "prev_disp")
+
+    output_names: tuple[str, ...] = ("disp",)
+
+    def io_description(self, height, width) -> dict:
+        image = {"shape": [1, 3, height, width], "dtype": "float32", "meaning": "RGB, 0..255, rectified"}
+        disp = {"shape": [1, 1, height, width], "dtype": "float32", "meaning": "left-view disparity in pixels"}
+        inputs = [{"name": "left", **image}, {"name": "right", **image}]
+        if not self.is_keyframe:
+            inputs.append({"name": "prev_disp", **disp, "meaning": "previous frame's disparity (the temporal context), pixels"})
+        return {"inputs": inputs, "outputs": [{"name": "disp", **disp}]}
+
+
+def step_spec(k: int) -> GraphSpec:
+    return GraphSpec(name=f"recsm_k{k}", k=k)
+
+
+KEYFRAME_SPEC = GraphSpec(name="init", k=None)
+
+
+class StepGraph(nn.Module):
+    def __init__(self, model: RecSM, k: int):
+        super().__init__()
+        self.model, self.k = model, k
+
+    def forward(self, left, right, prev_disp):
+        return self.model(left, right, prev_disp, k=self.k)
+
+
+class KeyframeGraph(nn.Module):
+    def __init__(self, model: RecSM):
+        super().__init__()
+        self.model = model
+
+    def forward(self, left, right):
+        return self.model.keyframe(left, right)
+
+
+def graph_module(model: RecSM, spec: GraphSpec) -> nn.Module:
+    return (KeyframeGraph(model) if spec.is_keyframe else StepGraph(model, spec.k)).eval()

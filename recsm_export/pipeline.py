@@ -1,0 +1,220 @@
+"""The export chain, one direction: checkpoint -> torch -> ONNX -> simplify -> validate -> profile -> bundle.
+
+Each stage is a function in its own module with plain inputs and a result object; this module
+only runs them in order and assembles the manifest.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from importlib import metadata as _metadata
+from pathlib import Path
+
+import torch
+
+from recsm import RecSM, RecSMConfig, load_checkpoint
+from recsm.checkpoint import file_sha256
+
+from . import bundle as bundle_io
+from .export import ExportResult, export_graph
+from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
+from .profile import ProfileReport, profile_graphs
+from .providers import ProviderStatus, resolve
+from .simplify import SimplifyResult, simplify_graph
+from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CHECKPOINT = PROJECT_ROOT / "artifacts" / "recsm-lite.safetensors"
+
+
+@dataclass
+class ExportOptions:
+    k: list[int] = field(default_factory=lambda: [3])
+    opset: int = 17
+    checkpoint: Path | None = None  # None: the shipped checkpoint
+    height: int = 384
+    width: int = 1248
+    dynamic: bool = False
+    out: Path = Path("bundle")
+    providers: list[str] | None = None  # None: every available one
+    frames: int = 10
+    atol: float = 0.05  # px, max abs difference allowed at any frame, open or closed loop
+    simplify: bool = True
+    profile: bool = True
+    random_init: bool = False
+    preset: str = "lite"
+    profile_runs: int = 10
+    threads: int = 0
+
+
+@dataclass
+class ExportReport:
+    bundle: Path
+    exports: list[ExportResult]
+    simplifications: list[SimplifyResult]
+    validations: list[GraphValidation]
+    profile: ProfileReport | None
+    seconds: float
+    manifest: dict
+
+
+def load_model(options: ExportOptions) -> tuple[RecSM, dict]:
+    """-> (model in eval mode, provenance of its weights)."""
+    if options.random_init:
+        torch.manual_seed(0)
+        model = RecSM(RecSMConfig.preset(options.preset)).eval()
+        return model, {"weights": "UNTRAINED (random init, --random-init): for profiling only, outputs are meaningless",
+                       "trained": False, "checkpoint": None}
+    path = Path(options.checkpoint) if options.checkpoint else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} not found; pass --checkpoint PATH (or --random-init to profile an untrained preset)")
+    model = load_checkpoint(path)
+    return model, {"weights": f"trained checkpoint {path.name}", "trained": True,
+                   "checkpoint": {"file": str(path), "sha256": file_sha256(path), "bytes": path.stat().st_size}}
+
+
+def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
+    if not options.k:
+        raise ValueError("--k needs at least one value")
+    too_deep = [k for k in options.k if k > cfg.num_scs or k < 1]
+    if too_deep:
+        raise ValueError(f"--k {too_deep[0]}: this checkpoint has {cfg.num_scs} SCS blocks, so K must be 1..{cfg.num_scs}")
+    m = cfg.size_multiple
+    if options.height % m or options.width % m or options.height <= 0 or options.width <= 0:
+        raise ValueError(f"--height/--width {options.height}x{options.width} must be positive multiples of {m} for preset {cfg.preset!r}")
+    if options.frames < 1:
+        raise ValueError(f"--frames must be >= 1, got {options.frames}")
+    if options.atol <= 0:
+        raise ValueError(f"--atol must be > 0, got {options.atol}")
+
+
+def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options: ExportOptions) -> dict[str, str]:
+    return {
+        "recsm.graph": "keyframe (left, right) -> disp" if spec.is_keyframe else f"step K={spec.k} (left, right, prev_disp) -> disp",
+        "recsm.preset": cfg.preset,
+        "recsm.k": "" if spec.is_keyframe else str(spec.k),
+        "recsm.residual_ranges": str([list(cfg.range_for(i)) for i in range(spec.k or cfg.num_scs)]),
+        "recsm.max_disparity": str(cfg.max_disparity),
+        "recsm.input": "left/right: RGB float32 0..255 NCHW (normalised inside); prev_disp: pixels",
+        "recsm.output": "disp: left-view disparity, pixels",
+        "recsm.weights": provenance["weights"],
+        "recsm.size": "dynamic" if options.dynamic else f"{options.height}x{options.width}",
+    }
+
+
+def validation_sizes(options: ExportOptions, multiple: int) -> list[tuple[int, int]]:
+    if not options.dynamic:
+        return [(options.height, options.width)]
+    # Symbolic H, W must work beyond the export size: check the export size and a different one.
+    other = (max(multiple, options.height - multiple), options.width + multiple)
+    return [(options.height, options.width), other]
+
+
+def export_bundle(options: ExportOptions, log=print) -> ExportReport:
+    started = time.perf_counter()
+    model, provenance = load_model(options)
+    cfg = model.cfg
+    check_options(options, cfg)
+    specs = [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]
+    providers: list[ProviderStatus] = resolve(options.providers) if options.profile else []
+    with bundle_io.staging_directory(Path(options.out)) as staging:
+        exports, simplifications, validations = [], [], []
+        for spec in specs:
+            log(f"export {spec.file} (opset {options.opset}{', dynamic H, W' if options.dynamic else ''})")
+            exports.append(export_graph(model, spec, staging / spec.file, options.opset, options.height, options.width,
+                                        options.dynamic, graph_metadata(cfg, spec, provenance, options)))
+            if options.simplify:
+                result = simplify_graph(staging / spec.file)
+                if not result.simplified:
+                    log(f"  onnxsim failed on {spec.file}; keeping the unsimplified graph ({result.error})")
+            else:
+                nodes = exports[-1].nodes
+                result = SimplifyResult(spec.file, False, nodes, nodes, 0.0, "skipped (--no-simplify)")
+            simplifications.append(result)
+        for height, width in validation_sizes(options, cfg.size_multiple):
+            clip = validation_clip(height, width, options.frames + 1)
+            for spec in specs:
+                log(f"validate {spec.file} at {height}x{width} ({'open loop' if spec.is_keyframe else f'open + closed loop, {options.frames} frames'})")
+                validation = validate_graph(model, spec, staging / spec.file, clip, options.atol)
+                validations.append(validation)
+                failure = validation.first_failure()
+                if failure:
+                    raise ValidationError(f"validation failed: {failure}; no bundle written")
+        profile = None
+        if options.profile:
+            log("profile " + ", ".join(p.name for p in providers if p.available))
+            profile = profile_graphs(model, [(s, staging / s.file) for s in specs], providers, options.height, options.width,
+                                     runs=options.profile_runs, threads=options.threads)
+        manifest = build_manifest(options, cfg, provenance, specs, exports, simplifications, validations, profile)
+        bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
+                                                           "graphs": [v.to_dict() for v in validations]})
+        bundle_io.write_json(staging / "profile.json", profile.to_dict() if profile else {"skipped": True})
+        bundle_io.write_runner(staging)
+        names = [s.file for s in specs] + ["validation.json", "profile.json", bundle_io.RUNNER_FILE]
+        manifest["files"] = bundle_io.file_table(staging, names)
+        (staging / "README.md").write_text(bundle_io.bundle_readme(manifest))
+        manifest["files"].update(bundle_io.file_table(staging, ["README.md"]))
+        bundle_io.write_json(staging / "manifest.json", manifest)
+        destination = bundle_io.commit(staging, Path(options.out))
+    bundle_io.load(destination)  # what we wrote must verify
+    return ExportReport(destination, exports, simplifications, validations, profile, time.perf_counter() - started, manifest)
+
+
+def _version(package: str) -> str:
+    try:
+        return _metadata.version(package)
+    except _metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def build_manifest(options, cfg, provenance, specs, exports, simplifications, validations, profile) -> dict:
+    graphs = {}
+    for spec, exported, simplified in zip(specs, exports, simplifications):
+        io = spec.io_description("height" if options.dynamic else options.height, "width" if options.dynamic else options.width)
+        graphs[spec.name] = {"file": spec.file, "k": spec.k, **io, "nodes_before": simplified.nodes_before,
+                             "nodes_after": simplified.nodes_after, "simplified": simplified.simplified,
+                             "simplify_error": simplified.error, "export_seconds": round(exported.seconds, 2)}
+    per_graph = {}
+    for v in validations:
+        row = per_graph.setdefault(v.file, {"passed": True, "worst_max_abs_px": 0.0, "closed_loop_final_max_abs_px": None})
+        row["passed"] &= v.passed
+        row["worst_max_abs_px"] = max(row["worst_max_abs_px"], v.worst_max_abs)
+        if v.closed_loop:
+            row["closed_loop_final_max_abs_px"] = v.closed_loop[-1].max_abs
+    profile_summary = None
+    if profile is not None:
+        profile_summary = {
+            "providers": {p.name: ("available" if p.available else f"absent: {p.reason}") for p in profile.providers},
+            "graphs": [{"file": g.file, "provider": g.provider, "median_ms": round(g.onnxruntime.median_ms, 2),
+                        "fps": round(g.onnxruntime.fps, 2), "torch_eager_median_ms": round(g.torch_eager.median_ms, 2),
+                        "torch_over_onnxruntime": round(g.torch_over_onnxruntime, 3)} for g in profile.graphs],
+        }
+    return {
+        "schema_version": bundle_io.SCHEMA_VERSION,
+        # What to load.
+        "opset": options.opset,
+        "graphs": graphs,
+        "init_graph": KEYFRAME_SPEC.name,
+        # How to preprocess.
+        "input": {"color": "RGB", "range": [0, 255], "dtype": "float32", "layout": "NCHW", "normalised_inside": True,
+                  "height": None if options.dynamic else options.height, "width": None if options.dynamic else options.width,
+                  "dynamic": options.dynamic, "padding_multiple": cfg.size_multiple, "padding": "replicate, bottom/right"},
+        # What it is.
+        "model": {"preset": cfg.preset, "num_scs": cfg.num_scs, "k": sorted(set(options.k)),
+                  "residual_ranges": [list(cfg.range_for(i)) for i in range(max(options.k))],
+                  "max_disparity": cfg.max_disparity, "weights": provenance["weights"], "trained": provenance["trained"],
+                  "config": cfg.to_dict()},
+        "validation": {"atol_px": options.atol, "frames": options.frames, "passed": all(v.passed for v in validations), "graphs": per_graph},
+        "profile": profile_summary,
+        # Where it came from.
+        "provenance": {
+            "checkpoint": provenance["checkpoint"],
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "versions": {"recsm-deploy": _version("recsm-deploy"), "torch": torch.__version__, "onnx": _version("onnx"),
+                         "onnxruntime": _version("onnxruntime"), "onnxsim": _version("onnxsim"), "python": platform.python_version()},
+            "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+        },
+    }

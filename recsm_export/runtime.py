@@ -1,0 +1,381 @@
+"""Stateful RecSM runtime: bundle verification and StreamRunner. numpy + onnxruntime only.
+
+This file is copied verbatim into every bundle as runner.py, so it must never import torch or the
+rest of the toolkit: a robot or car computer has neither.
+
+    runner = StreamRunner.open("bundle/")          # verifies checksums; best provider; largest K
+    disp = runner.step(left_rgb, right_rgb)       # HxWx3 uint8 (or float32 0..255) -> HxW float32 px
+    runner.reset()                                # next step runs the keyframe graph
+    runner.reset(initial_disparity=d0)            # seed from your own disparity
+    runner.stats                                  # frames, keyframes and why, latency, provider
+
+The runner owns the state: the previous disparity at graph resolution. It re-seeds through the
+keyframe graph on the first frame, after reset(), on a change of frame size, on a non-finite
+output, every `keyframe_every` frames if set, and when the recursion has lost track.
+
+Lost-track check: the photometric error of the right image warped onto the left by the new
+disparity (mean absolute RGB difference, 8-bit levels, over pixels whose match lies inside the
+image). It is compared with a running baseline of the same error since the last keyframe; a frame
+whose error exceeds `consistency_ratio` x baseline (default 2.0) and `consistency_floor` levels
+(default 6.0, so clean textureless scenes do not trigger on noise) is re-run through the keyframe
+graph. A scene cut leaves the step graph searching around a disparity that belongs to another
+scene; the warped image then stops matching and the error typically jumps several-fold.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+PROVIDER_PREFERENCE = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+
+
+# --- bundle verification ------------------------------------------------------------------------
+
+
+class BundleError(ValueError):
+    """A bundle that cannot be trusted or used; subclasses say why."""
+
+
+class BundleMissingFileError(BundleError):
+    pass
+
+
+class BundleChecksumError(BundleError):
+    pass
+
+
+class BundleSchemaError(BundleError):
+    pass
+
+
+class BundleUnsafePathError(BundleError):
+    pass
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _inside(bundle: Path, name: str) -> Path:
+    """The file `name` inside the bundle, refusing absolute paths, '..' and links that escape."""
+    if not isinstance(name, str) or not name or os.path.isabs(name) or "\\" in name or ".." in Path(name).parts:
+        raise BundleUnsafePathError(f"{bundle}: manifest names a file outside the bundle: {name!r}")
+    path = bundle / name
+    root = bundle.resolve()
+    if root not in path.resolve().parents and path.resolve() != root:
+        raise BundleUnsafePathError(f"{bundle}: {name!r} resolves outside the bundle ({path.resolve()})")
+    return path
+
+
+def load_manifest(bundle_dir: str | os.PathLike) -> dict:
+    """Read and verify a bundle: schema version, every listed file present with its size and sha256.
+
+    Returns the manifest. Raises a BundleError subclass naming the first problem.
+    """
+    bundle = Path(bundle_dir)
+    manifest_path = bundle / MANIFEST
+    if not bundle.is_dir():
+        raise BundleMissingFileError(f"{bundle}: no such bundle directory")
+    if not manifest_path.is_file():
+        raise BundleMissingFileError(f"{bundle}: {MANIFEST} is missing; not a RecSM bundle")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise BundleSchemaError(f"{manifest_path}: not valid JSON ({error})") from error
+    version = manifest.get("schema_version") if isinstance(manifest, dict) else None
+    if version != SCHEMA_VERSION:
+        raise BundleSchemaError(f"{manifest_path}: schema version {version!r} is not supported (this runner reads {SCHEMA_VERSION})")
+    files = manifest.get("files")
+    if not isinstance(files, dict) or not files:
+        raise BundleSchemaError(f"{manifest_path}: no 'files' table")
+    for name, entry in files.items():
+        path = _inside(bundle, name)
+        if not path.is_file():
+            raise BundleMissingFileError(f"{bundle}: {name} is listed in the manifest but missing")
+        if path.stat().st_size != entry.get("bytes"):
+            raise BundleChecksumError(f"{bundle}: {name} has {path.stat().st_size} bytes, manifest says {entry.get('bytes')}")
+        if sha256_file(path) != entry.get("sha256"):
+            raise BundleChecksumError(f"{bundle}: {name} does not match its sha256 in the manifest (altered or corrupt)")
+    for key, graph in manifest.get("graphs", {}).items():
+        if graph.get("file") not in files:
+            raise BundleSchemaError(f"{manifest_path}: graph {key!r} names {graph.get('file')!r}, which has no checksum entry")
+    return manifest
+
+
+# --- the runner ---------------------------------------------------------------------------------
+
+
+@dataclass
+class RunnerStats:
+    provider: str = ""
+    k: int = 0
+    frames: int = 0
+    keyframes: int = 0
+    keyframe_reasons: Counter = field(default_factory=Counter)
+    keyframe_frames: deque = field(default_factory=lambda: deque(maxlen=1000))  # (frame index, reason)
+    latency_ms: deque = field(default_factory=lambda: deque(maxlen=1000))  # most recent frames
+    total_ms: float = 0.0
+    last_photometric_error: float = float("nan")
+
+    @property
+    def mean_latency_ms(self) -> float:
+        return self.total_ms / self.frames if self.frames else float("nan")
+
+    def to_dict(self) -> dict:
+        recent = np.asarray(self.latency_ms) if self.latency_ms else np.asarray([np.nan])
+        return {
+            "provider": self.provider, "k": self.k, "frames": self.frames, "keyframes": self.keyframes,
+            "keyframe_reasons": dict(self.keyframe_reasons), "keyframe_frames": list(self.keyframe_frames),
+            "mean_latency_ms": self.mean_latency_ms, "median_latency_ms_recent": float(np.median(recent)),
+            "p90_latency_ms_recent": float(np.percentile(recent, 90)), "last_photometric_error": self.last_photometric_error,
+        }
+
+
+def _best_provider(requested) -> list[str]:
+    offered = ort.get_available_providers()
+    if requested:
+        missing = [p for p in requested if p not in offered]
+        if missing:
+            raise ValueError(f"provider(s) {', '.join(missing)} not offered by this onnxruntime (offers {', '.join(offered)})")
+        return list(requested)
+    return [p for p in PROVIDER_PREFERENCE if p in offered][:1]
+
+
+class StreamRunner:
+    """Runs a bundle frame after frame, owning the recursion's state."""
+
+    def __init__(self, bundle_dir, manifest: dict, providers=None, k: int | None = None, keyframe_every: int | None = None,
+                 consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0):
+        self.bundle_dir = Path(bundle_dir)
+        self.manifest = manifest
+        steps = {g["k"]: name for name, g in manifest["graphs"].items() if g.get("k")}
+        if not steps:
+            raise BundleSchemaError(f"{self.bundle_dir}: the bundle has no step graph")
+        self.k = max(steps) if k is None else int(k)
+        if self.k not in steps:
+            raise ValueError(f"K={self.k} is not in this bundle (it has K = {', '.join(map(str, sorted(steps)))})")
+        if keyframe_every is not None and keyframe_every < 1:
+            raise ValueError(f"keyframe_every must be >= 1, got {keyframe_every}")
+        self.keyframe_every = keyframe_every
+        self.consistency_ratio = consistency_ratio
+        self.consistency_floor = consistency_floor
+        chain = _best_provider(providers)
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = threads
+        load = lambda name: ort.InferenceSession(str(self.bundle_dir / manifest["graphs"][name]["file"]), sess_options=options, providers=chain)
+        self._step_session = load(steps[self.k])
+        self._init_session = load(manifest["init_graph"])
+        self.provider = self._step_session.get_providers()[0]
+        if self.provider != chain[0]:
+            raise RuntimeError(f"asked for {chain[0]}, onnxruntime runs the bundle on {self.provider}")
+        shape = manifest["graphs"][steps[self.k]]["inputs"][0]["shape"]
+        self.dynamic = not all(isinstance(v, int) for v in shape[2:])
+        self.graph_size = None if self.dynamic else (int(shape[2]), int(shape[3]))
+        self.size_multiple = int(manifest["input"]["padding_multiple"])
+        self._use_device_state = self.provider in ("CUDAExecutionProvider", "TensorrtExecutionProvider")
+        self.stats = RunnerStats(provider=self.provider, k=self.k)
+        self._state = None  # previous disparity at graph resolution ([1,1,h,w] numpy, or an OrtValue on device)
+        self._frame_size = None
+        self._seed = None  # a user's initial disparity waiting for the next step
+        self._pending_reason = "first frame"
+        self._since_keyframe = 0
+        self._baseline_error = None
+
+    @classmethod
+    def open(cls, bundle_dir, providers=None, k: int | None = None, **options) -> "StreamRunner":
+        """Verify the bundle and create the sessions (best available provider; largest K unless asked)."""
+        return cls(bundle_dir, load_manifest(bundle_dir), providers=providers, k=k, **options)
+
+    # --- state -----------------------------------------------------------------------------
+    def reset(self, initial_disparity: np.ndarray | None = None) -> None:
+        """Forget the state. The next step runs the keyframe graph, or starts from initial_disparity
+        (HxW px at the size of the frames you will pass) if given."""
+        if initial_disparity is not None:
+            seed = np.asarray(initial_disparity, dtype=np.float32)
+            if seed.ndim != 2 or seed.size == 0:
+                raise ValueError(f"initial_disparity must be a non-empty HxW array, got shape {seed.shape}")
+            if not np.all(np.isfinite(seed)):
+                raise ValueError("initial_disparity contains non-finite values")
+            self._seed = seed
+        else:
+            self._seed = None
+        self._state = None
+        self._pending_reason = "reset"
+
+    # --- one frame -------------------------------------------------------------------------
+    def step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """One stereo frame -> HxW float32 disparity in pixels (left view)."""
+        left_f, right_f = self._check_frame(left, "left"), self._check_frame(right, "right")
+        if left_f.shape != right_f.shape:
+            raise ValueError(f"left {left_f.shape[:2]} and right {right_f.shape[:2]} frames differ in size")
+        started = time.perf_counter()
+        h, w = left_f.shape[:2]
+        geometry = self._geometry(h, w)
+        if self._seed is not None and self._seed.shape != (h, w):
+            raise ValueError(f"initial_disparity is {self._seed.shape}, frames are {(h, w)}")
+        left_g, right_g = self._to_graph(left_f, geometry), self._to_graph(right_f, geometry)
+        reason = self._keyframe_reason((h, w))
+        if self._seed is not None:
+            self._state = self._disparity_to_graph(self._seed, geometry)
+            self._seed, reason = None, None
+            self.stats.keyframe_reasons["external seed"] += 1
+        if reason is None:
+            disparity = self._run_step(left_g, right_g)
+            if not np.all(np.isfinite(disparity)):
+                reason = "non-finite output"
+            else:
+                error = _photometric_error(left_g, right_g, disparity)
+                self.stats.last_photometric_error = error
+                if self._lost_track(error):
+                    reason = "lost track"
+                else:
+                    self._baseline_error = error if self._baseline_error is None else 0.9 * self._baseline_error + 0.1 * error
+        if reason is not None:
+            disparity = self._run_keyframe(left_g, right_g)
+            self.stats.keyframes += 1
+            self.stats.keyframe_reasons[reason] += 1
+            self.stats.keyframe_frames.append((self.stats.frames, reason))
+            self._since_keyframe = 0
+            self._baseline_error = _photometric_error(left_g, right_g, disparity)
+            self.stats.last_photometric_error = self._baseline_error
+        self._frame_size = (h, w)
+        self._since_keyframe += 1
+        self._pending_reason = None
+        out = self._from_graph(disparity, geometry, h, w)
+        elapsed = (time.perf_counter() - started) * 1000
+        self.stats.frames += 1
+        self.stats.latency_ms.append(elapsed)
+        self.stats.total_ms += elapsed
+        return out
+
+    # --- internals -------------------------------------------------------------------------
+    def _keyframe_reason(self, size) -> str | None:
+        if self._pending_reason:
+            return self._pending_reason if self._seed is None else None
+        if self._frame_size != size:
+            return "frame size changed"
+        if self.keyframe_every and self._since_keyframe >= self.keyframe_every:
+            return f"every {self.keyframe_every} frames"
+        return None
+
+    def _lost_track(self, error: float) -> bool:
+        if self._baseline_error is None:
+            return False
+        return error > self.consistency_floor and error > self.consistency_ratio * self._baseline_error
+
+    @staticmethod
+    def _check_frame(frame, name: str) -> np.ndarray:
+        if not isinstance(frame, np.ndarray):
+            raise ValueError(f"{name} frame must be a numpy array, got {type(frame).__name__}")
+        if frame.size == 0:
+            raise ValueError(f"{name} frame is empty (shape {frame.shape})")
+        if frame.ndim != 3 or frame.shape[2] != 3:
+            raise ValueError(f"{name} frame must be HxWx3 RGB, got shape {frame.shape}")
+        if frame.dtype == np.uint8:
+            return frame
+        if frame.dtype == np.float32:
+            if not np.all(np.isfinite(frame)):
+                raise ValueError(f"{name} frame contains non-finite values")
+            return frame
+        raise ValueError(f"{name} frame must be uint8 or float32 (0..255), got {frame.dtype}")
+
+    def _geometry(self, h: int, w: int):
+        """(scaled h, scaled w, graph h, graph w): how a frame maps into the graph input."""
+        if self.dynamic:
+            m = self.size_multiple
+            return h, w, -(-h // m) * m, -(-w // m) * m
+        gh, gw = self.graph_size
+        if h <= gh and w <= gw:
+            return h, w, gh, gw
+        scale = min(gh / h, gw / w)
+        return max(1, int(round(h * scale))), max(1, int(round(w * scale))), gh, gw
+
+    @staticmethod
+    def _to_graph(frame: np.ndarray, geometry) -> np.ndarray:
+        sh, sw, gh, gw = geometry
+        image = frame.astype(np.float32)
+        if image.shape[:2] != (sh, sw):
+            image = _resize(image, sh, sw)
+        image = np.pad(image, ((0, gh - sh), (0, gw - sw), (0, 0)), mode="edge")  # replicate, like RAFT's InputPadder
+        return np.ascontiguousarray(image.transpose(2, 0, 1)[None])
+
+    def _disparity_to_graph(self, disparity: np.ndarray, geometry) -> np.ndarray:
+        sh, sw, gh, gw = geometry
+        d = disparity.astype(np.float32)
+        if d.shape != (sh, sw):
+            d = _resize(d[..., None], sh, sw)[..., 0] * (sw / d.shape[1])
+        return np.ascontiguousarray(np.pad(d, ((0, gh - sh), (0, gw - sw)), mode="edge")[None, None])
+
+    @staticmethod
+    def _from_graph(disparity: np.ndarray, geometry, h: int, w: int) -> np.ndarray:
+        sh, sw, _, _ = geometry
+        d = disparity[0, 0, :sh, :sw]
+        if (sh, sw) != (h, w):  # the frame was shrunk to fit: back to its size, disparity rescaled
+            d = _resize(d[..., None], h, w)[..., 0] * (w / sw)
+        return np.ascontiguousarray(d, dtype=np.float32)
+
+    def _run_keyframe(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        out = self._init_session.run(None, {"left": left, "right": right})[0]
+        self._state = ort.OrtValue.ortvalue_from_numpy(out, "cuda", 0) if self._use_device_state else out
+        return out
+
+    def _run_step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        if not self._use_device_state:
+            out = self._step_session.run(None, {"left": left, "right": right, "prev_disp": self._state})[0]
+            self._state = out
+            return out
+        # CUDA/TensorRT: the state stays on the device between frames (IOBinding).
+        state = self._state if isinstance(self._state, ort.OrtValue) else ort.OrtValue.ortvalue_from_numpy(self._state, "cuda", 0)
+        binding = self._step_session.io_binding()
+        binding.bind_cpu_input("left", left)
+        binding.bind_cpu_input("right", right)
+        binding.bind_ortvalue_input("prev_disp", state)
+        binding.bind_output("disp", "cuda", 0)
+        self._step_session.run_with_iobinding(binding)
+        self._state = binding.get_outputs()[0]
+        return self._state.numpy()
+
+
+def _resize(image: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Bilinear resize of HxWxC float32 with numpy only (the runtime does not depend on OpenCV)."""
+    ih, iw = image.shape[:2]
+    ys = np.clip((np.arange(h) + 0.5) * ih / h - 0.5, 0, ih - 1)
+    xs = np.clip((np.arange(w) + 0.5) * iw / w - 0.5, 0, iw - 1)
+    y0, x0 = np.floor(ys).astype(int), np.floor(xs).astype(int)
+    y1, x1 = np.minimum(y0 + 1, ih - 1), np.minimum(x0 + 1, iw - 1)
+    wy, wx = (ys - y0)[:, None, None], (xs - x0)[None, :, None]
+    top = image[y0][:, x0] * (1 - wx) + image[y0][:, x1] * wx
+    bottom = image[y1][:, x0] * (1 - wx) + image[y1][:, x1] * wx
+    return (top * (1 - wy) + bottom * wy).astype(np.float32)
+
+
+def _photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> float:
+    """Mean |left - right warped by disparity| (8-bit levels) over pixels whose match is inside."""
+    l, r, d = left[0], right[0], disparity[0, 0]
+    h, w = d.shape
+    position = np.arange(w, dtype=np.float32)[None, :] - d
+    x0 = np.floor(position)
+    frac = position - x0
+    inside = (x0 >= 0) & (x0 + 1 <= w - 1)
+    if not inside.any():
+        return float("inf")
+    x0 = np.clip(x0, 0, w - 2).astype(np.int64)
+    rows = np.arange(h)[:, None]
+    warped = r[:, rows, x0] * (1 - frac) + r[:, rows, x0 + 1] * frac
+    return float(np.abs(l - warped).mean(axis=0)[inside].mean())

@@ -1,0 +1,157 @@
+import json
+import shutil
+
+import numpy as np
+import onnx
+import pytest
+
+from recsm_export import bundle as bundle_io
+from recsm_export import pipeline
+from recsm_export.export import ExportError, read_opset
+from recsm_export.pipeline import ExportOptions, export_bundle
+from recsm_export.simplify import simplify_graph
+from recsm_export.validate import ValidationError
+
+
+def tiny_options(out, **overrides) -> ExportOptions:
+    settings = dict(k=[1, 2, 3], opset=17, height=64, width=128, out=out, frames=3, random_init=True, preset="tiny",
+                    profile=False)
+    settings.update(overrides)
+    return ExportOptions(**settings)
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bundles") / "tiny"
+    report = export_bundle(tiny_options(out, profile=True, profile_runs=2, providers=["cpu", "cuda"]), log=lambda m: None)
+    return report
+
+
+def test_every_k_and_the_keyframe_graph_export_at_opset_17_and_validate(tiny_bundle):
+    manifest = bundle_io.load(tiny_bundle.bundle)
+    assert set(manifest["graphs"]) == {"recsm_k1", "recsm_k2", "recsm_k3", "init"}
+    for graph in manifest["graphs"].values():
+        proto = onnx.load(str(tiny_bundle.bundle / graph["file"]))
+        assert read_opset(proto) == 17
+        meta = {p.key: p.value for p in proto.metadata_props}
+        assert meta["recsm.preset"] == "tiny" and "UNTRAINED" in meta["recsm.weights"]
+        assert graph["nodes_after"] <= graph["nodes_before"]
+    step_validations = [v for v in tiny_bundle.validations if v.file != "init.onnx"]
+    assert all(len(v.closed_loop) == 3 and len(v.open_loop) == 3 for v in step_validations)
+    assert all(v.passed for v in tiny_bundle.validations)
+    assert manifest["model"]["trained"] is False and "UNTRAINED" in manifest["model"]["weights"]
+    assert manifest["model"]["residual_ranges"] == [[4, 8, 16], [2, 4, 8], [1, 2, 4]]
+    assert (tiny_bundle.bundle / "runner.py").read_text() == (pipeline.PROJECT_ROOT / "recsm_export" / "runtime.py").read_text()
+
+
+def test_requested_but_absent_provider_is_reported_absent(tiny_bundle):
+    providers = {p.name: p for p in tiny_bundle.profile.providers}
+    assert providers["CPUExecutionProvider"].available
+    cuda = providers["CUDAExecutionProvider"]
+    if not cuda.available:
+        assert "not offered" in cuda.reason
+        assert all(g.provider == "CPUExecutionProvider" for g in tiny_bundle.profile.graphs)
+    files = {(g.file, g.provider) for g in tiny_bundle.profile.graphs}
+    assert ("recsm_k3.onnx", "CPUExecutionProvider") in files
+    row = tiny_bundle.profile.graphs[0]
+    assert row.onnxruntime.min_ms <= row.onnxruntime.median_ms <= row.onnxruntime.max_ms and row.torch_over_onnxruntime > 0
+
+
+def test_dynamic_graphs_validate_at_two_sizes(tmp_path):
+    report = export_bundle(tiny_options(tmp_path / "dyn", k=[2], dynamic=True, frames=2), log=lambda m: None)
+    sizes = {(v.height, v.width) for v in report.validations}
+    assert sizes == {(64, 128), (48, 144)}
+    assert report.manifest["graphs"]["recsm_k2"]["inputs"][0]["shape"] == [1, 3, "height", "width"]
+
+
+def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_path, monkeypatch):
+    out = tmp_path / "bundle"
+    out.mkdir()
+    (out / "keep.txt").write_text("an older bundle")
+
+    def perturbing_simplify(path):
+        result = simplify_graph(path)
+        if path.name == "init.onnx":
+            # Untrained step graphs start near the identity, so perturb the keyframe graph's
+            # cost-volume logits, which its output depends on directly.
+            proto = onnx.load(str(path))
+            tensor = next(t for t in proto.graph.initializer if t.name == "model.keyframe_head.logits.bias")
+            values = onnx.numpy_helper.to_array(tensor).copy()
+            values[0] += 3.0  # favour one disparity candidate (a shift of all would cancel in the softmax)
+            tensor.CopyFrom(onnx.numpy_helper.from_array(values, tensor.name))
+            onnx.save(proto, str(path))
+        return result
+
+    monkeypatch.setattr(pipeline, "simplify_graph", perturbing_simplify)
+    with pytest.raises(ValidationError, match=r"init.onnx at 64x128: open loop frame 0: max abs error .* > atol"):
+        export_bundle(tiny_options(out, k=[1, 2], frames=2), log=lambda m: None)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["bundle"]  # no partial directory left behind
+
+
+def test_opset_other_than_requested_is_an_error(tmp_path, monkeypatch):
+    import torch
+
+    real_export = torch.onnx.export
+
+    def exporter_that_upgrades(*args, **kwargs):
+        kwargs["opset_version"] = kwargs["opset_version"] + 1
+        return real_export(*args, **kwargs)
+
+    monkeypatch.setattr(torch.onnx, "export", exporter_that_upgrades)
+    with pytest.raises(ExportError, match="asked for opset 17, the exporter wrote opset 18"):
+        export_bundle(tiny_options(tmp_path / "b", k=[1]), log=lambda m: None)
+    assert not (tmp_path / "b").exists()
+
+
+def test_k_beyond_the_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="this checkpoint has 3 SCS blocks, so K must be 1..3"):
+        export_bundle(tiny_options(tmp_path / "b", k=[4]), log=lambda m: None)
+
+
+@pytest.fixture()
+def bundle_copy(tiny_bundle, tmp_path):
+    target = tmp_path / "copy"
+    shutil.copytree(tiny_bundle.bundle, target)
+    return target
+
+
+def test_missing_file_is_refused(bundle_copy):
+    (bundle_copy / "recsm_k2.onnx").unlink()
+    with pytest.raises(bundle_io.BundleMissingFileError, match="recsm_k2.onnx is listed in the manifest but missing"):
+        bundle_io.load(bundle_copy)
+
+
+def test_altered_byte_is_refused(bundle_copy):
+    path = bundle_copy / "init.onnx"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(bundle_io.BundleChecksumError, match="init.onnx does not match its sha256"):
+        bundle_io.load(bundle_copy)
+
+
+def test_unknown_schema_version_is_refused(bundle_copy):
+    manifest = json.loads((bundle_copy / "manifest.json").read_text())
+    manifest["schema_version"] = 99
+    (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(bundle_io.BundleSchemaError, match="schema version 99 is not supported"):
+        bundle_io.load(bundle_copy)
+
+
+@pytest.mark.parametrize("name", ["../outside.onnx", "/etc/passwd", "sub/../../x"])
+def test_file_names_escaping_the_bundle_are_refused(bundle_copy, name):
+    manifest = json.loads((bundle_copy / "manifest.json").read_text())
+    manifest["files"][name] = {"sha256": "0" * 64, "bytes": 1}
+    (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(bundle_io.BundleUnsafePathError, match="outside the bundle"):
+        bundle_io.load(bundle_copy)
+
+
+def test_symlink_escaping_the_bundle_is_refused(bundle_copy, tmp_path):
+    outside = tmp_path / "elsewhere.onnx"
+    shutil.copyfile(bundle_copy / "init.onnx", outside)
+    (bundle_copy / "init.onnx").unlink()
+    (bundle_copy / "init.onnx").symlink_to(outside)
+    with pytest.raises(bundle_io.BundleUnsafePathError, match="resolves outside the bundle"):
+        bundle_io.load(bundle_copy)

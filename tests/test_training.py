@@ -1,0 +1,100 @@
+import numpy as np
+import pytest
+import torch
+
+from recsm import CheckpointError, RecSM, load_checkpoint
+from recsm.data.kitti import KittiFolder, KittiSource
+from recsm.disparity_io import write_kitti_png
+from recsm.training.schedule import PaperSchedule
+from recsm.training.synthetic_source import SyntheticSource
+from recsm.training.trainer import TrainConfig, sequence_loss, train
+
+
+def tiny_train_config(out, steps, **overrides) -> TrainConfig:
+    settings = dict(preset="tiny", k=3, steps=steps, batch_size=2, crop=(32, 64), out=str(out), pool_clips=2,
+                    clip_size=(48, 96), clip_frames=4, eval_every=1000, checkpoint_every=2, eval_frames=2)
+    settings.update(overrides)
+    return TrainConfig(**settings)
+
+
+def test_paper_schedule_shape():
+    s = PaperSchedule(700)
+    assert s.lr(0) == pytest.approx(5.8e-5)
+    assert s.lr(10) == pytest.approx(4e-4)
+    assert s.lr(299) == pytest.approx(4e-4)
+    assert s.lr(500) == pytest.approx(4e-4 + (2e-6 - 4e-4) * 200 / 400)
+    assert s.lr(700) == pytest.approx(2e-6)
+
+
+def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
+    torch.manual_seed(0)
+    source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
+    batch = source.sample(np.random.default_rng(0), 2, (32, 64), 3)
+    model = RecSM(tiny_cfg).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def loss_now():
+        torch.manual_seed(1)  # the same context degradation each time
+        return sequence_loss(model, batch, 3, np.random.default_rng(1), own_output_probability=0.0)
+
+    before = loss_now()
+    optimizer.zero_grad()
+    before.backward()
+    optimizer.step()
+    after = loss_now()
+    assert after.item() < before.item()
+
+
+def test_resume_continues_exactly(tmp_path):
+    straight = train(tiny_train_config(tmp_path / "a", 4), log=lambda m: None)
+    train(tiny_train_config(tmp_path / "b", 4), log=lambda m: None, stop_after=2)
+    resumed = train(tiny_train_config(tmp_path / "b", 4, resume=True), log=lambda m: None)
+    assert straight.steps_done == resumed.steps_done == 4
+    a = load_checkpoint(straight.checkpoint).state_dict()
+    b = load_checkpoint(resumed.checkpoint).state_dict()
+    for name in a:
+        torch.testing.assert_close(a[name], b[name], rtol=0, atol=0, msg=name)
+
+
+def test_resume_without_state_and_truncated_state_are_clear_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no training state"):
+        train(tiny_train_config(tmp_path / "none", 2, resume=True), log=lambda m: None)
+    result = train(tiny_train_config(tmp_path / "c", 2), log=lambda m: None)
+    state = tmp_path / "c" / "train_state.safetensors"
+    state.write_bytes(state.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="cannot read training state"):
+        train(tiny_train_config(tmp_path / "c", 4, resume=True), log=lambda m: None)
+    weights = result.checkpoint
+    weights.write_bytes(weights.read_bytes()[:-100])
+    with pytest.raises(CheckpointError, match="model.safetensors"):
+        load_checkpoint(weights)
+
+
+def _fake_kitti(root, frames=2, h=40, w=80):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    for sub in ("image_2", "image_3", "disp_occ_0", "disp_pre"):
+        (root / sub).mkdir(parents=True)
+    for i in range(frames):
+        name = f"{i:06d}_10.png"
+        for sub in ("image_2", "image_3"):
+            cv2.imwrite(str(root / sub / name), rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+        write_kitti_png(root / "disp_occ_0" / name, np.full((h, w), 5.0 + i))
+        write_kitti_png(root / "disp_pre" / name, np.full((h, w), 4.0 + i))
+    # A frame without disp_pre is skipped, not an error.
+    cv2.imwrite(str(root / "image_2" / "000009_10.png"), np.zeros((h, w, 3), np.uint8))
+
+
+def test_kitti_loader_on_a_fake_folder(tmp_path):
+    _fake_kitti(tmp_path / "kitti")
+    folder = KittiFolder(tmp_path / "kitti")
+    assert folder.names == ["000000_10.png", "000001_10.png"]
+    sample = folder[1]
+    assert sample.left.shape == (40, 80, 3) and sample.disparity[0, 0] == 6.0 and sample.previous[0, 0] == 5.0
+    batch = KittiSource(tmp_path / "kitti").sample(np.random.default_rng(0), 3, (32, 64), 1)
+    assert batch.left.shape == (1, 3, 3, 32, 64) and batch.context.shape == (3, 1, 32, 64)
+    # Training runs on it end to end.
+    train(tiny_train_config(tmp_path / "run", 1, data="kitti", data_root=str(tmp_path / "kitti")), log=lambda m: None)
+    with pytest.raises(ValueError, match="neither image_2"):
+        KittiFolder(tmp_path / "run")
