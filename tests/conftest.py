@@ -4,6 +4,7 @@ import torch
 
 from recsm import RecSM, RecSMConfig
 from recsm.data.synthetic import generate_clip
+from recsm_export.pipeline import ExportOptions, export_bundle
 
 torch.set_num_threads(2)
 
@@ -31,3 +32,17 @@ def stereo_batch(clip, index: int = 0):
 
     disp = torch.from_numpy(clip.disparity[index]).view(1, 1, *clip.disparity.shape[1:])
     return t(clip.left[index]), t(clip.right[index]), disp
+
+
+def tiny_options(out, **overrides) -> ExportOptions:
+    settings = dict(k=[1, 2, 3], opset=17, height=64, width=128, out=out, frames=3, random_init=True, preset="tiny",
+                    profile=False)
+    settings.update(overrides)
+    return ExportOptions(**settings)
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bundles") / "tiny"
+    report = export_bundle(tiny_options(out, profile=True, profile_runs=2, providers=["cpu", "cuda"]), log=lambda m: None)
+    return report

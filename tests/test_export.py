@@ -8,23 +8,11 @@ import pytest
 from recsm_export import bundle as bundle_io
 from recsm_export import pipeline
 from recsm_export.export import ExportError, read_opset
-from recsm_export.pipeline import ExportOptions, export_bundle
+from recsm_export.pipeline import export_bundle
 from recsm_export.simplify import simplify_graph
 from recsm_export.validate import ValidationError
 
-
-def tiny_options(out, **overrides) -> ExportOptions:
-    settings = dict(k=[1, 2, 3], opset=17, height=64, width=128, out=out, frames=3, random_init=True, preset="tiny",
-                    profile=False)
-    settings.update(overrides)
-    return ExportOptions(**settings)
-
-
-@pytest.fixture(scope="session")
-def tiny_bundle(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bundles") / "tiny"
-    report = export_bundle(tiny_options(out, profile=True, profile_runs=2, providers=["cpu", "cuda"]), log=lambda m: None)
-    return report
+from .conftest import tiny_options
 
 
 def test_every_k_and_the_keyframe_graph_export_at_opset_17_and_validate(tiny_bundle):

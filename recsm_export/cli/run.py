@@ -1,0 +1,93 @@
+"""recsm-run: stream stereo video through a RecSM bundle.
+
+Exit codes: 0 done; 1 bad input or bundle (nothing processed, nothing existing lost);
+3 finished with input problems (a frame failed to decode, or left/right lengths differ):
+every good frame before the problem is written and reported.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from ..runtime import BundleError, StreamRunner
+from ..stream_job import OutputExistsError, RunOptions, run_stream
+from ..streams import StreamError, open_source
+
+app = typer.Typer(add_completion=False, help=__doc__)
+console = Console(stderr=True)
+
+
+def default_out(video: Path) -> Path:
+    video = Path(video)
+    return video.parent / f"{video.stem if video.is_file() else video.name}_recsm"
+
+
+def fail(message: str, code: int = 1):
+    console.print(f"[red]error:[/red] {message}")
+    raise typer.Exit(code)
+
+
+@app.command()
+def run(
+    bundle: Path = typer.Argument(..., help="bundle directory written by recsm-export"),
+    video: Path = typer.Option(..., "--video", help="side-by-side video, left video (with --right), or a folder of left/right images"),
+    right: Optional[Path] = typer.Option(None, "--right", help="right-view video when --video is the left view"),
+    out: Optional[Path] = typer.Option(None, help="output folder (default: next to the input, <name>_recsm)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing result folder"),
+    png: bool = typer.Option(True, "--png/--no-png", help="KITTI 16-bit disparity PNGs"),
+    npy: bool = typer.Option(False, "--npy", help="also .npy float32 disparities"),
+    preview: bool = typer.Option(False, "--preview", help="preview.mp4: left frame beside its colourised disparity"),
+    gt: Optional[Path] = typer.Option(None, "--gt", help="folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE"),
+    k: Optional[int] = typer.Option(None, help="SCS count (default: the largest in the bundle)"),
+    providers: Optional[str] = typer.Option(None, help="comma-separated ONNX Runtime providers (default: best available)"),
+    keyframe_every: Optional[int] = typer.Option(None, help="re-seed through the keyframe graph every N frames"),
+    max_frames: Optional[int] = typer.Option(None, help="stop after N frames"),
+    threads: int = typer.Option(0, help="ONNX Runtime intra-op threads (0: default)"),
+) -> None:
+    from ..providers import canonical
+
+    try:
+        source = open_source(video, right)
+    except StreamError as error:
+        fail(str(error))
+    if gt is not None and not gt.is_dir():
+        fail(f"{gt}: --gt must be a folder of KITTI disparity PNGs")
+    try:
+        runner = StreamRunner.open(bundle, providers=[canonical(p.strip()) for p in providers.split(",")] if providers else None,
+                                   k=k, keyframe_every=keyframe_every, threads=threads)
+    except BundleError as error:
+        fail(f"bundle failed verification: {error}")
+    except (ValueError, RuntimeError) as error:
+        fail(str(error))
+    options = RunOptions(out=out or default_out(video), write_png=png, write_npy=npy, preview=preview, overwrite=overwrite,
+                         max_frames=max_frames, gt_dir=gt)
+    columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
+               TimeElapsedColumn())
+    try:
+        with Progress(*columns, console=console) as bar:
+            task = bar.add_task("run", total=max_frames, fps=0.0)
+            result = run_stream(runner, source, options, progress=lambda n, fps: bar.update(task, completed=n, fps=fps))
+    except OutputExistsError as error:
+        fail(str(error))
+    except (OSError, ValueError) as error:
+        fail(str(error))
+    console.print(f"{result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} fps) on {result.stats['provider']}, "
+                  f"K={result.stats['k']}, {result.stats['keyframes']} keyframe(s): {result.stats['keyframe_reasons']}")
+    if result.metrics:
+        m = result.metrics["mean"]
+        console.print(f"vs ground truth ({result.metrics['frames_scored']} frames): EPE {m['epe']:.3f} px, D1 {100 * m['d1']:.2f} %, "
+                      f"bad-3 {100 * m['bad3']:.2f} %, TEPE {m['tepe']:.3f} px")
+    console.print(f"results in {result.out}")
+    for problem in result.problems:
+        console.print(f"[yellow]problem:[/yellow] {problem}")
+    if result.problems:
+        raise typer.Exit(3)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,183 @@
+import shutil
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+from recsm.data.synthetic import generate_clip
+from recsm_export.pipeline import load_model
+from recsm_export.runtime import BundleChecksumError, StreamRunner
+
+from .conftest import tiny_options
+
+
+@pytest.fixture(scope="module")
+def clip():
+    return generate_clip(900_002, 64, 128, 5)
+
+
+def run_in_subprocess(code: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_runtime_runs_with_torch_unimportable(tiny_bundle):
+    result = run_in_subprocess(f"""
+        import sys
+        sys.modules["torch"] = None  # any 'import torch' now fails
+        import numpy as np
+        from recsm_export.runtime import StreamRunner
+        runner = StreamRunner.open({str(tiny_bundle.bundle)!r})
+        frame = np.full((64, 128, 3), 100, np.uint8)
+        print(runner.step(frame, frame).shape, "torch" in [m for m in sys.modules if sys.modules[m] is not None])
+    """)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "(64, 128) False"
+
+
+def test_bundle_runner_py_works_from_a_copy_without_the_project(tiny_bundle, tmp_path):
+    copy = tmp_path / "deployed"
+    shutil.copytree(tiny_bundle.bundle, copy)
+    result = run_in_subprocess("""
+        import sys
+        for name in ("torch", "recsm", "recsm_export"):
+            sys.modules[name] = None  # neither the toolkit nor torch may be used
+        sys.path.insert(0, ".")
+        import numpy as np
+        from runner import StreamRunner
+        runner = StreamRunner.open(".")
+        frame = np.random.default_rng(0).integers(0, 255, (64, 128, 3), dtype=np.uint8)
+        runner.step(frame, frame)
+        runner.step(frame, frame)
+        print(runner.stats.frames, runner.stats.keyframes)
+    """, cwd=copy)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "2 1"
+
+
+def test_state_carries_over_and_matches_torch_closed_loop(tiny_bundle, clip, tmp_path):
+    model, _ = load_model(tiny_options(tmp_path))  # the same random-init weights as the bundle
+    runner = StreamRunner.open(tiny_bundle.bundle, k=2)
+    to_t = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float()
+    previous = None
+    for left, right in zip(clip.left, clip.right):
+        got = runner.step(left, right)
+        with torch.no_grad():
+            previous = model.keyframe(to_t(left), to_t(right)) if previous is None else model(to_t(left), to_t(right), previous, k=2)
+        np.testing.assert_allclose(got, previous[0, 0].numpy(), atol=1e-3)
+    assert runner.stats.keyframes == 1 and runner.stats.frames == 5
+    # The second step depends on the first: another history gives another answer for the same frame.
+    other = StreamRunner.open(tiny_bundle.bundle, k=2)
+    other.reset(initial_disparity=np.full((64, 128), 30.0, np.float32))
+    other.step(clip.left[0], clip.right[0])
+    assert np.abs(other.step(clip.left[1], clip.right[1]) - two_steps_from_keyframe(tiny_bundle.bundle, clip)).max() > 0.5
+
+
+def two_steps_from_keyframe(bundle, clip):
+    runner = StreamRunner.open(bundle, k=2)
+    runner.step(clip.left[0], clip.right[0])
+    return runner.step(clip.left[1], clip.right[1])
+
+
+def test_reseed_triggers(tiny_bundle, clip):
+    runner = StreamRunner.open(tiny_bundle.bundle, keyframe_every=3)
+    for i in range(4):
+        runner.step(clip.left[i], clip.right[i])
+    assert runner.stats.keyframe_reasons == {"first frame": 1, "every 3 frames": 1}
+    runner.reset()
+    runner.step(clip.left[0], clip.right[0])
+    small = clip.left[0][:48, :96]
+    runner.step(small, clip.right[0][:48, :96])
+    assert runner.stats.keyframe_reasons["reset"] == 1
+    assert runner.stats.keyframe_reasons["frame size changed"] == 1
+    assert [r for _, r in runner.stats.keyframe_frames] == ["first frame", "every 3 frames", "reset", "frame size changed"]
+
+
+def test_non_finite_output_reseeds(tiny_bundle, clip):
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    runner.step(clip.left[0], clip.right[0])
+    real = runner._step_session
+
+    class NaNSession:
+        def run(self, outputs, feeds):
+            return [np.full_like(real.run(outputs, feeds)[0], np.nan)]
+
+    runner._step_session = NaNSession()
+    out = runner.step(clip.left[1], clip.right[1])
+    assert np.all(np.isfinite(out))
+    assert runner.stats.keyframe_reasons["non-finite output"] == 1
+
+
+def test_scene_cut_is_detected_as_lost_track(tiny_bundle):
+    """The threshold (2x the running photometric error, at least 6 levels) on a real cut."""
+    scene_a = generate_clip(31, 64, 128, 4)
+    scene_b = generate_clip(32, 64, 128, 2)
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    runner.reset(initial_disparity=scene_a.disparity[0])  # a good seed: the untrained step graph keeps it
+    for i in range(4):
+        runner.step(scene_a.left[i], scene_a.right[i])
+    assert runner.stats.keyframes == 0, runner.stats.keyframe_reasons
+    before = runner.stats.last_photometric_error
+    runner.step(scene_b.left[0], scene_b.right[0])
+    assert runner.stats.keyframe_reasons["lost track"] == 1
+    assert runner.stats.keyframe_frames[-1] == (4, "lost track")
+    assert before < 6.0
+
+
+@pytest.mark.parametrize(
+    "left, right, message",
+    [
+        (np.zeros((64, 128, 3), np.float64), None, "must be uint8 or float32"),
+        (np.zeros((64, 128, 3), np.int16), None, "must be uint8 or float32"),
+        (np.zeros((64, 128, 4), np.uint8), None, r"must be HxWx3 RGB, got shape \(64, 128, 4\)"),
+        (np.zeros((64, 128), np.uint8), None, "must be HxWx3 RGB"),
+        (np.zeros((0, 128, 3), np.uint8), None, "is empty"),
+        (np.zeros((64, 128, 3), np.uint8), np.zeros((64, 96, 3), np.uint8), r"differ in size"),
+        ([[1, 2, 3]], None, "must be a numpy array"),
+    ],
+)
+def test_bad_input_raises_and_keeps_state(tiny_bundle, clip, left, right, message):
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    runner.step(clip.left[0], clip.right[0])
+    state, frames = runner._state.copy(), runner.stats.frames
+    with pytest.raises(ValueError, match=message):
+        runner.step(left, left if right is None else right)
+    np.testing.assert_array_equal(runner._state, state)
+    assert runner.stats.frames == frames
+    assert runner.stats.keyframes == 1  # the next good frame continues the recursion
+    runner.step(clip.left[1], clip.right[1])
+    assert runner.stats.keyframes == 1
+
+
+def test_smaller_frames_are_padded_and_larger_ones_resized(tiny_bundle, clip):
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    out = runner.step(clip.left[0][:50, :100], clip.right[0][:50, :100])
+    assert out.shape == (50, 100)
+    big_l = np.repeat(np.repeat(clip.left[0], 2, 0), 2, 1)
+    big_r = np.repeat(np.repeat(clip.right[0], 2, 0), 2, 1)
+    big = runner.step(big_l, big_r)
+    assert big.shape == (128, 256)
+    base = StreamRunner.open(tiny_bundle.bundle).step(clip.left[0], clip.right[0])
+    # The graph saw (about) the same picture, so disparity doubles with the width.
+    assert np.median(big) == pytest.approx(2 * np.median(base), rel=0.05)
+
+
+def test_k_not_in_bundle_and_altered_bundle_are_refused(tiny_bundle, tmp_path):
+    with pytest.raises(ValueError, match="K=4 is not in this bundle"):
+        StreamRunner.open(tiny_bundle.bundle, k=4)
+    copy = tmp_path / "b"
+    shutil.copytree(tiny_bundle.bundle, copy)
+    (copy / "runner.py").write_text("# altered\n")
+    with pytest.raises(BundleChecksumError):
+        StreamRunner.open(copy)
+
+
+def test_external_seed_is_used_and_validated(tiny_bundle, clip):
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    with pytest.raises(ValueError, match="non-finite"):
+        runner.reset(initial_disparity=np.full((64, 128), np.nan))
+    runner.reset(initial_disparity=clip.disparity[0])
+    runner.step(clip.left[0], clip.right[0])
+    assert runner.stats.keyframes == 0 and runner.stats.keyframe_reasons["external seed"] == 1
