@@ -15,15 +15,18 @@ from .synthetic import StereoClip
 VIDEO_CODECS = {".mkv": "FFV1", ".avi": "MJPG", ".mp4": "mp4v"}
 
 
-def write_clip_folders(clip: StereoClip, out_dir: str | os.PathLike) -> Path:
-    """out_dir/left/000000.png, right/…, disp/… (KITTI 16-bit, occluded = 0). Returns out_dir."""
+def write_clip_folders(clip: StereoClip, out_dir: str | os.PathLike, images: bool = True) -> Path:
+    """out_dir/left/000000.png, right/…, disp/… (KITTI 16-bit, occluded = 0). Returns out_dir.
+
+    images=False writes only disp/ (when the frames go into a video instead)."""
     out = Path(out_dir)
-    for name in ("left", "right", "disp"):
+    for name in ("left", "right", "disp") if images else ("disp",):
         (out / name).mkdir(parents=True, exist_ok=True)
     for index in range(len(clip)):
         name = f"{index:06d}.png"
-        cv2.imwrite(str(out / "left" / name), cv2.cvtColor(clip.left[index], cv2.COLOR_RGB2BGR))
-        cv2.imwrite(str(out / "right" / name), cv2.cvtColor(clip.right[index], cv2.COLOR_RGB2BGR))
+        if images:
+            cv2.imwrite(str(out / "left" / name), cv2.cvtColor(clip.left[index], cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(out / "right" / name), cv2.cvtColor(clip.right[index], cv2.COLOR_RGB2BGR))
         write_kitti_png(out / "disp" / name, clip.disparity[index], clip.valid[index])
     return out
 

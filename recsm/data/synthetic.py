@@ -35,11 +35,12 @@ import numpy as np
 # (the periodic check that picks nothing but is watched). Training never generates either set.
 EVAL_SEEDS: tuple[int, ...] = tuple(range(900_001, 900_009))
 VALIDATION_SEEDS: tuple[int, ...] = tuple(range(800_001, 800_005))
+SAMPLE_SEED = 700_001  # the clip shipped in artifacts/sample (recsm-clip's default); also never trained on
 KITTI_WIDTH = 1242.0
 
 
 def is_held_out_seed(seed: int) -> bool:
-    return int(seed) in EVAL_SEEDS or int(seed) in VALIDATION_SEEDS
+    return int(seed) in EVAL_SEEDS or int(seed) in VALIDATION_SEEDS or int(seed) == SAMPLE_SEED
 
 
 @dataclass
