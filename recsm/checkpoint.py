@@ -28,6 +28,13 @@ def save_checkpoint(model: RecSM, path: str | os.PathLike, extra_metadata: dict[
     tensors = {name: t.detach().cpu().contiguous() for name, t in model.state_dict().items()}
     metadata = {"format": FORMAT, "recsm_config": model.cfg.to_json(), **(extra_metadata or {})}
     path.parent.mkdir(parents=True, exist_ok=True)
+    save_safetensors_atomically(tensors, metadata, path)
+    return path
+
+
+def save_safetensors_atomically(tensors: dict, metadata: dict[str, str], path: Path) -> None:
+    """Write to a temporary file in the same folder, then rename: a killed writer never leaves a
+    truncated file at `path`, only the previous complete one."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
@@ -37,7 +44,6 @@ def save_checkpoint(model: RecSM, path: str | os.PathLike, extra_metadata: dict[
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return path
 
 
 def read_checkpoint_metadata(path: str | os.PathLike) -> dict[str, str]:

@@ -366,10 +366,13 @@ def _resize(image: np.ndarray, h: int, w: int) -> np.ndarray:
 
 
 def _photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> float:
-    """Mean |left - right warped by disparity| (8-bit levels) over pixels whose match is inside."""
-    l, r, d = left[0], right[0], disparity[0, 0]
-    h, w = d.shape
-    position = np.arange(w, dtype=np.float32)[None, :] - d
+    """Mean |left - right warped by disparity| (8-bit levels) over pixels whose match is inside.
+
+    Evaluated on every second row and column: a quarter of the cost, the same signal."""
+    l, r, d = left[0, :, ::2, ::2], right[0, :, ::2], disparity[0, 0, ::2, ::2]
+    w = right.shape[-1]
+    h = d.shape[0]
+    position = np.arange(0, w, 2, dtype=np.float32)[None, :] - d
     x0 = np.floor(position)
     frac = position - x0
     inside = (x0 >= 0) & (x0 + 1 <= w - 1)

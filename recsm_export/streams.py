@@ -115,7 +115,6 @@ class VideoPair(StereoSource):
 
     def __iter__(self):
         lefts, rights = self.left.frames(self.problems), self.right.frames(self.problems)
-        index = 0
         for index, (l, r) in enumerate(zip(lefts, rights)):
             yield index, _rgb(l), _rgb(r)
 
@@ -164,8 +163,8 @@ def _images(folder: Path) -> list[Path]:
 
 
 def _read_image(path: Path):
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    return image
+    """BGR uint8, or None if the file cannot be decoded."""
+    return cv2.imread(str(path), cv2.IMREAD_COLOR)
 
 
 def open_source(video: Path, right: Path | None = None) -> StereoSource:

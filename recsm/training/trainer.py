@@ -13,8 +13,6 @@ atomically, so a killed run leaves the previous complete pair.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,9 +20,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors import safe_open
-from safetensors.torch import save_file
 
-from ..checkpoint import CheckpointError, save_checkpoint
+from ..checkpoint import CheckpointError, save_checkpoint, save_safetensors_atomically
 from ..config import RecSMConfig
 from ..data.synthetic import VALIDATION_SEEDS, generate_clip
 from ..evaluation import run_closed_loop, sequence_metrics
@@ -110,18 +107,6 @@ def validate(model: RecSM, clips, k: int) -> dict:
     return {key: float(np.mean([r[key] for r in results])) for key in results[0]}
 
 
-def _atomic_save(tensors: dict, metadata: dict, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        save_file(tensors, tmp, metadata=metadata)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; a checkpoint is meant to be shared
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def save_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, step: int, rng: np.random.Generator, train_cfg: TrainConfig, history: list) -> None:
     tensors = {f"model/{n}": t.detach().contiguous() for n, t in model.state_dict().items()}
     names = {id(p): n for n, p in model.named_parameters()}
@@ -138,7 +123,7 @@ def save_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
         "numpy_rng": json.dumps(rng.bit_generator.state),
         "history": json.dumps(history[-200:]),
     }
-    _atomic_save(tensors, metadata, path)
+    save_safetensors_atomically(tensors, metadata, path)
 
 
 def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, rng: np.random.Generator) -> tuple[int, list]:

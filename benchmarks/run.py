@@ -1,0 +1,251 @@
+"""One side-by-side benchmark run: every ratio the performance issue asks for, measured together.
+
+    python benchmarks/run.py [--checkpoint artifacts/recsm-lite.safetensors] [--out artifacts]
+                             [--stream-bundle BUNDLE] [--runs 5] [--threads 2]
+
+Prints a markdown table and writes OUT/benchmarks.md, OUT/benchmarks.json and OUT/benchmarks.png
+(latency against K and against resolution). Timings on a shared machine are noisy: only ratios
+measured in the same run are compared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from full_range_reference import FullRangeReference  # noqa: E402
+
+from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
+from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
+from recsm_export.export import example_inputs, export_graph  # noqa: E402
+from recsm_export.flops import count_flops  # noqa: E402
+from recsm_export.graphs import KEYFRAME_SPEC, GraphSpec, graph_module, step_spec  # noqa: E402
+from recsm_export.simplify import simplify_graph  # noqa: E402
+
+RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
+MAIN = (384, 1248)
+
+
+def median_time(fn, runs: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        started = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - started)
+    return float(np.median(times))
+
+
+def matmul_gflops(threads: int, size: int = 1024, seconds: float = 2.0) -> float:
+    """Sustained float32 matrix-multiply rate of this machine with `threads` threads (torch/MKL)."""
+    a, b = torch.rand(size, size), torch.rand(size, size)
+    torch.mm(a, b)
+    count, started = 0, time.perf_counter()
+    while time.perf_counter() - started < seconds:
+        torch.mm(a, b)
+        count += 1
+    return 2 * size**3 * count / (time.perf_counter() - started) / 1e9
+
+
+def ort_session(path: Path, threads: int) -> ort.InferenceSession:
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+class _Module(torch.nn.Module):
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, left, right):
+        return self.net(left, right)
+
+
+def export_reference(model: FullRangeReference, path: Path, height: int, width: int) -> Path:
+    left, right = example_inputs(KEYFRAME_SPEC, height, width)
+    with torch.no_grad():
+        torch.onnx.export(_Module(model).eval(), (left, right), str(path), input_names=["left", "right"],
+                          output_names=["disp"], opset_version=17, dynamo=False)
+    simplify_graph(path)
+    return path
+
+
+def measure_graph(model: RecSM | None, spec: GraphSpec | None, path: Path, height: int, width: int, runs: int,
+                  threads: int, torch_module=None) -> dict:
+    spec = spec or KEYFRAME_SPEC
+    inputs = example_inputs(spec, height, width, seed=1)
+    feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
+    session = ort_session(path, threads)
+    row = {"file": path.name, "height": height, "width": width, "ort_s": median_time(lambda: session.run(None, feeds), runs)}
+    flops = count_flops(path)
+    row.update(conv_matmul_gflop=flops.conv_matmul_flops / 1e9, other_gop=flops.other_elementwise_ops / 1e9)
+    module = torch_module if torch_module is not None else (graph_module(model, spec) if model is not None else None)
+    if module is not None:
+        with torch.no_grad():
+            row["torch_s"] = median_time(lambda: module(*inputs), runs)
+    return row
+
+
+def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int) -> dict:
+    from stream_throughput import bare_loop, end_to_end, memory_growth
+
+    from recsm_export.runtime import load_manifest
+    from recsm_export.streams import open_source
+
+    manifest = load_manifest(bundle)
+    k = max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
+    frames = [(l, r) for _, l, r in open_source(video)]
+    e2e, _ = end_to_end(bundle, video, k, threads)
+    bare = bare_loop(bundle, manifest, frames, k, threads)
+    at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)
+    return {"bundle": str(bundle), "k": k, "recsm_run_fps": e2e, "bare_fps": bare, "ratio": e2e / bare,
+            "rss_after_50_mb": at_50, "rss_after_n_mb": at_n, "memory_frames": memory_frames, "growth_mb": at_n - at_50}
+
+
+def plot(results: dict, path: Path) -> None:
+    """Two panels drawn with OpenCV: step latency against K, and against megapixels."""
+    canvas = np.full((420, 900, 3), 255, np.uint8)
+
+    def panel(x0, title, xs, ys, xlabel):
+        cv2.putText(canvas, title, (x0 + 10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+        left, top, w, h = x0 + 60, 50, 340, 300
+        cv2.rectangle(canvas, (left, top), (left + w, top + h), (0, 0, 0), 1)
+        xmax, ymax = max(xs) * 1.1, max(ys) * 1.15
+        pts = [(int(left + x / xmax * w), int(top + h - y / ymax * h)) for x, y in zip(xs, ys)]
+        for a, b in zip(pts, pts[1:]):
+            cv2.line(canvas, a, b, (200, 60, 20), 2)
+        for (px, py), x, y in zip(pts, xs, ys):
+            cv2.circle(canvas, (px, py), 4, (200, 60, 20), -1)
+            cv2.putText(canvas, f"{y * 1000:.0f} ms", (px - 25, py - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+            cv2.putText(canvas, f"{x:g}", (px - 10, top + h + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        cv2.putText(canvas, xlabel, (left + w // 2 - 40, top + h + 40), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+
+    by_k = [r for r in results["graphs"] if r.get("k") and (r["height"], r["width"]) == MAIN]
+    panel(0, "ONNX Runtime CPU step latency vs K (384x1248)", [r["k"] for r in by_k], [r["ort_s"] for r in by_k], "K")
+    scaling = [r for r in results["graphs"] if r.get("k") == 3]
+    panel(450, "K=3 step latency vs resolution", [r["height"] * r["width"] / 1e6 for r in scaling], [r["ort_s"] for r in scaling], "megapixels")
+    cv2.imwrite(str(path), canvas)
+
+
+def markdown(results: dict) -> str:
+    g = {(r["file"], r["height"], r["width"]): r for r in results["graphs"]}
+    main = lambda f: g[(f, *MAIN)]
+    rate = results["matmul_gflops"]
+    lines = [f"# Benchmarks ({results['machine']})", "",
+             f"One run of `python benchmarks/run.py`, {results['threads']} threads for torch and ONNX Runtime, "
+             f"{results['created']}. Weights: {results['weights']}.", "",
+             "## ONNX Runtime CPU vs torch eager (lite, 384x1248)", "",
+             "| graph | ORT ms | torch ms | torch / ORT (>= 1.5) | GFLOP (conv+matmul) | other Gop | efficiency vs matmul floor |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for f in ("init.onnx", "recsm_k1.onnx", "recsm_k2.onnx", "recsm_k3.onnx"):
+        r = main(f)
+        floor = r["conv_matmul_gflop"] / rate
+        lines.append(f"| {f} | {r['ort_s'] * 1e3:.1f} | {r['torch_s'] * 1e3:.1f} | {r['torch_s'] / r['ort_s']:.2f} | "
+                     f"{r['conv_matmul_gflop']:.2f} | {r['other_gop']:.2f} | {100 * floor / r['ort_s']:.0f} % |")
+    k1, k3 = main("recsm_k1.onnx")["ort_s"], main("recsm_k3.onnx")["ort_s"]
+    ref = results["full_range_reference"]
+    lines += ["", "## Ratios", "", "| ratio | measured | target |", "|---|---:|---:|",
+              f"| K=3 step / K=1 step | {k3 / k1:.2f} | <= 1.7 (paper: 0.054/0.032) |",
+              f"| full-range reference / K=3 step | {ref['ort_s'] / k3:.2f} | >= 3 |"]
+    scaling = {(r["height"], r["width"]): r["ort_s"] for r in results["graphs"] if r["file"] == "recsm_k3.onnx"}
+    if (768, 2496) in scaling:
+        t = scaling[(768, 2496)] / scaling[MAIN]
+        lines.append(f"| K=3 time 768x2496 / 384x1248 (pixel ratio 4.0) | {t:.2f} ({t / 4:.2f} x pixels) | <= 1.1 x pixels |")
+    lines += ["", f"Matrix-multiply floor: {rate:.1f} GFLOP/s sustained float32 (torch.mm 1024^2, same threads).",
+              "Efficiency = (conv + matmul FLOPs / that rate) / measured time.", "",
+              "## Resolution scaling (ONNX Runtime CPU, ms)", "", "| graph | " + " | ".join(f"{h}x{w}" for h, w in RESOLUTIONS) + " |",
+              "|---|" + "---:|" * len(RESOLUTIONS)]
+    for f in ("init.onnx", "recsm_k1.onnx", "recsm_k3.onnx"):
+        cells = [f"{g[(f, h, w)]['ort_s'] * 1e3:.0f}" if (f, h, w) in g else "-" for h, w in RESOLUTIONS]
+        lines.append(f"| {f} | " + " | ".join(cells) + " |")
+    sg = results["sgbm"]
+    lines += ["", "## Against StereoSGBM (3-way, 128 disparities) and the full-range reference, 384x1248", "",
+              "| method | ms | D1 on held-out clips (closed loop, recsm-eval) |", "|---|---:|---:|",
+              f"| RecSM K=3 step (ORT CPU) | {k3 * 1e3:.0f} | {results['accuracy'].get('recsm_k3', '-')} |",
+              f"| RecSM keyframe (ORT CPU) | {main('init.onnx')['ort_s'] * 1e3:.0f} | - |",
+              f"| full-range reference (ORT CPU, untrained) | {ref['ort_s'] * 1e3:.0f} | - |",
+              f"| StereoSGBM | {sg['s'] * 1e3:.0f} | {results['accuracy'].get('sgbm', '-')} |"]
+    if results.get("stream"):
+        s = results["stream"]
+        lines += ["", f"## recsm-run end to end ({s['bundle']}, K={s['k']})", "", "| measure | value |", "|---|---:|",
+                  f"| recsm-run frames/s | {s['recsm_run_fps']:.2f} |", f"| bare session.run frames/s | {s['bare_fps']:.2f} |",
+                  f"| ratio (>= 0.9) | {s['ratio']:.3f} |",
+                  f"| RSS growth 50 -> {s['memory_frames']} frames (< 5 MB) | {s['growth_mb']:.2f} MB |"]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", type=Path, default=Path("artifacts/recsm-lite.safetensors"))
+    parser.add_argument("--out", type=Path, default=Path("artifacts"))
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 2)
+    parser.add_argument("--eval-report", type=Path, default=Path("artifacts/eval-report.json"))
+    parser.add_argument("--stream-bundle", type=Path, default=None, help="bundle for the recsm-run vs session.run figures")
+    parser.add_argument("--video", type=Path, default=Path("artifacts/sample/stereo.mkv"))
+    parser.add_argument("--memory-frames", type=int, default=1000)
+    parser.add_argument("--skip-largest", action="store_true", help="leave out 768x2496")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.checkpoint.is_file():
+        model, weights = load_checkpoint(args.checkpoint), str(args.checkpoint)
+    else:
+        torch.manual_seed(0)
+        model, weights = RecSM(RecSMConfig.preset("lite")).eval(), "random init (no checkpoint found; timing is the same)"
+    results = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
+               "threads": args.threads, "created": time.strftime("%Y-%m-%d %H:%M"), "weights": weights,
+               "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__}, "graphs": []}
+    results["matmul_gflops"] = matmul_gflops(args.threads)
+    print(f"matmul floor {results['matmul_gflops']:.1f} GFLOP/s", flush=True)
+    resolutions = RESOLUTIONS[:2] if args.skip_largest else RESOLUTIONS
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for height, width in resolutions:
+            specs = [KEYFRAME_SPEC, step_spec(1), step_spec(2), step_spec(3)] if (height, width) == MAIN else [KEYFRAME_SPEC, step_spec(1), step_spec(3)]
+            for spec in specs:
+                path = tmp / f"{height}x{width}_{spec.file}"
+                export_graph(model, spec, path, 17, height, width)
+                simplify_graph(path)
+                row = measure_graph(model if (height, width) == MAIN else None, spec, path, height, width, args.runs, args.threads)
+                row.update(file=spec.file, k=spec.k)
+                results["graphs"].append(row)
+                print(json.dumps(row), flush=True)
+        reference = FullRangeReference(model.cfg).eval()
+        ref_path = export_reference(reference, tmp / "full_range.onnx", *MAIN)
+        results["full_range_reference"] = measure_graph(None, None, ref_path, *MAIN, args.runs, args.threads, torch_module=reference)
+        print(json.dumps(results["full_range_reference"]), flush=True)
+    left = (np.random.default_rng(0).random((*MAIN, 3)) * 255).astype(np.uint8)
+    matcher = sgbm_matcher(128)
+    results["sgbm"] = {"s": median_time(lambda: sgbm_disparity(matcher, left, left), args.runs)}
+    results["accuracy"] = {}
+    if args.eval_report.is_file():
+        summary = json.loads(args.eval_report.read_text())["summary"]
+        results["accuracy"] = {name: f"{100 * row['d1']:.2f} %" for name, row in summary.items()}
+    if args.stream_bundle:
+        results["stream"] = stream_figures(args.stream_bundle, args.video, args.threads, args.memory_frames)
+    args.out.mkdir(parents=True, exist_ok=True)
+    text = markdown(results)
+    (args.out / "benchmarks.md").write_text(text)
+    (args.out / "benchmarks.json").write_text(json.dumps(results, indent=1))
+    plot(results, args.out / "benchmarks.png")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

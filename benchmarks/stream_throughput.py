@@ -1,0 +1,106 @@
+"""End-to-end recsm-run frames/s beside a bare loop of session.run on the same bundle and frames,
+and the resident memory of one StreamRunner stream after 50 and after N frames. Not a test:
+
+    python benchmarks/stream_throughput.py bundle/ [--video artifacts/sample/stereo.mkv] [--memory-frames 1000]
+
+The bare loop feeds the step graph pre-padded frames and its own previous output, with nothing
+else (no decoding, no consistency check, no writing): the ceiling recsm-run is measured against.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from recsm_export.runtime import StreamRunner, load_manifest
+from recsm_export.stream_job import RunOptions, run_stream
+from recsm_export.streams import open_source
+
+
+def rss_mb() -> float:
+    """Current resident set size (Linux /proc), in MB."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * resource.getpagesize() / 1e6
+
+
+def bare_loop(bundle: Path, manifest: dict, frames: list, k: int, threads: int) -> float:
+    graph = manifest["graphs"][f"recsm_k{k}"]
+    _, _, gh, gw = graph["inputs"][0]["shape"]
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+    step = ort.InferenceSession(str(bundle / graph["file"]), options, providers=["CPUExecutionProvider"])
+    init = ort.InferenceSession(str(bundle / manifest["graphs"]["init"]["file"]), options, providers=["CPUExecutionProvider"])
+
+    def prepare(image):
+        h, w = image.shape[:2]
+        padded = np.pad(image.astype(np.float32), ((0, gh - h), (0, gw - w), (0, 0)), mode="edge")
+        return np.ascontiguousarray(padded.transpose(2, 0, 1)[None])
+
+    feeds = [(prepare(l), prepare(r)) for l, r in frames]
+    started = time.perf_counter()  # like recsm-run's clock: the keyframe graph on frame 0, then steps
+    state = init.run(None, {"left": feeds[0][0], "right": feeds[0][1]})[0]
+    for left, right in feeds[1:]:
+        state = step.run(None, {"left": left, "right": right, "prev_disp": state})[0]
+    return len(feeds) / (time.perf_counter() - started)
+
+
+def end_to_end(bundle: Path, video: Path, k: int, threads: int) -> tuple[float, int]:
+    runner = StreamRunner.open(bundle, k=k, providers=["CPUExecutionProvider"], threads=threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        result = run_stream(runner, open_source(video), RunOptions(out=Path(tmp) / "out"))
+    return result.fps, result.frames
+
+
+def memory_growth(bundle: Path, frames: list, k: int, total: int, threads: int) -> tuple[float, float]:
+    runner = StreamRunner.open(bundle, k=k, providers=["CPUExecutionProvider"], threads=threads)
+    at_50 = None
+    for i in range(total):
+        left, right = frames[i % len(frames)]
+        runner.step(left, right)
+        if i + 1 == 50:
+            at_50 = rss_mb()
+    return at_50, rss_mb()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("bundle", type=Path)
+    parser.add_argument("--video", type=Path, default=Path("artifacts/sample/stereo.mkv"))
+    parser.add_argument("--k", type=int, default=None)
+    parser.add_argument("--memory-frames", type=int, default=1000)
+    parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    manifest = load_manifest(args.bundle)
+    k = args.k or max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
+    frames = [(l, r) for _, l, r in open_source(args.video)]
+    e2e_fps, count = end_to_end(args.bundle, args.video, k, args.threads)
+    bare_fps = bare_loop(args.bundle, manifest, frames, k, args.threads)
+    at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
+    result = {
+        "bundle": str(args.bundle), "video": str(args.video), "frames": count, "k": k,
+        "recsm_run_fps": e2e_fps, "bare_session_run_fps": bare_fps, "ratio": e2e_fps / bare_fps,
+        "rss_mb_after_50": at_50, f"rss_mb_after_{args.memory_frames}": at_n, "rss_growth_mb": at_n - at_50,
+    }
+    print("| measure | value |\n|---|---:|")
+    print(f"| recsm-run end to end (decode + step + consistency check + PNG writing), frames/s | {e2e_fps:.3f} |")
+    print(f"| bare session.run loop, same graph and frames, frames/s | {bare_fps:.3f} |")
+    print(f"| ratio (must be >= 0.9) | {e2e_fps / bare_fps:.3f} |")
+    print(f"| RSS after 50 frames, MB | {at_50:.1f} |")
+    print(f"| RSS after {args.memory_frames} frames, MB | {at_n:.1f} |")
+    print(f"| growth, MB (must be < 5) | {at_n - at_50:.2f} |")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
