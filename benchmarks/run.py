@@ -133,7 +133,7 @@ def plot(results: dict, path: Path) -> None:
         for (px, py), x, y in zip(pts, xs, ys):
             cv2.circle(canvas, (px, py), 4, (200, 60, 20), -1)
             cv2.putText(canvas, f"{y * 1000:.0f} ms", (px - 25, py - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-            cv2.putText(canvas, f"{x:g}", (px - 10, top + h + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+            cv2.putText(canvas, f"{x:.3g}", (px - 10, top + h + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
         cv2.putText(canvas, xlabel, (left + w // 2 - 40, top + h + 40), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
 
     by_k = [r for r in results["graphs"] if r.get("k") and (r["height"], r["width"]) == MAIN]
