@@ -98,3 +98,14 @@ def test_kitti_loader_on_a_fake_folder(tmp_path):
     train(tiny_train_config(tmp_path / "run", 1, data="kitti", data_root=str(tmp_path / "kitti")), log=lambda m: None)
     with pytest.raises(ValueError, match="neither image_2"):
         KittiFolder(tmp_path / "run")
+
+
+def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
+    first = train(tiny_train_config(tmp_path / "first", 2), log=lambda m: None)
+    messages = []
+    second = train(tiny_train_config(tmp_path / "second", 1, init_from=str(first.checkpoint)), log=messages.append)
+    assert any("initialised from" in m for m in messages) and second.steps_done == 1
+    with pytest.raises(CheckpointError, match="config mismatch at 'num_scs'"):
+        train(tiny_train_config(tmp_path / "third", 1, k=2, init_from=str(first.checkpoint)), log=lambda m: None)
+    with pytest.raises(ValueError, match="cannot be combined with --resume"):
+        train(tiny_train_config(tmp_path / "second", 2, resume=True, init_from=str(first.checkpoint)), log=lambda m: None)

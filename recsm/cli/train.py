@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from ..checkpoint import CheckpointError
 from ..config import RecSMConfig
 from ..training.trainer import TrainConfig, train
 
@@ -27,6 +28,7 @@ def run(
     crop: tuple[int, int] = typer.Option((192, 384), help="training crop H W"),
     out: Path = typer.Option(Path("runs/lite"), help="folder for checkpoints and logs"),
     resume: bool = typer.Option(False, help="continue from OUT/train_state.safetensors"),
+    init_from: Optional[Path] = typer.Option(None, help="start from these weights (fine-tune) with a fresh schedule"),
     seed: int = typer.Option(0),
     sequence_length: int = typer.Option(3, help="frames unrolled per sample (keyframe + steps)"),
     pool_clips: int = typer.Option(160, help="generated training clips kept in the pool"),
@@ -39,6 +41,7 @@ def run(
     cfg = TrainConfig(
         preset=preset, k=k, data=data, data_root=str(data_root) if data_root else None, steps=steps,
         batch_size=batch_size, crop=tuple(crop), out=str(out), resume=resume, seed=seed,
+        init_from=str(init_from) if init_from else None,
         sequence_length=sequence_length, pool_clips=pool_clips, eval_every=eval_every,
         checkpoint_every=checkpoint_every, threads=threads,
     )
@@ -58,7 +61,7 @@ def run(
 
         try:
             result = train(cfg, progress=on_step, log=lambda m: bar.console.print(m))
-        except (ValueError, FileNotFoundError) as error:
+        except (ValueError, FileNotFoundError, CheckpointError) as error:
             console.print(f"[red]error:[/red] {error}")
             raise typer.Exit(2)
     console.print(f"done: {result.steps_done} steps in {result.seconds:.0f} s, final loss {result.final_loss:.3f}; weights at {result.checkpoint}")

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from safetensors import safe_open
 
-from ..checkpoint import CheckpointError, save_checkpoint, save_safetensors_atomically
+from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint, save_safetensors_atomically
 from ..config import RecSMConfig
 from ..data.synthetic import VALIDATION_SEEDS, generate_clip
 from ..evaluation import run_closed_loop, sequence_metrics
@@ -44,6 +44,7 @@ class TrainConfig:
     crop: tuple[int, int] = (192, 384)
     out: str = "runs/lite"
     resume: bool = False
+    init_from: str | None = None  # start from these weights (fine-tuning) with a fresh optimizer and schedule
     seed: int = 0
     sequence_length: int = 3
     own_output_probability: float = 0.5  # context of the 2nd frame: own output vs degraded ground truth
@@ -167,6 +168,12 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     schedule = PaperSchedule(cfg.steps)
     state_path = out / "train_state.safetensors"
     step, history = 0, []
+    if cfg.init_from:
+        if cfg.resume:
+            raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
+        model.load_state_dict(load_checkpoint(cfg.init_from, config=model_cfg).state_dict())
+        model.train()
+        log(f"initialised from {cfg.init_from}")
     if cfg.resume:
         if not state_path.exists():
             raise FileNotFoundError(f"--resume: no training state at {state_path}")
