@@ -126,6 +126,7 @@ class RunnerStats:
     k: int = 0
     frames: int = 0
     keyframes: int = 0
+    external_seeds: int = 0  # reset(initial_disparity=...) seeds that were used
     keyframe_reasons: Counter = field(default_factory=Counter)
     keyframe_frames: deque = field(default_factory=lambda: deque(maxlen=1000))  # (frame index, reason)
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=1000))  # most recent frames
@@ -140,7 +141,7 @@ class RunnerStats:
         recent = np.asarray(self.latency_ms) if self.latency_ms else np.asarray([np.nan])
         return {
             "provider": self.provider, "k": self.k, "frames": self.frames, "keyframes": self.keyframes,
-            "keyframe_reasons": dict(self.keyframe_reasons), "keyframe_frames": list(self.keyframe_frames),
+            "external_seeds": self.external_seeds, "keyframe_reasons": dict(self.keyframe_reasons), "keyframe_frames": list(self.keyframe_frames),
             "mean_latency_ms": self.mean_latency_ms, "median_latency_ms_recent": float(np.median(recent)),
             "p90_latency_ms_recent": float(np.percentile(recent, 90)), "last_photometric_error": self.last_photometric_error,
         }
@@ -216,6 +217,7 @@ class StreamRunner:
         else:
             self._seed = None
         self._state = None
+        self._baseline_error = None
         self._pending_reason = "reset"
 
     # --- one frame -------------------------------------------------------------------------
@@ -234,7 +236,8 @@ class StreamRunner:
         if self._seed is not None:
             self._state = self._disparity_to_graph(self._seed, geometry)
             self._seed, reason = None, None
-            self.stats.keyframe_reasons["external seed"] += 1
+            self._since_keyframe = 0
+            self.stats.external_seeds += 1
         if reason is None:
             disparity = self._run_step(left_g, right_g)
             if not np.all(np.isfinite(disparity)):

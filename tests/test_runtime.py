@@ -180,4 +180,5 @@ def test_external_seed_is_used_and_validated(tiny_bundle, clip):
         runner.reset(initial_disparity=np.full((64, 128), np.nan))
     runner.reset(initial_disparity=clip.disparity[0])
     runner.step(clip.left[0], clip.right[0])
-    assert runner.stats.keyframes == 0 and runner.stats.keyframe_reasons["external seed"] == 1
+    assert runner.stats.keyframes == 0 and runner.stats.external_seeds == 1
+    assert runner.stats.to_dict()["external_seeds"] == 1
