@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -96,14 +95,6 @@ def load_checkpoint(
         raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
     model.load_state_dict(state)
     return model.eval()
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def _first_config_difference(a, b, prefix: str = ""):

@@ -16,13 +16,13 @@ from pathlib import Path
 import torch
 
 from recsm import RecSM, RecSMConfig, load_checkpoint
-from recsm.checkpoint import file_sha256
 
 from . import bundle as bundle_io
 from .export import ExportResult, export_graph
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .profile import ProfileReport, profile_graphs
 from .providers import ProviderStatus, resolve
+from .runtime import sha256_file
 from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
 
@@ -73,7 +73,7 @@ def load_model(options: ExportOptions) -> tuple[RecSM, dict]:
         raise FileNotFoundError(f"checkpoint {path} not found; pass --checkpoint PATH (or --random-init to profile an untrained preset)")
     model = load_checkpoint(path)
     return model, {"weights": f"trained checkpoint {path.name}", "trained": True,
-                   "checkpoint": {"file": str(path), "sha256": file_sha256(path), "bytes": path.stat().st_size}}
+                   "checkpoint": {"file": str(path), "sha256": sha256_file(path), "bytes": path.stat().st_size}}
 
 
 def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
