@@ -26,7 +26,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from full_range_reference import FullRangeReference  # noqa: E402
+from full_range_reference import REFERENCES  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
@@ -77,7 +77,7 @@ class _Module(torch.nn.Module):
         return self.net(left, right)
 
 
-def export_reference(model: FullRangeReference, path: Path, height: int, width: int) -> Path:
+def export_reference(model: torch.nn.Module, path: Path, height: int, width: int) -> Path:
     left, right = example_inputs(KEYFRAME_SPEC, height, width)
     with torch.no_grad():
         torch.onnx.export(_Module(model).eval(), (left, right), str(path), input_names=["left", "right"],
@@ -159,10 +159,12 @@ def markdown(results: dict) -> str:
         lines.append(f"| {f} | {r['ort_s'] * 1e3:.1f} | {r['torch_s'] * 1e3:.1f} | {r['torch_s'] / r['ort_s']:.2f} | "
                      f"{r['conv_matmul_gflop']:.2f} | {r['other_gop']:.2f} | {100 * floor / r['ort_s']:.0f} % |")
     k1, k3 = main("recsm_k1.onnx")["ort_s"], main("recsm_k3.onnx")["ort_s"]
-    ref = results["full_range_reference"]
+    references = results["full_range_references"]
     lines += ["", "## Ratios", "", "| ratio | measured | target |", "|---|---:|---:|",
-              f"| K=3 step / K=1 step | {k3 / k1:.2f} | <= 1.7 (paper: 0.054/0.032) |",
-              f"| full-range reference / K=3 step | {ref['ort_s'] / k3:.2f} | >= 3 |"]
+              f"| K=3 step / K=1 step | {k3 / k1:.2f} | <= 1.7 (paper: 0.054/0.032) |"]
+    for name, ref in references.items():
+        target = ">= 3" if "3-D" in name else "(for perspective)"
+        lines.append(f"| {name} / K=3 step | {ref['ort_s'] / k3:.2f} | {target} |")
     scaling = {(r["height"], r["width"]): r["ort_s"] for r in results["graphs"] if r["file"] == "recsm_k3.onnx"}
     if (768, 2496) in scaling:
         t = scaling[(768, 2496)] / scaling[MAIN]
@@ -179,7 +181,7 @@ def markdown(results: dict) -> str:
               "| method | ms | D1 on held-out clips (closed loop, recsm-eval) |", "|---|---:|---:|",
               f"| RecSM K=3 step (ORT CPU) | {k3 * 1e3:.0f} | {results['accuracy'].get('recsm_k3', '-')} |",
               f"| RecSM keyframe (ORT CPU) | {main('init.onnx')['ort_s'] * 1e3:.0f} | - |",
-              f"| full-range reference (ORT CPU, untrained) | {ref['ort_s'] * 1e3:.0f} | - |",
+              *(f"| {name} (ORT CPU, untrained; {ref['conv_matmul_gflop']:.0f} GFLOP) | {ref['ort_s'] * 1e3:.0f} | - |" for name, ref in references.items()),
               f"| StereoSGBM | {sg['s'] * 1e3:.0f} | {results['accuracy'].get('sgbm', '-')} |"]
     if results.get("stream"):
         s = results["stream"]
@@ -226,10 +228,13 @@ def main() -> None:
                 row.update(file=spec.file, k=spec.k)
                 results["graphs"].append(row)
                 print(json.dumps(row), flush=True)
-        reference = FullRangeReference(model.cfg).eval()
-        ref_path = export_reference(reference, tmp / "full_range.onnx", *MAIN)
-        results["full_range_reference"] = measure_graph(None, None, ref_path, *MAIN, args.runs, args.threads, torch_module=reference)
-        print(json.dumps(results["full_range_reference"]), flush=True)
+        results["full_range_references"] = {}
+        for index, (name, reference_class) in enumerate(REFERENCES.items()):
+            reference = reference_class(model.cfg).eval()
+            ref_path = export_reference(reference, tmp / f"full_range_{index}.onnx", *MAIN)
+            row = measure_graph(None, None, ref_path, *MAIN, args.runs, args.threads, torch_module=reference)
+            results["full_range_references"][name] = row
+            print(json.dumps({name: row}), flush=True)
     left = (np.random.default_rng(0).random((*MAIN, 3)) * 255).astype(np.uint8)
     matcher = sgbm_matcher(128)
     results["sgbm"] = {"s": median_time(lambda: sgbm_disparity(matcher, left, left), args.runs)}

@@ -97,6 +97,34 @@ def load_checkpoint(
     return model.eval()
 
 
+def load_matching_weights(model: RecSM, path: str | os.PathLike) -> list[str]:
+    """Fine-tuning into a grown architecture: load every tensor of the checkpoint into `model`.
+
+    Each checkpoint tensor must exist in the model with the same shape (a CheckpointError names the
+    first that does not); the model may have more. Returns the names of the model's tensors the
+    checkpoint did not have, which keep their fresh initialisation.
+    """
+    path = Path(path)
+    metadata = read_checkpoint_metadata(path)
+    if metadata.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a RecSM checkpoint (metadata format={metadata.get('format')!r}, expected {FORMAT!r})")
+    expected = model.state_dict()
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            state = {}
+            for name in f.keys():
+                shape = tuple(f.get_slice(name).get_shape())
+                if name not in expected:
+                    raise CheckpointError(f"{path}: tensor {name!r} has no place in this model")
+                if shape != tuple(expected[name].shape):
+                    raise CheckpointError(f"{path}: tensor {name!r} has shape {shape}, model expects {tuple(expected[name].shape)}")
+                state[name] = f.get_tensor(name)
+    except (SafetensorError, OSError, RuntimeError) as error:
+        raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
+    model.load_state_dict(state, strict=False)
+    return sorted(set(expected) - set(state))
+
+
 def _first_config_difference(a, b, prefix: str = ""):
     for f in dataclasses.fields(a):
         va, vb = getattr(a, f.name), getattr(b, f.name)

@@ -51,6 +51,8 @@ class RecSMConfig:
     dom_dilations: tuple[int, ...] = (1, 2, 4, 8, 1, 1)
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
+    # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
+    dom_upsample: str = "bilinear"
     dom_photometric: bool = True  # feed |left - warp(right, d)| to the DOM
     keyframe_channels: int = 32
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
@@ -67,6 +69,8 @@ class RecSMConfig:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):
             raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
+        if self.dom_upsample not in ("bilinear", "convex"):
+            raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
 
     # --- derived facts -------------------------------------------------------------------------
     def range_for(self, scs_index: int) -> tuple[int, int, int]:
@@ -145,8 +149,8 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_stride=1,
         keyframe_channels=64,
     ),
-    # Sized for a 2-core CPU.
-    "lite": RecSMConfig(preset="lite"),
+    # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling (see dom.py).
+    "lite": RecSMConfig(preset="lite", dom_stride=4, dom_upsample="convex"),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -159,5 +163,7 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_channels=4,
         dom_dilations=(1, 2, 4, 8, 1, 1),
         keyframe_channels=8,
+        dom_stride=4,
+        dom_upsample="convex",
     ),
 }

@@ -2,9 +2,12 @@
 
 One instance, shared by every SCS. Input: the MREM disparity, the left image and the photometric
 error of the right image warped by that disparity; conv -> dilated residual blocks -> a residual,
-and relu(d + residual). It runs at 1/dom_stride of full resolution because full-resolution
-convolutions dominate CPU time; the residual is upsampled and added to the full-resolution MREM
-disparity, so the MREM detail is kept.
+and relu(d + residual). The paper runs it at full resolution; on a CPU those convolutions cost more
+than everything else together, so it runs at 1/dom_stride. Only the residual is brought back to
+full resolution and added to the full-resolution MREM disparity, so the context's detail is kept
+where nothing changes. With `dom_upsample="convex"` the residual that leaves the step (the last SCS's)
+is upsampled by a learned convex combination that puts edges where the image has them; residuals
+that only feed the next SCS are upsampled bilinearly, which costs a tenth as much.
 """
 
 from __future__ import annotations
@@ -13,8 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .convex_upsample import ConvexUpsampler
 from .extractor import near_zero_
-
 from .resample import downsample_disparity, upsample_disparity
 from .warp import warp_horizontal
 
@@ -35,7 +38,8 @@ class DilatedResidualBlock(nn.Module):
 
 
 class DOM(nn.Module):
-    def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, photometric: bool, max_disparity: int):
+    def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, photometric: bool, max_disparity: int,
+                 upsample: str = "bilinear"):
         super().__init__()
         self.stride = stride
         self.photometric = photometric
@@ -47,15 +51,31 @@ class DOM(nn.Module):
         self.blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations))
         self.residual = nn.Conv2d(channels, 1, 3, 1, 1)
         near_zero_(self.residual)  # starts as the identity: relu(d + ~0)
+        self.upsampler = ConvexUpsampler(channels, stride) if upsample == "convex" and stride > 1 else None
 
-    def forward(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """disparity [B,1,H,W] px at full resolution; left/right normalised images [B,3,H,W]."""
+    def downsample_images(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The images at the DOM's scale; computed once per frame and shared by every SCS."""
+        if self.stride == 1:
+            return left, right
+        return F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
+
+    def forward(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor, sharp: bool = True) -> torch.Tensor:
+        """disparity [B,1,H,W] px at full resolution; left/right normalised images from downsample_images."""
+        return self.apply(disparity, self.refine(disparity, left, right), sharp)
+
+    def refine(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The residual at the DOM's scale and the features it came from."""
         d = downsample_disparity(disparity, self.stride)
-        if self.stride > 1:
-            left = F.avg_pool2d(left, self.stride)
-            right = F.avg_pool2d(right, self.stride)
         inputs = [d / self.max_disparity, left]
         if self.photometric:
             inputs.append(left - warp_horizontal(right, d.detach()))
-        residual = self.residual(self.blocks(self.head(torch.cat(inputs, dim=1))))
+        features = self.blocks(self.head(torch.cat(inputs, dim=1)))
+        return self.residual(features), features
+
+    def apply(self, disparity: torch.Tensor, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:
+        """relu(disparity + residual at full resolution); `sharp` picks convex over bilinear upsampling
+        when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
+        residual, features = refined
+        if sharp and self.upsampler is not None:
+            return F.relu(disparity + self.upsampler(residual, features))
         return F.relu(disparity + upsample_disparity(residual, self.stride))

@@ -61,13 +61,16 @@ def _summary(per_clip: list[dict], first_frame: int) -> dict:
 def evaluate_clips(model: RecSM, clips: list[StereoClip], ks: list[int]) -> dict:
     """Closed-loop RecSM for each k, StereoSGBM and copy-previous on the same frames.
 
+    copy_previous_gt copies the previous frame's *ground truth*: an oracle of how much the scene
+    changes between frames, stricter than copying any estimate.
+
     Means are over frames 1..N-1 (where a previous frame exists, so every method is judged on the
     same frames); frame 0 (the keyframe) is reported separately.
     """
     from .baselines import sgbm_disparity, sgbm_matcher
 
     methods: dict[str, list[dict]] = {f"recsm_k{k}": [] for k in ks}
-    methods["sgbm"], methods["copy_previous"] = [], []
+    methods["sgbm"], methods["copy_previous_gt"] = [], []
     keyframe = []
     for clip in clips:
         for k in ks:
@@ -78,7 +81,7 @@ def evaluate_clips(model: RecSM, clips: list[StereoClip], ks: list[int]) -> dict
         sgbm = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
         methods["sgbm"].append(sequence_metrics(sgbm, clip))
         copy = np.concatenate([clip.disparity[:1] * 0, clip.disparity[:-1]])  # frame 0 has no previous
-        methods["copy_previous"].append(sequence_metrics(copy, clip))
+        methods["copy_previous_gt"].append(sequence_metrics(copy, clip))
     return {
         "clips": [{"seed": c.seed, "frames": len(c), "height": c.left.shape[1], "width": c.left.shape[2]} for c in clips],
         "summary": {name: _summary(per_clip, first_frame=1) for name, per_clip in methods.items()},

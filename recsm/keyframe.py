@@ -4,7 +4,7 @@ The paper seeds d_0 from a slow accurate network (PSMNet). A bundle must be self
 model carries its own seed: a correlation cost volume over the whole range 0..max_disparity at
 1/16, aggregated and soft-argmin'd into a coarse disparity, which the SCS stack then refines.
 The full range is the residual search around the middle of the range with half its width as
-radius, so it shares the exportable gather-based cost volume.
+radius, so it shares the correlation volume of the small branches.
 """
 
 from __future__ import annotations
@@ -12,9 +12,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .correlation import residual_cost_volume, residual_offsets
 from .extractor import conv_bn_relu
 from .resample import upsample_disparity
-from .warp import residual_cost_volume, residual_offsets
+from .soft_argmin import soft_argmin
 
 
 class KeyframeHead(nn.Module):
@@ -36,10 +37,10 @@ class KeyframeHead(nn.Module):
             "candidates", (self.center + residual_offsets(self.radius)).view(1, candidates, 1, 1), persistent=False
         )
 
-    def forward(self, left_small: torch.Tensor, right_small: torch.Tensor) -> torch.Tensor:
-        """1/16 features -> full-resolution coarse disparity in pixels."""
+    def forward(self, left_small: torch.Tensor, volume_small: torch.Tensor) -> torch.Tensor:
+        """1/16 left features and row_correlation volume -> full-resolution coarse disparity in pixels."""
         center = torch.zeros_like(left_small[:, :1]) + self.center
-        cost = residual_cost_volume(left_small, right_small, center, self.radius)
+        cost = residual_cost_volume(volume_small, center, self.radius)
         logits = self.logits(self.aggregate(torch.cat([cost, left_small], dim=1)))
-        disparity = (torch.softmax(logits, dim=1) * self.candidates).sum(1, keepdim=True)
+        disparity = soft_argmin(logits, self.candidates)
         return upsample_disparity(disparity, self.STRIDE)

@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from .config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from .correlation import row_correlation
 from .dom import DOM
 from .extractor import FeaturePyramid
 from .keyframe import KeyframeHead
@@ -43,7 +44,7 @@ class RecSM(nn.Module):
             MREM(channels, cfg.range_for(i), cfg.aggregation_channels, cfg.aggregation_layers, cfg.attention_channels)
             for i in range(cfg.num_scs)
         )
-        self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity)
+        self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
         self.register_buffer("mean", 255.0 * torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", 255.0 * torch.tensor(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
@@ -77,16 +78,22 @@ class RecSM(nn.Module):
         both = self.features(torch.cat([left_n, right_n], dim=0))
         batch = left.shape[0]
         left_f = {name: f[:batch] for name, f in both.items()}
-        right_f = {name: f[batch:] for name, f in both.items()}
+        # Every correlation any SCS looks up, computed once per frame.
+        volumes = {name: row_correlation(f[:batch], f[batch:]) for name, f in both.items()}
         stages = Intermediates(scs=[])
         if context is None:
-            context = self.keyframe_head(left_f["small"], right_f["small"])
+            context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
-        for mrem in self.mrems[:k]:
-            out = mrem(left_f, right_f, context, keep_branches=keep_branches)
-            context = self.dom(out.disparity, left_n, right_n)
+        left_dom, right_dom = self.dom.downsample_images(left_n, right_n)
+        for index, mrem in enumerate(self.mrems[:k]):
+            out = mrem(left_f, volumes, context, keep_branches=keep_branches)
+            refined = self.dom.refine(out.disparity, left_dom, right_dom)
+            last = index == k - 1
+            context = self.dom.apply(out.disparity, refined, sharp=last)
             if keep_branches:
-                stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=context))
+                # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled.
+                emitted = context if last else self.dom.apply(out.disparity, refined, sharp=True)
+                stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted))
         return context, stages
 
     def _check_k(self, k: int | None) -> int:

@@ -18,9 +18,10 @@ from torch import nn
 
 from .attention import TemporalAttention
 from .config import BRANCH_NAMES, BRANCH_STRIDES
+from .correlation import residual_cost_volume, residual_offsets
 from .extractor import conv_bn_relu, near_zero_
 from .resample import downsample_disparity, upsample_disparity
-from .warp import residual_cost_volume, residual_offsets
+from .soft_argmin import soft_argmin
 
 
 class ResidualBranch(nn.Module):
@@ -39,14 +40,24 @@ class ResidualBranch(nn.Module):
         near_zero_(self.logits)
         self.register_buffer("offsets", residual_offsets(radius).view(1, offsets, 1, 1), persistent=False)
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        cost = residual_cost_volume(left, right, estimate, self.radius)
+    def forward(self, left: torch.Tensor, volume: torch.Tensor, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """left features and row_correlation volume at this scale, estimate and context in its pixels."""
+        cost = residual_cost_volume(volume, estimate, self.radius)
         if self.attention is not None:
             cost = cost * self.attention(context)
         # The estimate enters as a scale-free value: disparity / width of the search window.
         x = torch.cat([cost, left, estimate / (4.0 * self.radius)], dim=1)
-        probabilities = torch.softmax(self.logits(self.aggregate(x)), dim=1)
-        return (probabilities * self.offsets).sum(dim=1, keepdim=True)
+        return soft_argmin(self.logits(self.aggregate(x)), self.offsets)
+
+
+def context_pyramid(context: torch.Tensor, strides: tuple[int, ...]) -> dict[int, torch.Tensor]:
+    """The context at every branch stride, each pooled from the next finer one: the same averages
+    as pooling from full resolution (sizes are multiples of 16), read from maps 4-16x smaller."""
+    pyramid, current, current_stride = {}, context, 1
+    for stride in sorted(strides):
+        current = downsample_disparity(current, stride // current_stride)
+        pyramid[stride], current_stride = current, stride
+    return pyramid
 
 
 @dataclass
@@ -66,18 +77,20 @@ class MREM(nn.Module):
         )
 
     def forward(
-        self, left: dict[str, torch.Tensor], right: dict[str, torch.Tensor], context: torch.Tensor, keep_branches: bool = False
+        self, left: dict[str, torch.Tensor], volumes: dict[str, torch.Tensor], context: torch.Tensor, keep_branches: bool = False
     ) -> MREMOutput:
+        """left features and row_correlation volumes per branch name; context full resolution, pixels."""
         residual = None  # accumulated residual at the current branch's scale
         full_res_residual = torch.zeros_like(context)
         branches: dict[str, torch.Tensor] = {}
         previous_stride = None
+        contexts = context_pyramid(context, BRANCH_STRIDES)
         for name, stride in zip(BRANCH_NAMES, BRANCH_STRIDES):
-            context_here = downsample_disparity(context, stride)
+            context_here = contexts[stride]
             if residual is not None:
                 residual = upsample_disparity(residual, previous_stride // stride)
             estimate = context_here if residual is None else context_here + residual
-            epsilon = self.branches[name](left[name], right[name], estimate, context_here)
+            epsilon = self.branches[name](left[name], volumes[name], estimate, context_here)
             residual = epsilon if residual is None else residual + epsilon
             previous_stride = stride
             if keep_branches or name == BRANCH_NAMES[-1]:

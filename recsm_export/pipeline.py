@@ -41,7 +41,7 @@ class ExportOptions:
     out: Path = Path("bundle")
     providers: list[str] | None = None  # None: every available one
     frames: int = 10
-    atol: float = 0.05  # px, max abs difference allowed at any frame, open or closed loop
+    atol: float = 0.05  # px: max abs difference open loop; p99 closed loop (see validate.py)
     simplify: bool = True
     profile: bool = True
     random_init: bool = False

@@ -5,6 +5,7 @@ import torch
 from safetensors.torch import save_file
 
 from recsm import CheckpointError, RecSM, RecSMConfig, load_checkpoint, save_checkpoint
+from recsm.checkpoint import load_matching_weights
 
 
 def test_round_trip_gives_identical_outputs(tiny_model, tmp_path):
@@ -49,3 +50,19 @@ def test_truncated_and_foreign_files_are_refused(tiny_model, tmp_path):
         load_checkpoint(pickle_like)
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_checkpoint(tmp_path / "absent.safetensors")
+
+
+def test_fine_tuning_into_a_grown_model_loads_what_fits_and_names_the_rest(tmp_path):
+    torch.manual_seed(0)
+    bilinear = RecSM(RecSMConfig.preset("tiny", dom_upsample="bilinear"))
+    path = save_checkpoint(bilinear, tmp_path / "m.safetensors")
+    grown = RecSM(RecSMConfig.preset("tiny"))  # the same network plus the DOM's convex upsampler
+    fresh = load_matching_weights(grown, path)
+    assert fresh == ["dom.upsampler.mask.bias", "dom.upsampler.mask.weight"]
+    torch.testing.assert_close(grown.dom.head[0].weight, bilinear.dom.head[0].weight, rtol=0, atol=0)
+    # A checkpoint tensor that does not fit is refused by name, and nothing is half-loaded.
+    before = {k: v.clone() for k, v in grown.state_dict().items()}
+    wider = RecSM(RecSMConfig.preset("tiny", dom_channels=6))
+    with pytest.raises(CheckpointError, match=r"'dom\.[a-z0-9.]+' has shape \(6, .*model expects \(4, "):
+        load_matching_weights(grown, save_checkpoint(wider, tmp_path / "wider.safetensors"))
+    assert all(torch.equal(before[k], v) for k, v in grown.state_dict().items())

@@ -71,7 +71,7 @@ def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_p
         return result
 
     monkeypatch.setattr(pipeline, "simplify_graph", perturbing_simplify)
-    with pytest.raises(ValidationError, match=r"init.onnx at 64x128: open loop frame 0: max abs error .* > atol"):
+    with pytest.raises(ValidationError, match=r"init.onnx at 64x128: open loop frame 0: max abs error .* px \(limit 0.05\)"):
         export_bundle(tiny_options(out, k=[1, 2], frames=2), log=lambda m: None)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert [p.name for p in tmp_path.iterdir()] == ["bundle"]  # no partial directory left behind
@@ -143,3 +143,18 @@ def test_symlink_escaping_the_bundle_is_refused(bundle_copy, tmp_path):
     (bundle_copy / "init.onnx").symlink_to(outside)
     with pytest.raises(bundle_io.BundleUnsafePathError, match="resolves outside the bundle"):
         bundle_io.load(bundle_copy)
+
+
+def test_closed_loop_tolerates_a_few_amplified_pixels_but_not_a_systematic_error():
+    from recsm_export.validate import OutputComparison
+
+    torch_out = np.zeros((1, 1, 20, 50), np.float32)
+    one_pixel = torch_out.copy()
+    one_pixel[0, 0, 3, 7] = 0.2  # a single pixel where the recursion amplified rounding
+    assert not OutputComparison.of(one_pixel, torch_out, atol=0.05).passed  # open loop: every pixel
+    assert OutputComparison.of(one_pixel, torch_out, atol=0.05, max_limit=0.5).passed
+    runaway = one_pixel.copy()
+    runaway[0, 0, 3, 8] = 0.6
+    assert not OutputComparison.of(runaway, torch_out, atol=0.05, max_limit=0.5).passed
+    systematic = torch_out + 0.06  # every pixel a little off: the p99 shows it
+    assert not OutputComparison.of(systematic, torch_out, atol=0.05, max_limit=0.5).passed

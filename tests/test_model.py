@@ -47,7 +47,7 @@ def test_one_dom_instance_serves_every_scs(tiny_model):
     doms = [m for m in tiny_model.modules() if type(m).__name__ == "DOM"]
     assert len(doms) == 1
     calls = []
-    handle = doms[0].register_forward_hook(lambda *a: calls.append(1))
+    handle = doms[0].head.register_forward_hook(lambda *a: calls.append(1))
     x = torch.rand(1, 3, 64, 128) * 255
     with torch.no_grad():
         tiny_model(x, x, torch.full((1, 1, 64, 128), 4.0))

@@ -105,7 +105,8 @@ def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
     messages = []
     second = train(tiny_train_config(tmp_path / "second", 1, init_from=str(first.checkpoint)), log=messages.append)
     assert any("initialised from" in m for m in messages) and second.steps_done == 1
-    with pytest.raises(CheckpointError, match="config mismatch at 'num_scs'"):
+    # A K=2 model has no place for the third SCS of a K=3 checkpoint.
+    with pytest.raises(CheckpointError, match=r"'mrems\.2\.[a-z0-9.]+' has no place in this model"):
         train(tiny_train_config(tmp_path / "third", 1, k=2, init_from=str(first.checkpoint)), log=lambda m: None)
     with pytest.raises(ValueError, match="cannot be combined with --resume"):
         train(tiny_train_config(tmp_path / "second", 2, resume=True, init_from=str(first.checkpoint)), log=lambda m: None)

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from recsm.warp import residual_cost_volume, residual_offsets, warp_horizontal
+from recsm.warp import warp_horizontal
 
 
 def numpy_warp(image: np.ndarray, disparity: np.ndarray) -> np.ndarray:
@@ -32,15 +32,3 @@ def test_warp_far_outside_is_zero_and_integer_shift_is_exact():
     assert torch.all(far == 0)
     shifted = warp_horizontal(image, torch.full((1, 1, 1, 10), 2.0))
     assert shifted[0, 0, 0].tolist() == [0, 0, 0, 1, 2, 3, 4, 5, 6, 7]
-
-
-def test_residual_cost_volume_equals_correlation_with_warped_features():
-    torch.manual_seed(0)
-    left, right = torch.randn(2, 6, 4, 20), torch.randn(2, 6, 4, 20)
-    disparity = torch.rand(2, 1, 4, 20) * 8
-    radius = 3
-    cost = residual_cost_volume(left, right, disparity, radius)
-    assert cost.shape == (2, 2 * radius + 1, 4, 20)
-    for j, r in enumerate(residual_offsets(radius).tolist()):
-        expected = (left * warp_horizontal(right, disparity + r)).mean(1)
-        torch.testing.assert_close(cost[:, j], expected, atol=1e-5, rtol=1e-5)

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from safetensors import safe_open
 
-from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint, save_safetensors_atomically
+from ..checkpoint import CheckpointError, load_matching_weights, save_checkpoint, save_safetensors_atomically
 from ..config import RecSMConfig
 from ..data.synthetic import VALIDATION_SEEDS, generate_clip
 from ..evaluation import run_closed_loop, sequence_metrics
@@ -171,9 +171,9 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     if cfg.init_from:
         if cfg.resume:
             raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
-        model.load_state_dict(load_checkpoint(cfg.init_from, config=model_cfg).state_dict())
+        fresh = load_matching_weights(model, cfg.init_from)
         model.train()
-        log(f"initialised from {cfg.init_from}")
+        log(f"initialised from {cfg.init_from}" + (f"; newly initialised: {', '.join(fresh)}" if fresh else ""))
     if cfg.resume:
         if not state_path.exists():
             raise FileNotFoundError(f"--resume: no training state at {state_path}")

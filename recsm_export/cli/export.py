@@ -68,7 +68,7 @@ def run(
     out: Path = typer.Option(Path("bundle"), help="bundle directory (replaced only by a complete, validated bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to profile (default: all available)"),
     frames: int = typer.Option(10, help="closed-loop validation length"),
-    atol: float = typer.Option(0.05, help="max |onnx - torch| in pixels allowed at any frame"),
+    atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (no pixel beyond 10x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
     skip_profile: bool = typer.Option(False, "--skip-profile"),
     random_init: bool = typer.Option(False, "--random-init", help="untrained weights of --preset (profiling only)"),

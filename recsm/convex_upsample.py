@@ -1,0 +1,41 @@
+"""Learned convex upsampling (RAFT, Teed & Deng 2020) of a coarse disparity map.
+
+Each full-resolution pixel is a convex combination of the 3x3 coarse neighbours around its coarse
+pixel, with weights predicted from features at the coarse scale. Unlike bilinear upsampling it
+can put a depth edge exactly where the image has one, so a refinement at 1/4 still gives sharp
+full-resolution edges. Built from Pad, Slice, Exp, ReduceSum and DepthToSpace: exportable at any
+opset ONNX Runtime and TensorRT run.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .extractor import near_zero_
+
+
+def neighbours_3x3(x: torch.Tensor) -> torch.Tensor:
+    """[B, 1, H, W] -> [B, 9, H, W]: the 3x3 neighbourhood of every pixel (replicate at borders)."""
+    h, w = x.shape[-2:]
+    padded = F.pad(x, (1, 1, 1, 1), mode="replicate")
+    return torch.cat([padded[:, :, dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3)], dim=1)
+
+
+class ConvexUpsampler(nn.Module):
+    def __init__(self, feature_channels: int, factor: int):
+        super().__init__()
+        self.factor = factor
+        self.mask = nn.Conv2d(feature_channels, 9 * factor * factor, 1)
+        # Near-zero logits: equal weights, a 3x3 box filter of the nearest coarse values.
+        near_zero_(self.mask)
+
+    def forward(self, values: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w] -> [B, 1, f*h, f*w] in full-resolution pixels."""
+        b, _, h, w = values.shape
+        f2 = self.factor * self.factor
+        logits = self.mask(features).view(b, 9, f2, h, w)
+        weights = torch.exp(logits - logits.amax(dim=1, keepdim=True))
+        combined = (weights * neighbours_3x3(values).unsqueeze(2)).sum(1) / weights.sum(1)  # [B, f2, h, w]
+        return F.pixel_shuffle(combined * self.factor, self.factor)

@@ -1,0 +1,54 @@
+"""Correlation of left and right features for rectified stereo: computed once per frame, looked up per SCS.
+
+A rectified match lies on the same row, so every correlation any branch can ask for is an entry of
+the row-wise all-pairs volume V[b, y, x, j] = <left(x, y), right(j, y)> / C, one batched matrix
+product per scale (the idea of RAFT-Stereo's correlation pyramid). Each residual branch then needs
+only a gather of 2R+2 scalars per pixel from V, not 2R+2 feature vectors: the per-SCS cost of the
+search no longer depends on the feature width, which is what keeps stacking SCS cheap.
+
+The values are exactly those of correlating left features with right features sampled at x - d - r
+with linear interpolation and zero outside the image.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def row_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """left, right [B, C, H, W] -> V [B, H, W, W] with V[b, y, x, j] = mean_c left[b, c, y, x] * right[b, c, y, j]."""
+    channels = left.shape[1]
+    return torch.matmul(left.permute(0, 2, 3, 1), right.permute(0, 2, 1, 3)) / channels
+
+
+def residual_offsets(radius: int, device=None, dtype=torch.float32) -> torch.Tensor:
+    """Offsets r of the residual cost volume, in the channel order residual_cost_volume returns.
+
+    The order is descending (R .. -R): that is the order in which the shared integer columns line
+    up, so no flip is needed in the graph.
+    """
+    return torch.arange(radius, -radius - 1, -1, device=device, dtype=dtype)
+
+
+def residual_cost_volume(volume: torch.Tensor, disparity: torch.Tensor, radius: int) -> torch.Tensor:
+    """Correlation of each left pixel with the right image at x - (d + r), r in [-R, R].
+
+    volume: row_correlation at this scale, [B, H, W, W]; disparity: [B, 1, H, W] at this scale.
+    Returns [B, 2R+1, H, W], channel j holding the offset residual_offsets(R)[j].
+
+    All candidates x - d - r share the fractional part of x - d, so 2R+2 integer columns are looked
+    up once and each candidate is the blend of two neighbours (correlation is linear in the right
+    feature). Columns outside the image read as zero.
+    """
+    width = volume.shape[-1]
+    x = torch.arange(width, device=volume.device, dtype=volume.dtype).view(1, 1, 1, width)
+    position = x - disparity.detach()
+    base = torch.floor(position)
+    weight = (position - base).permute(0, 2, 3, 1)  # [B, H, W, 1]
+    steps = torch.arange(-radius, radius + 2, device=volume.device, dtype=volume.dtype)
+    cols = base.permute(0, 2, 3, 1) + steps  # [B, H, W, 2R+2]
+    inside = ((cols >= 0) & (cols <= width - 1)).to(volume.dtype)
+    corr = torch.gather(volume, 3, cols.clamp(0, width - 1).to(torch.int64)) * inside  # [B, H, W, 2R+2]
+    # Candidate r sits between columns base - r and base - r + 1, i.e. steps index R - r and R - r + 1.
+    cost = corr[..., : 2 * radius + 1] * (1 - weight) + corr[..., 1:] * weight
+    return cost.permute(0, 3, 1, 2)

@@ -1,0 +1,36 @@
+import torch
+
+from recsm.convex_upsample import ConvexUpsampler, neighbours_3x3
+from recsm.soft_argmin import soft_argmin
+
+
+def test_soft_argmin_is_the_softmax_expectation_even_for_huge_logits():
+    torch.manual_seed(0)
+    logits = torch.randn(2, 7, 3, 5) * 4
+    values = torch.arange(7.0).view(1, 7, 1, 1)
+    expected = (torch.softmax(logits, 1) * values).sum(1, keepdim=True)
+    torch.testing.assert_close(soft_argmin(logits, values), expected)
+    assert torch.isfinite(soft_argmin(logits + 1e4, values)).all()  # exp would overflow without the max
+
+
+def test_convex_upsampling_scales_values_and_can_keep_an_edge_sharp():
+    up = ConvexUpsampler(feature_channels=3, factor=4)
+    coarse = torch.zeros(1, 1, 4, 6)
+    coarse[..., 3:] = 10.0  # an edge between coarse columns 2 and 3
+    with torch.no_grad():
+        up.mask.weight.zero_()
+        up.mask.bias.zero_()
+        flat = up(torch.full((1, 1, 4, 6), 2.5), torch.zeros(1, 3, 4, 6))
+        torch.testing.assert_close(flat, torch.full((1, 1, 16, 24), 10.0))  # 2.5 coarse px = 10 full-res px
+        # Weight only the centre neighbour (index 4 of the 3x3): nearest-neighbour upsampling, a step edge.
+        up.mask.bias.view(9, 16)[4] = 50.0
+        sharp = up(coarse, torch.zeros(1, 3, 4, 6))[0, 0, 0]
+    assert sharp[:12].abs().max() < 1e-3 and (sharp[12:] - 40.0).abs().max() < 1e-3
+
+
+def test_neighbours_are_replicated_at_the_border():
+    x = torch.arange(6.0).view(1, 1, 2, 3)
+    n = neighbours_3x3(x)
+    assert n.shape == (1, 9, 2, 3)
+    assert n[0, 4].equal(x[0, 0])  # centre
+    assert n[0, 0, 0, 0].item() == 0.0 and n[0, 8, 1, 2].item() == 5.0  # corners clamp to the image
