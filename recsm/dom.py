@@ -61,7 +61,7 @@ class DOM(nn.Module):
 
     def forward(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor, sharp: bool = True) -> torch.Tensor:
         """disparity [B,1,H,W] px at full resolution; left/right normalised images from downsample_images."""
-        return self.apply(disparity, self.refine(disparity, left, right), sharp)
+        return self.add_residual(disparity, self.refine(disparity, left, right), sharp)
 
     def refine(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The residual at the DOM's scale and the features it came from."""
@@ -72,7 +72,7 @@ class DOM(nn.Module):
         features = self.blocks(self.head(torch.cat(inputs, dim=1)))
         return self.residual(features), features
 
-    def apply(self, disparity: torch.Tensor, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:
+    def add_residual(self, disparity: torch.Tensor, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:
         """relu(disparity + residual at full resolution); `sharp` picks convex over bilinear upsampling
         when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
         residual, features = refined

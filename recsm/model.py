@@ -89,10 +89,10 @@ class RecSM(nn.Module):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
             refined = self.dom.refine(out.disparity, left_dom, right_dom)
             last = index == k - 1
-            context = self.dom.apply(out.disparity, refined, sharp=last)
+            context = self.dom.add_residual(out.disparity, refined, sharp=last)
             if keep_branches:
                 # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled.
-                emitted = context if last else self.dom.apply(out.disparity, refined, sharp=True)
+                emitted = context if last else self.dom.add_residual(out.disparity, refined, sharp=True)
                 stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted))
         return context, stages
 
