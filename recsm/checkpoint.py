@@ -65,9 +65,9 @@ def load_checkpoint(
     mismatching config field or tensor.
     """
     path = Path(path)
-    metadata = read_checkpoint_metadata(path)
-    if metadata.get("format") != FORMAT or "recsm_config" not in metadata:
-        raise CheckpointError(f"{path}: not a RecSM checkpoint (metadata format={metadata.get('format')!r}, expected {FORMAT!r})")
+    metadata = _recsm_metadata(path)
+    if "recsm_config" not in metadata:
+        raise CheckpointError(f"{path}: not a RecSM checkpoint (no recsm_config in its metadata)")
     try:
         stored = RecSMConfig.from_json(metadata["recsm_config"])
     except (ValueError, TypeError) as error:
@@ -76,24 +76,7 @@ def load_checkpoint(
         field_name, want, have = _first_config_difference(config, stored)
         raise CheckpointError(f"{path}: config mismatch at {field_name!r}: expected {want!r}, checkpoint has {have!r}")
     model = RecSM(stored)
-    expected = model.state_dict()
-    try:
-        with safe_open(str(path), framework="pt", device=map_location) as f:
-            names = set(f.keys())
-            for name, tensor in expected.items():
-                if name not in names:
-                    raise CheckpointError(f"{path}: tensor {name!r} is missing from the checkpoint")
-                if tuple(f.get_slice(name).get_shape()) != tuple(tensor.shape):
-                    raise CheckpointError(
-                        f"{path}: tensor {name!r} has shape {tuple(f.get_slice(name).get_shape())}, model expects {tuple(tensor.shape)}"
-                    )
-            unexpected = sorted(names - set(expected))
-            if unexpected:
-                raise CheckpointError(f"{path}: unexpected tensor {unexpected[0]!r} in the checkpoint")
-            state = {name: f.get_tensor(name) for name in expected}
-    except (SafetensorError, OSError, RuntimeError) as error:
-        raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
-    model.load_state_dict(state)
+    model.load_state_dict(_read_fitting_state(path, model.state_dict(), allow_missing=False, device=map_location))
     return model.eval()
 
 
@@ -105,24 +88,41 @@ def load_matching_weights(model: RecSM, path: str | os.PathLike) -> list[str]:
     checkpoint did not have, which keep their fresh initialisation.
     """
     path = Path(path)
+    _recsm_metadata(path)
+    expected = model.state_dict()
+    state = _read_fitting_state(path, expected, allow_missing=True)
+    model.load_state_dict(state, strict=False)
+    return sorted(set(expected) - set(state))
+
+
+def _recsm_metadata(path: Path) -> dict[str, str]:
     metadata = read_checkpoint_metadata(path)
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a RecSM checkpoint (metadata format={metadata.get('format')!r}, expected {FORMAT!r})")
-    expected = model.state_dict()
+    return metadata
+
+
+def _read_fitting_state(path: Path, expected: dict[str, torch.Tensor], allow_missing: bool, device: str = "cpu") -> dict:
+    """The file's tensors, each checked against `expected` (the model's state_dict) before any is read:
+    a model tensor missing from the file (unless allow_missing), a shape that differs, or a file
+    tensor the model has no place for raises CheckpointError naming the first."""
     try:
-        with safe_open(str(path), framework="pt") as f:
-            state = {}
-            for name in f.keys():
+        with safe_open(str(path), framework="pt", device=device) as f:
+            names = set(f.keys())
+            for name, tensor in expected.items():
+                if name not in names:
+                    if allow_missing:
+                        continue
+                    raise CheckpointError(f"{path}: tensor {name!r} is missing from the checkpoint")
                 shape = tuple(f.get_slice(name).get_shape())
-                if name not in expected:
-                    raise CheckpointError(f"{path}: tensor {name!r} has no place in this model")
-                if shape != tuple(expected[name].shape):
-                    raise CheckpointError(f"{path}: tensor {name!r} has shape {shape}, model expects {tuple(expected[name].shape)}")
-                state[name] = f.get_tensor(name)
+                if shape != tuple(tensor.shape):
+                    raise CheckpointError(f"{path}: tensor {name!r} has shape {shape}, model expects {tuple(tensor.shape)}")
+            unexpected = sorted(names - set(expected))
+            if unexpected:
+                raise CheckpointError(f"{path}: unexpected tensor {unexpected[0]!r} has no place in this model")
+            return {name: f.get_tensor(name) for name in expected if name in names}
     except (SafetensorError, OSError, RuntimeError) as error:
         raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
-    model.load_state_dict(state, strict=False)
-    return sorted(set(expected) - set(state))
 
 
 def _first_config_difference(a, b, prefix: str = ""):
