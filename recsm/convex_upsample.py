@@ -3,7 +3,7 @@
 Each full-resolution pixel is a convex combination of the 3x3 coarse neighbours around its coarse
 pixel, with weights predicted from features at the coarse scale. Unlike bilinear upsampling it
 can put a depth edge exactly where the image has one, so a refinement at 1/4 still gives sharp
-full-resolution edges. Built from Pad, Slice, Exp, ReduceSum and DepthToSpace: exportable at any
+full-resolution edges. Built from Pad, Slice, the written-out soft-argmin and DepthToSpace: exportable at any
 opset ONNX Runtime and TensorRT run.
 """
 
@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .extractor import near_zero_
+from .soft_argmin import soft_argmin
 
 
 def neighbours_3x3(x: torch.Tensor) -> torch.Tensor:
@@ -36,6 +37,5 @@ class ConvexUpsampler(nn.Module):
         b, _, h, w = values.shape
         f2 = self.factor * self.factor
         logits = self.mask(features).view(b, 9, f2, h, w)
-        weights = torch.exp(logits - logits.amax(dim=1, keepdim=True))
-        combined = (weights * neighbours_3x3(values).unsqueeze(2)).sum(1) / weights.sum(1)  # [B, f2, h, w]
+        combined = soft_argmin(logits, neighbours_3x3(values).unsqueeze(2)).squeeze(1)  # [B, f2, h, w]
         return F.pixel_shuffle(combined * self.factor, self.factor)

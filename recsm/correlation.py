@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import torch
 
+from .warp import match_positions
+
 
 def row_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """left, right [B, C, H, W] -> V [B, H, W, W] with V[b, y, x, j] = mean_c left[b, c, y, x] * right[b, c, y, j]."""
@@ -41,8 +43,7 @@ def residual_cost_volume(volume: torch.Tensor, disparity: torch.Tensor, radius: 
     feature). Columns outside the image read as zero.
     """
     width = volume.shape[-1]
-    x = torch.arange(width, device=volume.device, dtype=volume.dtype).view(1, 1, 1, width)
-    position = x - disparity.detach()
+    position = match_positions(disparity.detach())
     base = torch.floor(position)
     weight = (position - base).permute(0, 2, 3, 1)  # [B, H, W, 1]
     steps = torch.arange(-radius, radius + 2, device=volume.device, dtype=volume.dtype)

@@ -59,12 +59,10 @@ class DOM(nn.Module):
             return left, right
         return F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
 
-    def forward(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor, sharp: bool = True) -> torch.Tensor:
-        """disparity [B,1,H,W] px at full resolution; left/right normalised images from downsample_images."""
-        return self.add_residual(disparity, self.refine(disparity, left, right), sharp)
-
+    # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
     def refine(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The residual at the DOM's scale and the features it came from."""
+        """disparity [B,1,H,W] px at full resolution; left/right normalised images from downsample_images.
+        Returns the residual at the DOM's scale and the features it came from."""
         d = downsample_disparity(disparity, self.stride)
         inputs = [d / self.max_disparity, left]
         if self.photometric:

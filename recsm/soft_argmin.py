@@ -11,6 +11,9 @@ import torch
 
 
 def soft_argmin(logits: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
-    """logits [B, N, H, W], values [1, N, 1, 1] -> [B, 1, H, W] = sum softmax(logits) * values."""
+    """logits [B, N, ...], values broadcastable to them -> [B, 1, ...] = sum over N of softmax(logits) * values.
+
+    The values are fixed candidates ([1, N, 1, 1]: disparity offsets) or per pixel (the neighbours
+    of a convex upsampling)."""
     weights = torch.exp(logits - logits.amax(dim=1, keepdim=True))
     return (weights * values).sum(dim=1, keepdim=True) / weights.sum(dim=1, keepdim=True)

@@ -28,7 +28,7 @@ def gather_columns(x_nhwc: torch.Tensor, columns: torch.Tensor) -> torch.Tensor:
     return picked.view(b, h, w, k, c)
 
 
-def _positions(disparity: torch.Tensor) -> torch.Tensor:
+def match_positions(disparity: torch.Tensor) -> torch.Tensor:
     """x - d for every pixel: where the left pixel x finds its match in the right image."""
     width = disparity.shape[-1]
     x = torch.arange(width, device=disparity.device, dtype=disparity.dtype)
@@ -42,7 +42,7 @@ def warp_horizontal(image: torch.Tensor, disparity: torch.Tensor) -> torch.Tenso
     right view onto the left one.
     """
     width = image.shape[-1]
-    position = _positions(disparity)  # [B, 1, H, W]
+    position = match_positions(disparity)  # [B, 1, H, W]
     left_col = torch.floor(position)
     weight = (position - left_col).permute(0, 2, 3, 1)  # [B, H, W, 1]
     cols = torch.cat([left_col, left_col + 1], dim=1).permute(0, 2, 3, 1)  # [B, H, W, 2]
