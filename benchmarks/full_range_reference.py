@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from recsm.config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from recsm.correlation import residual_cost_volume, residual_offsets, row_correlation
+from recsm.correlation import lookup_border, residual_cost_volume, residual_offsets, row_correlation
 from recsm.extractor import FeaturePyramid, conv_bn_relu
 from recsm.resample import upsample_disparity
 from recsm.soft_argmin import soft_argmin
@@ -91,7 +91,7 @@ class Correlation2D(nn.Module):
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         l, r = self.features(left, right)
         center = torch.zeros_like(l[:, :1]) + float(self.radius)
-        cost = residual_cost_volume(row_correlation(l, r), center, self.radius)
+        cost = residual_cost_volume(row_correlation(l, r, lookup_border(self.radius)), center, self.radius)
         logits = self.logits(self.aggregate(torch.cat([cost, l], 1)))
         return upsample_disparity(soft_argmin(logits, self.values), STRIDE)
 

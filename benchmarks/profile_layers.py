@@ -24,6 +24,7 @@ import torch
 from recsm import RecSM, RecSMConfig, load_checkpoint
 from recsm_export.export import example_inputs, export_graph
 from recsm_export.graphs import KEYFRAME_SPEC, step_spec
+from recsm_export.cpu_layout import align_for_blocked_layout
 from recsm_export.simplify import simplify_graph
 
 
@@ -79,6 +80,7 @@ def main() -> None:
         path = Path(tmp) / spec.file
         export_graph(model, spec, path, 17, height, width)
         simplify_graph(path)
+        align_for_blocked_layout(path)
         feeds = {n: t.numpy() for n, t in zip(spec.input_names, example_inputs(spec, height, width, seed=1))}
         events = profile(path, feeds, args.runs, args.threads)
     by_module: dict[str, float] = defaultdict(float)

@@ -33,6 +33,7 @@ from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
 from recsm_export.export import example_inputs, export_graph  # noqa: E402
 from recsm_export.flops import count_flops  # noqa: E402
 from recsm_export.graphs import KEYFRAME_SPEC, GraphSpec, graph_module, step_spec  # noqa: E402
+from recsm_export.cpu_layout import align_for_blocked_layout  # noqa: E402
 from recsm_export.simplify import simplify_graph  # noqa: E402
 
 RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
@@ -83,6 +84,7 @@ def export_reference(model: torch.nn.Module, path: Path, height: int, width: int
         torch.onnx.export(_Module(model).eval(), (left, right), str(path), input_names=["left", "right"],
                           output_names=["disp"], opset_version=17, dynamo=False)
     simplify_graph(path)
+    align_for_blocked_layout(path)  # the same chain as RecSM's graphs
     return path
 
 
@@ -224,6 +226,7 @@ def main() -> None:
                 path = tmp / f"{height}x{width}_{spec.file}"
                 export_graph(model, spec, path, 17, height, width)
                 simplify_graph(path)
+                align_for_blocked_layout(path)
                 row = measure_graph(model if (height, width) == MAIN else None, spec, path, height, width, args.runs, args.threads)
                 row.update(file=spec.file, k=spec.k)
                 results["graphs"].append(row)

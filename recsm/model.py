@@ -14,7 +14,8 @@ import torch
 from torch import nn
 
 from .config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from .correlation import row_correlation
+from .config import BRANCH_NAMES
+from .correlation import lookup_border, row_correlation
 from .dom import DOM
 from .extractor import FeaturePyramid
 from .keyframe import KeyframeHead
@@ -46,6 +47,10 @@ class RecSM(nn.Module):
         )
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
+        # Zero border of each scale's correlation volume: enough for the widest lookup at that scale.
+        radii = {name: [cfg.range_for(i)[b] for i in range(cfg.num_scs)] for b, name in enumerate(BRANCH_NAMES)}
+        radii["small"].append(self.keyframe_head.radius)
+        self.volume_borders = {name: lookup_border(max(r)) for name, r in radii.items()}
         self.register_buffer("mean", 255.0 * torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", 255.0 * torch.tensor(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -79,7 +84,7 @@ class RecSM(nn.Module):
         batch = left.shape[0]
         left_f = {name: f[:batch] for name, f in both.items()}
         # Every correlation any SCS looks up, computed once per frame.
-        volumes = {name: row_correlation(f[:batch], f[batch:]) for name, f in both.items()}
+        volumes = {name: row_correlation(f[:batch], f[batch:], self.volume_borders[name]) for name, f in both.items()}
         stages = Intermediates(scs=[])
         if context is None:
             context = self.keyframe_head(left_f["small"], volumes["small"])

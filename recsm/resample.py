@@ -1,6 +1,17 @@
-"""Moving disparity maps between scales: values are in pixels, so they scale with the resolution."""
+"""Moving disparity maps between scales: values are in pixels, so they scale with the resolution.
+
+Upsampling is bilinear (align_corners=False, the edge pixel repeated at the border) written as what
+it is for an integer factor f: every output pixel of phase (i, j) inside its f x f block is a fixed
+weighting of the 3x3 coarse neighbourhood. So it runs as one 3x3 convolution with f*f fixed output
+channels at the coarse scale and a DepthToSpace (pixel shuffle). That is the same function as
+F.interpolate to float rounding, but ONNX Runtime's CPU provider otherwise runs a Resize that
+follows a convolution in its blocked layout, padded to 16 channels: a 1-channel disparity was
+upsampled 16 times over at full resolution, and then reordered back.
+"""
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import torch
 import torch.nn.functional as F
@@ -13,8 +24,35 @@ def downsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
     return F.avg_pool2d(disparity, factor) / factor
 
 
+@lru_cache(maxsize=None)
+def _bilinear_taps(factor: int) -> torch.Tensor:
+    """[f, 3]: weights of the coarse neighbours (i-1, i, i+1) for each output phase along one axis."""
+    taps = torch.zeros(factor, 3, dtype=torch.float64)
+    for phase in range(factor):
+        # Source coordinate of output pixel f*i + phase, relative to coarse pixel i.
+        offset = (phase + 0.5) / factor - 0.5
+        if offset < 0:
+            taps[phase, 0], taps[phase, 1] = -offset, 1 + offset
+        else:
+            taps[phase, 1], taps[phase, 2] = 1 - offset, offset
+    return taps
+
+
+def bilinear_phase_kernel(factor: int, scale: float = 1.0, dtype=torch.float32, device=None) -> torch.Tensor:
+    """[f*f, 1, 3, 3] conv weights: output channel i*f + j is row phase i, column phase j (pixel_shuffle order)."""
+    taps = _bilinear_taps(factor)
+    kernel = taps[:, None, :, None] * taps[None, :, None, :]  # [f, f, 3, 3]
+    return (kernel.reshape(factor * factor, 1, 3, 3) * scale).to(dtype=dtype, device=device)
+
+
+def upsample_bilinear(x: torch.Tensor, factor: int, scale: float = 1.0) -> torch.Tensor:
+    """scale * F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False) for [B, 1, H, W]."""
+    kernel = bilinear_phase_kernel(factor, scale, x.dtype, x.device)
+    return F.pixel_shuffle(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kernel), factor)
+
+
 def upsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
     """Bilinear upsampling by `factor`, values multiplied by it. factor 1 returns the input."""
     if factor == 1:
         return disparity
-    return F.interpolate(disparity, scale_factor=factor, mode="bilinear", align_corners=False) * factor
+    return upsample_bilinear(disparity, factor, scale=float(factor))

@@ -1,4 +1,4 @@
-"""The export chain, one direction: checkpoint -> torch -> ONNX -> simplify -> validate -> profile -> bundle.
+"""The export chain, one direction: checkpoint -> torch -> ONNX -> simplify -> CPU layout -> validate -> profile -> bundle.
 
 Each stage is a function in its own module with plain inputs and a result object; this module
 only runs them in order and assembles the manifest.
@@ -23,6 +23,7 @@ from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .profile import ProfileReport, profile_graphs
 from .providers import ProviderStatus, resolve
 from .runtime import sha256_file
+from .cpu_layout import align_for_blocked_layout
 from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
 
@@ -43,6 +44,7 @@ class ExportOptions:
     frames: int = 10
     atol: float = 0.05  # px: max abs difference open loop; p99 closed loop (see validate.py)
     simplify: bool = True
+    cpu_layout: bool = True  # exact rewrites for ONNX Runtime's blocked CPU layout (cpu_layout.py)
     profile: bool = True
     random_init: bool = False
     preset: str = "lite"
@@ -121,7 +123,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     specs = [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]
     providers: list[ProviderStatus] = resolve(options.providers) if options.profile else []
     with bundle_io.staging_directory(Path(options.out)) as staging:
-        exports, simplifications, validations = [], [], []
+        exports, simplifications, layouts, validations = [], [], [], []
         for spec in specs:
             log(f"export {spec.file} (opset {options.opset}{', dynamic H, W' if options.dynamic else ''})")
             exports.append(export_graph(model, spec, staging / spec.file, options.opset, options.height, options.width,
@@ -134,6 +136,13 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
                 nodes = exports[-1].nodes
                 result = SimplifyResult(spec.file, False, nodes, nodes, 0.0, "skipped (--no-simplify)")
             simplifications.append(result)
+            if options.cpu_layout:
+                layout = align_for_blocked_layout(staging / spec.file)
+                if layout.error:
+                    log(f"  CPU layout rewrite failed on {spec.file}; keeping the graph as it was ({layout.error})")
+                layouts.append(layout)
+            else:
+                layouts.append(None)
         for height, width in validation_sizes(options, cfg.size_multiple):
             clip = validation_clip(height, width, options.frames + 1)
             for spec in specs:
@@ -148,7 +157,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
             log("profile " + ", ".join(p.name for p in providers if p.available))
             profile = profile_graphs(model, [(s, staging / s.file) for s in specs], providers, options.height, options.width,
                                      runs=options.profile_runs, threads=options.threads)
-        manifest = build_manifest(options, cfg, provenance, specs, exports, simplifications, validations, profile)
+        manifest = build_manifest(options, cfg, provenance, specs, exports, simplifications, layouts, validations, profile)
         bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
                                                            "graphs": [v.to_dict() for v in validations]})
         bundle_io.write_json(staging / "profile.json", profile.to_dict() if profile else {"skipped": True})
@@ -170,13 +179,14 @@ def _version(package: str) -> str:
         return "not installed"
 
 
-def build_manifest(options, cfg, provenance, specs, exports, simplifications, validations, profile) -> dict:
+def build_manifest(options, cfg, provenance, specs, exports, simplifications, layouts, validations, profile) -> dict:
     graphs = {}
-    for spec, exported, simplified in zip(specs, exports, simplifications):
+    for spec, exported, simplified, layout in zip(specs, exports, simplifications, layouts):
         io = spec.io_description("height" if options.dynamic else options.height, "width" if options.dynamic else options.width)
         graphs[spec.name] = {"file": spec.file, "k": spec.k, **io, "nodes_before": simplified.nodes_before,
                              "nodes_after": simplified.nodes_after, "simplified": simplified.simplified,
-                             "simplify_error": simplified.error, "export_seconds": round(exported.seconds, 2)}
+                             "simplify_error": simplified.error, "export_seconds": round(exported.seconds, 2),
+                             "cpu_layout": layout.to_dict() if layout else "skipped (--no-cpu-layout)"}
     per_graph = {}
     for v in validations:
         row = per_graph.setdefault(v.file, {"passed": True, "worst_max_abs_px": 0.0, "closed_loop_final_max_abs_px": None})

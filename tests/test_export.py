@@ -24,6 +24,10 @@ def test_every_k_and_the_keyframe_graph_export_at_opset_17_and_validate(tiny_bun
         meta = {p.key: p.value for p in proto.metadata_props}
         assert meta["recsm.preset"] == "tiny" and "UNTRAINED" in meta["recsm.weights"]
         assert graph["nodes_after"] <= graph["nodes_before"]
+        # The tiny DOM's residual blocks end in LeakyRelu after an Add: rewritten for the blocked layout.
+        assert graph["cpu_layout"]["error"] is None and graph["cpu_layout"]["leaky_relus_rewritten"] > 0
+        producer = {output: n.op_type for n in proto.graph.node for output in n.output}
+        assert not [n for n in proto.graph.node if n.op_type == "LeakyRelu" and producer.get(n.input[0]) == "Add"]
     step_validations = [v for v in tiny_bundle.validations if v.file != "init.onnx"]
     assert all(len(v.closed_loop) == 3 and len(v.open_loop) == 3 for v in step_validations)
     assert all(v.passed for v in tiny_bundle.validations)
@@ -50,6 +54,7 @@ def test_dynamic_graphs_validate_at_two_sizes(tmp_path):
     sizes = {(v.height, v.width) for v in report.validations}
     assert sizes == {(64, 128), (48, 144)}
     assert report.manifest["graphs"]["recsm_k2"]["inputs"][0]["shape"] == [1, 3, "height", "width"]
+    assert report.manifest["graphs"]["recsm_k2"]["cpu_layout"]["convs_padded"] == 0  # zero channels need a static size
 
 
 def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_path, monkeypatch):

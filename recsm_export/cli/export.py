@@ -70,6 +70,7 @@ def run(
     frames: int = typer.Option(10, help="closed-loop validation length"),
     atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (no pixel beyond 10x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
+    no_cpu_layout: bool = typer.Option(False, "--no-cpu-layout", help="skip the exact rewrites for ONNX Runtime's blocked CPU layout"),
     skip_profile: bool = typer.Option(False, "--skip-profile"),
     random_init: bool = typer.Option(False, "--random-init", help="untrained weights of --preset (profiling only)"),
     preset: str = typer.Option("lite", help="preset for --random-init"),
@@ -79,7 +80,7 @@ def run(
     options = ExportOptions(
         k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
         providers=[p.strip() for p in providers.split(",") if p.strip()] if providers else None, frames=frames, atol=atol,
-        simplify=not no_simplify, profile=not skip_profile, random_init=random_init, preset=preset,
+        simplify=not no_simplify, cpu_layout=not no_cpu_layout, profile=not skip_profile, random_init=random_init, preset=preset,
         profile_runs=profile_runs, threads=threads,
     )
     if random_init and checkpoint:
