@@ -24,30 +24,29 @@ def downsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
     return F.avg_pool2d(disparity, factor) / factor
 
 
-@lru_cache(maxsize=None)
-def _bilinear_taps(factor: int) -> torch.Tensor:
-    """[f, 3]: weights of the coarse neighbours (i-1, i, i+1) for each output phase along one axis."""
-    taps = torch.zeros(factor, 3, dtype=torch.float64)
+def _bilinear_taps(factor: int) -> list[list[float]]:
+    """[f][3]: weights of the coarse neighbours (i-1, i, i+1) for each output phase along one axis."""
+    taps = []
     for phase in range(factor):
         # Source coordinate of output pixel f*i + phase, relative to coarse pixel i.
         offset = (phase + 0.5) / factor - 0.5
-        if offset < 0:
-            taps[phase, 0], taps[phase, 1] = -offset, 1 + offset
-        else:
-            taps[phase, 1], taps[phase, 2] = 1 - offset, offset
+        taps.append([-offset, 1 + offset, 0.0] if offset < 0 else [0.0, 1 - offset, offset])
     return taps
 
 
-def bilinear_phase_kernel(factor: int, scale: float = 1.0, dtype=torch.float32, device=None) -> torch.Tensor:
-    """[f*f, 1, 3, 3] conv weights: output channel i*f + j is row phase i, column phase j (pixel_shuffle order)."""
+@lru_cache(maxsize=None)
+def bilinear_phase_kernel(factor: int, scale: float = 1.0) -> torch.Tensor:
+    """[f*f, 1, 3, 3] conv weights: output channel i*f + j is row phase i, column phase j (pixel_shuffle order).
+
+    Built from Python numbers, so a traced graph holds it as one constant."""
     taps = _bilinear_taps(factor)
-    kernel = taps[:, None, :, None] * taps[None, :, None, :]  # [f, f, 3, 3]
-    return (kernel.reshape(factor * factor, 1, 3, 3) * scale).to(dtype=dtype, device=device)
+    kernel = [[[[scale * taps[i][dy] * taps[j][dx] for dx in range(3)] for dy in range(3)]] for i in range(factor) for j in range(factor)]
+    return torch.tensor(kernel, dtype=torch.float32)
 
 
 def upsample_bilinear(x: torch.Tensor, factor: int, scale: float = 1.0) -> torch.Tensor:
     """scale * F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False) for [B, 1, H, W]."""
-    kernel = bilinear_phase_kernel(factor, scale, x.dtype, x.device)
+    kernel = bilinear_phase_kernel(factor, scale).to(x)
     return F.pixel_shuffle(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kernel), factor)
 
 

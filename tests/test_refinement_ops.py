@@ -1,6 +1,9 @@
+import pytest
 import torch
+import torch.nn.functional as F
 
 from recsm.convex_upsample import ConvexUpsampler, neighbours_3x3
+from recsm.resample import upsample_disparity
 from recsm.soft_argmin import soft_argmin
 
 
@@ -34,3 +37,10 @@ def test_neighbours_are_replicated_at_the_border():
     assert n.shape == (1, 9, 2, 3)
     assert n[0, 4].equal(x[0, 0])  # centre
     assert n[0, 0, 0, 0].item() == 0.0 and n[0, 8, 1, 2].item() == 5.0  # corners clamp to the image
+
+
+@pytest.mark.parametrize("factor", [2, 4, 16])
+def test_upsample_disparity_is_bilinear_interpolation_times_the_factor(factor):
+    disparity = torch.rand(2, 1, 5, 7) * 40
+    expected = F.interpolate(disparity, scale_factor=factor, mode="bilinear", align_corners=False) * factor
+    torch.testing.assert_close(upsample_disparity(disparity, factor), expected, rtol=1e-5, atol=1e-4)
