@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from recsm.config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from recsm.correlation import lookup_border, residual_cost_volume, residual_offsets, row_correlation
+from recsm.correlation import residual_offsets, row_correlation
 from recsm.extractor import FeaturePyramid, conv_bn_relu
 from recsm.resample import upsample_disparity
 from recsm.soft_argmin import soft_argmin
@@ -74,6 +74,21 @@ class GroupCorrelation3D(nn.Module):
         return upsample_disparity(soft_argmin(logits, self.values), STRIDE)
 
 
+def full_range_cost(volume: torch.Tensor, radius: int) -> torch.Tensor:
+    """volume [B, H, W, W] (row_correlation, no border) -> [B, 2R+1, H, W]: channel j is disparity 2R - j
+    (RecSM's descending candidate order), V[b, y, x, x - d], zero where x - d falls left of the image.
+
+    Every candidate of a full-range search is an integer column left of x, so this reads the
+    unbordered volume with a mask: a bordered one would be twice as wide for columns never read."""
+    batch, height, width = volume.shape[:3]
+    x = torch.arange(width, device=volume.device).view(1, 1, width, 1)
+    cols = x - torch.arange(2 * radius, -1, -1, device=volume.device)  # [1, 1, W, 2R+1]
+    inside = (cols >= 0).to(volume.dtype)
+    # Expanded from the volume's own shape, so the exporter keeps this a runtime index, not a folded constant.
+    index = cols.clamp(min=0).expand(batch, height, width, 2 * radius + 1)
+    return (torch.gather(volume, 3, index) * inside).permute(0, 3, 1, 2)
+
+
 class Correlation2D(nn.Module):
     def __init__(self, cfg: RecSMConfig):
         super().__init__()
@@ -90,8 +105,7 @@ class Correlation2D(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         l, r = self.features(left, right)
-        center = torch.zeros_like(l[:, :1]) + float(self.radius)
-        cost = residual_cost_volume(row_correlation(l, r, lookup_border(self.radius)), center, self.radius)
+        cost = full_range_cost(row_correlation(l, r), self.radius)
         logits = self.logits(self.aggregate(torch.cat([cost, l], 1)))
         return upsample_disparity(soft_argmin(logits, self.values), STRIDE)
 

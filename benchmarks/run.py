@@ -4,8 +4,14 @@
                              [--stream-bundle BUNDLE] [--runs 5] [--threads 2]
 
 Prints a markdown table and writes OUT/benchmarks.md, OUT/benchmarks.json and OUT/benchmarks.png
-(latency against K and against resolution). Timings on a shared machine are noisy: only ratios
-measured in the same run are compared.
+(latency against K and against resolution).
+
+Timings on a shared machine drift by 10-30 % within minutes, so every graph is exported first and
+then timed in --rounds rounds: each round times every ONNX Runtime session and torch module once,
+as a block of --runs runs after one warm-up run (a block is how a deployment runs a graph; the
+warm-up lets the previous block's spinning worker threads go idle). A time is the median over
+rounds of the block medians, and each ratio is taken inside a round, between blocks a few seconds
+apart, and reported as the median over rounds with its range: drift cancels in the ratio.
 """
 
 from __future__ import annotations
@@ -88,20 +94,23 @@ def export_reference(model: torch.nn.Module, path: Path, height: int, width: int
     return path
 
 
-def measure_graph(model: RecSM | None, spec: GraphSpec | None, path: Path, height: int, width: int, runs: int,
-                  threads: int, torch_module=None) -> dict:
-    spec = spec or KEYFRAME_SPEC
-    inputs = example_inputs(spec, height, width, seed=1)
-    feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
-    session = ort_session(path, threads)
-    row = {"file": path.name, "height": height, "width": width, "ort_s": median_time(lambda: session.run(None, feeds), runs)}
-    flops = count_flops(path)
-    row.update(conv_matmul_gflop=flops.conv_matmul_flops / 1e9, other_gop=flops.other_elementwise_ops / 1e9)
-    module = torch_module if torch_module is not None else (graph_module(model, spec) if model is not None else None)
-    if module is not None:
-        with torch.no_grad():
-            row["torch_s"] = median_time(lambda: module(*inputs), runs)
-    return row
+def timed_rounds(timers: dict[str, object], rounds: int, runs: int) -> dict[str, list[float]]:
+    """name -> one block median per round; every timer runs once per round, in a fixed order."""
+    times: dict[str, list[float]] = {name: [] for name in timers}
+    for index in range(rounds):
+        for name, fn in timers.items():
+            times[name].append(median_time(fn, runs, warmup=1))
+        print(f"round {index + 1}/{rounds}: " + ", ".join(f"{n} {t[-1] * 1e3:.0f} ms" for n, t in times.items()), flush=True)
+    return times
+
+
+def per_round(numerator: list[float], denominator: list[float]) -> dict:
+    ratios = [a / b for a, b in zip(numerator, denominator)]
+    return {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios), "rounds": ratios}
+
+
+def ratio_cell(ratio: dict) -> str:
+    return f"{ratio['median']:.2f} ({ratio['min']:.2f}-{ratio['max']:.2f})"
 
 
 def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int) -> dict:
@@ -149,28 +158,30 @@ def markdown(results: dict) -> str:
     g = {(r["file"], r["height"], r["width"]): r for r in results["graphs"]}
     main = lambda f: g[(f, *MAIN)]
     rate = results["matmul_gflops"]
+    ratios = results["ratios"]
     lines = [f"# Benchmarks ({results['machine']})", "",
              f"One run of `python benchmarks/run.py`, {results['threads']} threads for torch and ONNX Runtime, "
-             f"{results['created']}. Weights: {results['weights']}.", "",
+             f"{results['created']}. Weights: {results['weights']}. Every graph is timed in {results['rounds']} rounds "
+             f"(a block of {results['runs']} runs per graph per round); times are medians over rounds, ratios are taken "
+             "inside each round and shown as median (range over rounds).", "",
              "## ONNX Runtime CPU vs torch eager (lite, 384x1248)", "",
              "| graph | ORT ms | torch ms | torch / ORT (>= 1.5) | GFLOP (conv+matmul) | other Gop | efficiency vs matmul floor |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for f in ("init.onnx", "recsm_k1.onnx", "recsm_k2.onnx", "recsm_k3.onnx"):
         r = main(f)
         floor = r["conv_matmul_gflop"] / rate
-        lines.append(f"| {f} | {r['ort_s'] * 1e3:.1f} | {r['torch_s'] * 1e3:.1f} | {r['torch_s'] / r['ort_s']:.2f} | "
+        lines.append(f"| {f} | {r['ort_s'] * 1e3:.1f} | {r['torch_s'] * 1e3:.1f} | {ratio_cell(ratios['torch_over_ort'][f])} | "
                      f"{r['conv_matmul_gflop']:.2f} | {r['other_gop']:.2f} | {100 * floor / r['ort_s']:.0f} % |")
-    k1, k3 = main("recsm_k1.onnx")["ort_s"], main("recsm_k3.onnx")["ort_s"]
+    k3 = main("recsm_k3.onnx")["ort_s"]
     references = results["full_range_references"]
     lines += ["", "## Ratios", "", "| ratio | measured | target |", "|---|---:|---:|",
-              f"| K=3 step / K=1 step | {k3 / k1:.2f} | <= 1.7 (paper: 0.054/0.032) |"]
-    for name, ref in references.items():
+              f"| K=3 step / K=1 step | {ratio_cell(ratios['k3_over_k1'])} | <= 1.7 (paper: 0.054/0.032) |"]
+    for name in references:
         target = ">= 3" if "3-D" in name else "(for perspective)"
-        lines.append(f"| {name} / K=3 step | {ref['ort_s'] / k3:.2f} | {target} |")
-    scaling = {(r["height"], r["width"]): r["ort_s"] for r in results["graphs"] if r["file"] == "recsm_k3.onnx"}
-    if (768, 2496) in scaling:
-        t = scaling[(768, 2496)] / scaling[MAIN]
-        lines.append(f"| K=3 time 768x2496 / 384x1248 (pixel ratio 4.0) | {t:.2f} ({t / 4:.2f} x pixels) | <= 1.1 x pixels |")
+        lines.append(f"| {name} / K=3 step | {ratio_cell(ratios['reference_over_k3'][name])} | {target} |")
+    if "k3_768x2496_over_384x1248" in ratios:
+        t = ratios["k3_768x2496_over_384x1248"]
+        lines.append(f"| K=3 time 768x2496 / 384x1248 (pixel ratio 4.0) | {ratio_cell(t)} ({t['median'] / 4:.2f} x pixels) | <= 1.1 x pixels |")
     lines += ["", f"Matrix-multiply floor: {rate:.1f} GFLOP/s sustained float32 (torch.mm 1024^2, same threads).",
               "Efficiency = (conv + matmul FLOPs / that rate) / measured time.", "",
               "## Resolution scaling (ONNX Runtime CPU, ms)", "", "| graph | " + " | ".join(f"{h}x{w}" for h, w in RESOLUTIONS) + " |",
@@ -198,7 +209,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, default=Path("artifacts/recsm-lite.safetensors"))
     parser.add_argument("--out", type=Path, default=Path("artifacts"))
-    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--runs", type=int, default=5, help="timed runs per block")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds over all graphs (ratios are taken within a round)")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--eval-report", type=Path, default=Path("artifacts/eval-report.json"))
     parser.add_argument("--stream-bundle", type=Path, default=None, help="bundle for the recsm-run vs session.run figures")
@@ -213,11 +225,12 @@ def main() -> None:
         torch.manual_seed(0)
         model, weights = RecSM(RecSMConfig.preset("lite")).eval(), "random init (no checkpoint found; timing is the same)"
     results = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
-               "threads": args.threads, "created": time.strftime("%Y-%m-%d %H:%M"), "weights": weights,
+               "threads": args.threads, "rounds": args.rounds, "runs": args.runs, "created": time.strftime("%Y-%m-%d %H:%M"), "weights": weights,
                "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__}, "graphs": []}
     results["matmul_gflops"] = matmul_gflops(args.threads)
     print(f"matmul floor {results['matmul_gflops']:.1f} GFLOP/s", flush=True)
     resolutions = RESOLUTIONS[:2] if args.skip_largest else RESOLUTIONS
+    timers, rows = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for height, width in resolutions:
@@ -227,17 +240,42 @@ def main() -> None:
                 export_graph(model, spec, path, 17, height, width)
                 simplify_graph(path)
                 align_for_blocked_layout(path)
-                row = measure_graph(model if (height, width) == MAIN else None, spec, path, height, width, args.runs, args.threads)
-                row.update(file=spec.file, k=spec.k)
-                results["graphs"].append(row)
-                print(json.dumps(row), flush=True)
-        results["full_range_references"] = {}
+                key = f"{height}x{width}_{spec.file}"
+                inputs = example_inputs(spec, height, width, seed=1)
+                feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
+                session = ort_session(path, args.threads)
+                timers[key] = lambda session=session, feeds=feeds: session.run(None, feeds)
+                if (height, width) == MAIN:
+                    module = graph_module(model, spec)
+                    timers[f"torch_{key}"] = lambda module=module, inputs=inputs: module(*inputs)
+                flops = count_flops(path)
+                rows[key] = {"file": spec.file, "k": spec.k, "height": height, "width": width,
+                             "conv_matmul_gflop": flops.conv_matmul_flops / 1e9, "other_gop": flops.other_elementwise_ops / 1e9}
         for index, (name, reference_class) in enumerate(REFERENCES.items()):
-            reference = reference_class(model.cfg).eval()
-            ref_path = export_reference(reference, tmp / f"full_range_{index}.onnx", *MAIN)
-            row = measure_graph(None, None, ref_path, *MAIN, args.runs, args.threads, torch_module=reference)
-            results["full_range_references"][name] = row
-            print(json.dumps({name: row}), flush=True)
+            ref_path = export_reference(reference_class(model.cfg).eval(), tmp / f"full_range_{index}.onnx", *MAIN)
+            feeds = {name_: t.numpy() for name_, t in zip(KEYFRAME_SPEC.input_names, example_inputs(KEYFRAME_SPEC, *MAIN, seed=1))}
+            session = ort_session(ref_path, args.threads)
+            timers[f"reference_{index}"] = lambda session=session, feeds=feeds: session.run(None, feeds)
+            flops = count_flops(ref_path)
+            rows[f"reference_{index}"] = {"name": name, "conv_matmul_gflop": flops.conv_matmul_flops / 1e9}
+        with torch.no_grad():
+            times = timed_rounds(timers, args.rounds, args.runs)
+    for key, row in rows.items():
+        row["ort_s"], row["ort_rounds_s"] = float(np.median(times[key])), times[key]
+        if f"torch_{key}" in times:
+            row["torch_s"], row["torch_rounds_s"] = float(np.median(times[f"torch_{key}"])), times[f"torch_{key}"]
+    results["graphs"] = [row for key, row in rows.items() if not key.startswith("reference_")]
+    results["full_range_references"] = {row["name"]: row for key, row in rows.items() if key.startswith("reference_")}
+    main_key = lambda f: f"{MAIN[0]}x{MAIN[1]}_{f}"
+    k3 = times[main_key("recsm_k3.onnx")]
+    results["ratios"] = {
+        "torch_over_ort": {f: per_round(times[f"torch_{main_key(f)}"], times[main_key(f)])
+                           for f in ("init.onnx", "recsm_k1.onnx", "recsm_k2.onnx", "recsm_k3.onnx")},
+        "k3_over_k1": per_round(k3, times[main_key("recsm_k1.onnx")]),
+        "reference_over_k3": {rows[f"reference_{i}"]["name"]: per_round(times[f"reference_{i}"], k3) for i in range(len(REFERENCES))},
+    }
+    if not args.skip_largest:
+        results["ratios"]["k3_768x2496_over_384x1248"] = per_round(times["768x2496_recsm_k3.onnx"], k3)
     left = (np.random.default_rng(0).random((*MAIN, 3)) * 255).astype(np.uint8)
     matcher = sgbm_matcher(128)
     results["sgbm"] = {"s": median_time(lambda: sgbm_disparity(matcher, left, left), args.runs)}

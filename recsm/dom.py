@@ -18,7 +18,8 @@ from torch import nn
 
 from .convex_upsample import ConvexUpsampler
 from .extractor import near_zero_
-from .resample import downsample_disparity, upsample_disparity
+from .mrem import MREMOutput
+from .resample import downsample_disparity, pooled_upsample, upsample_disparity
 from .warp import warp_horizontal
 
 
@@ -60,20 +61,30 @@ class DOM(nn.Module):
         return F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
-    def refine(self, disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """disparity [B,1,H,W] px at full resolution; left/right normalised images from downsample_images.
+    def refine(self, estimate: MREMOutput, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """estimate: the MREM's output; left/right normalised images from downsample_images.
         Returns the residual at the DOM's scale and the features it came from."""
-        d = downsample_disparity(disparity, self.stride)
+        d = self._estimate_at_dom_scale(estimate)
         inputs = [d / self.max_disparity, left]
         if self.photometric:
             inputs.append(left - warp_horizontal(right, d.detach()))
         features = self.blocks(self.head(torch.cat(inputs, dim=1)))
         return self.residual(features), features
 
-    def add_residual(self, disparity: torch.Tensor, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:
-        """relu(disparity + residual at full resolution); `sharp` picks convex over bilinear upsampling
-        when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
+    def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:
+        """relu(MREM estimate + DOM residual) at full resolution; `sharp` picks convex over bilinear
+        upsampling when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
         residual, features = refined
         if sharp and self.upsampler is not None:
-            return F.relu(disparity + self.upsampler(residual, features))
-        return F.relu(disparity + upsample_disparity(residual, self.stride))
+            return F.relu(estimate.disparity + self.upsampler(residual, features))
+        if estimate.stride == self.stride:
+            # Both residuals live at one scale and upsampling is linear: add them first, upsample once.
+            return F.relu(estimate.context + upsample_disparity(estimate.residual + residual, self.stride))
+        return F.relu(estimate.disparity + upsample_disparity(residual, self.stride))
+
+    def _estimate_at_dom_scale(self, estimate: MREMOutput) -> torch.Tensor:
+        """downsample_disparity(estimate.disparity, stride), from the coarse parts when the MREM's
+        residual is already at the DOM's scale (the pooled context is the MREM's own)."""
+        if estimate.stride == self.stride:
+            return estimate.context_coarse + pooled_upsample(estimate.residual, self.stride)
+        return downsample_disparity(estimate.disparity, self.stride)

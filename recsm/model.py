@@ -92,12 +92,12 @@ class RecSM(nn.Module):
         left_dom, right_dom = self.dom.downsample_images(left_n, right_n)
         for index, mrem in enumerate(self.mrems[:k]):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
-            refined = self.dom.refine(out.disparity, left_dom, right_dom)
+            refined = self.dom.refine(out, left_dom, right_dom)
             last = index == k - 1
-            context = self.dom.add_residual(out.disparity, refined, sharp=last)
+            context = self.dom.add_residual(out, refined, sharp=last)
             if keep_branches:
                 # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled.
-                emitted = context if last else self.dom.add_residual(out.disparity, refined, sharp=True)
+                emitted = context if last else self.dom.add_residual(out, refined, sharp=True)
                 stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted))
         return context, stages
 

@@ -62,8 +62,16 @@ def context_pyramid(context: torch.Tensor, strides: tuple[int, ...]) -> dict[int
 
 @dataclass
 class MREMOutput:
-    disparity: torch.Tensor  # full resolution, pixels: context + all residuals
-    branches: dict[str, torch.Tensor]  # full-resolution estimate after each branch (for the loss)
+    context: torch.Tensor  # the temporal context the MREM refined, full resolution, pixels
+    residual: torch.Tensor  # all branches' residuals at the finest branch scale, pixels of that scale
+    stride: int  # that scale
+    context_coarse: torch.Tensor  # the context at that scale, pixels of that scale
+    branches: dict[str, torch.Tensor]  # full-resolution estimate after each branch (for the loss; empty unless kept)
+
+    @property
+    def disparity(self) -> torch.Tensor:
+        """The MREM's estimate at full resolution: context + upsampled residual."""
+        return self.context + upsample_disparity(self.residual, self.stride)
 
 
 class MREM(nn.Module):
@@ -79,9 +87,11 @@ class MREM(nn.Module):
     def forward(
         self, left: dict[str, torch.Tensor], volumes: dict[str, torch.Tensor], context: torch.Tensor, keep_branches: bool = False
     ) -> MREMOutput:
-        """left features and row_correlation volumes per branch name; context full resolution, pixels."""
+        """left features and row_correlation volumes per branch name; context full resolution, pixels.
+
+        Nothing is computed at full resolution here unless keep_branches: the caller decides where
+        the residual meets the context (an intermediate SCS adds the DOM's residual first)."""
         residual = None  # accumulated residual at the current branch's scale
-        full_res_residual = torch.zeros_like(context)
         branches: dict[str, torch.Tensor] = {}
         previous_stride = None
         contexts = context_pyramid(context, BRANCH_STRIDES)
@@ -93,7 +103,7 @@ class MREM(nn.Module):
             epsilon = self.branches[name](left[name], volumes[name], estimate, context_here)
             residual = epsilon if residual is None else residual + epsilon
             previous_stride = stride
-            if keep_branches or name == BRANCH_NAMES[-1]:
-                full_res_residual = upsample_disparity(residual, stride)
-                branches[name] = context + full_res_residual
-        return MREMOutput(disparity=context + full_res_residual, branches=branches)
+            if keep_branches:
+                branches[name] = context + upsample_disparity(residual, stride)
+        return MREMOutput(context=context, residual=residual, stride=previous_stride, context_coarse=contexts[previous_stride],
+                          branches=branches)

@@ -50,6 +50,25 @@ def upsample_bilinear(x: torch.Tensor, factor: int, scale: float = 1.0) -> torch
     return F.pixel_shuffle(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kernel), factor)
 
 
+@lru_cache(maxsize=None)
+def _pooled_upsample_kernel(factor: int) -> torch.Tensor:
+    """[1, 1, 3, 3]: the phase taps averaged over the f phases, outer product with itself."""
+    taps = _bilinear_taps(factor)
+    mean = [sum(row[i] for row in taps) / factor for i in range(3)]
+    return torch.tensor([[[[a * b for b in mean] for a in mean]]], dtype=torch.float32)
+
+
+def pooled_upsample(disparity: torch.Tensor, factor: int) -> torch.Tensor:
+    """downsample_disparity(upsample_disparity(d, f), f) without leaving the coarse scale.
+
+    Averaging the f x f phases of a bilinear upsampling gives one fixed 3x3 filter at the coarse
+    scale ([1/8, 3/4, 1/8] in each direction for f = 2 and 4), and the value scalings cancel."""
+    if factor == 1:
+        return disparity
+    kernel = _pooled_upsample_kernel(factor).to(disparity)
+    return F.conv2d(F.pad(disparity, (1, 1, 1, 1), mode="replicate"), kernel)
+
+
 def upsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
     """Bilinear upsampling by `factor`, values multiplied by it. factor 1 returns the input."""
     if factor == 1:
