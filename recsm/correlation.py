@@ -62,12 +62,12 @@ def residual_cost_volume(volume: torch.Tensor, disparity: torch.Tensor, radius: 
         raise ValueError(f"radius {radius} needs a volume border of {lookup_border(radius)} columns, got {border}")
     position = match_positions(disparity.detach())
     base = torch.floor(position)
-    weight = (position - base).permute(0, 2, 3, 1)  # [B, H, W, 1]
+    weight = position - base  # [B, 1, H, W]
     # A base beyond these bounds has every candidate outside the image; clamped, they all land in
     # the zero border, so the clamp changes no value.
-    base = base.clamp(-(radius + 2), width + radius).to(torch.int64).permute(0, 2, 3, 1)
+    columns = base.clamp(-(radius + 2), width + radius).to(torch.int64).permute(0, 2, 3, 1)
     steps = torch.arange(border - radius, border + radius + 2, device=volume.device)
-    corr = torch.gather(volume, 3, base + steps)  # [B, H, W, 2R+2]
+    corr = torch.gather(volume, 3, columns + steps).permute(0, 3, 1, 2)  # [B, 2R+2, H, W]
     # Candidate r sits between columns base - r and base - r + 1, i.e. steps index R - r and R - r + 1.
-    cost = corr[..., : 2 * radius + 1] * (1 - weight) + corr[..., 1:] * weight
-    return cost.permute(0, 3, 1, 2)
+    # Blended channels-first: the per-pixel weight then broadcasts over whole contiguous planes.
+    return corr[:, : 2 * radius + 1] * (1 - weight) + corr[:, 1:] * weight
