@@ -13,9 +13,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from .config import BRANCH_NAMES
-from .correlation import lookup_border, row_correlation
+from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from .correlation import CorrelationBand, row_correlation
 from .dom import DOM
 from .extractor import FeaturePyramid
 from .keyframe import KeyframeHead
@@ -47,10 +46,17 @@ class RecSM(nn.Module):
         )
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
-        # Zero border of each scale's correlation volume: enough for the widest lookup at that scale.
+        # The part of each scale's correlation volume any lookup reads: estimates in 0..max_disparity
+        # with the widest radius used at that scale as slack each side (a branch's estimate carries the
+        # coarser branches' residuals, which can push it below 0), searched with that radius.
         radii = {name: [cfg.range_for(i)[b] for i in range(cfg.num_scs)] for b, name in enumerate(BRANCH_NAMES)}
         radii["small"].append(self.keyframe_head.radius)
-        self.volume_borders = {name: lookup_border(max(r)) for name, r in radii.items()}
+        self.correlation_bands = {}
+        for name, stride in zip(BRANCH_NAMES, BRANCH_STRIDES):
+            radius = max(radii[name])
+            self.correlation_bands[name] = CorrelationBand(lowest=-radius, highest=cfg.max_disparity // stride + radius, radius=radius)
+        # Tiles are sliced at sizes fixed when a graph is traced; an export with symbolic H, W turns this off.
+        self.tiled_correlation = True
         self.register_buffer("mean", 255.0 * torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", 255.0 * torch.tensor(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -84,7 +90,8 @@ class RecSM(nn.Module):
         batch = left.shape[0]
         left_f = {name: f[:batch] for name, f in both.items()}
         # Every correlation any SCS looks up, computed once per frame.
-        volumes = {name: row_correlation(f[:batch], f[batch:], self.volume_borders[name]) for name, f in both.items()}
+        volumes = {name: row_correlation(f[:batch], f[batch:], self.correlation_bands[name], self.tiled_correlation)
+                   for name, f in both.items()}
         stages = Intermediates(scs=[])
         if context is None:
             context = self.keyframe_head(left_f["small"], volumes["small"])

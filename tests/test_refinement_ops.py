@@ -3,7 +3,7 @@ import torch
 import torch.nn.functional as F
 
 from recsm.convex_upsample import ConvexUpsampler, neighbours_3x3
-from recsm.resample import upsample_disparity
+from recsm.resample import downsample_disparity, pooled_upsample, upsample_disparity
 from recsm.soft_argmin import soft_argmin
 
 
@@ -44,3 +44,10 @@ def test_upsample_disparity_is_bilinear_interpolation_times_the_factor(factor):
     disparity = torch.rand(2, 1, 5, 7) * 40
     expected = F.interpolate(disparity, scale_factor=factor, mode="bilinear", align_corners=False) * factor
     torch.testing.assert_close(upsample_disparity(disparity, factor), expected, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("factor", [2, 4])
+def test_pooled_upsample_equals_pooling_the_upsampled_map(factor):
+    disparity = torch.rand(1, 1, 6, 9) * 40
+    expected = downsample_disparity(upsample_disparity(disparity, factor), factor)
+    torch.testing.assert_close(pooled_upsample(disparity, factor), expected, rtol=1e-5, atol=1e-4)
