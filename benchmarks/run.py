@@ -113,8 +113,8 @@ def ratio_cell(ratio: dict) -> str:
     return f"{ratio['median']:.2f} ({ratio['min']:.2f}-{ratio['max']:.2f})"
 
 
-def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int) -> dict:
-    from stream_throughput import bare_loop, end_to_end, memory_growth
+def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, pairs: int) -> dict:
+    from stream_throughput import memory_growth, paired_throughput
 
     from recsm_export.runtime import load_manifest
     from recsm_export.streams import open_source
@@ -122,10 +122,9 @@ def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int) 
     manifest = load_manifest(bundle)
     k = max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
     frames = [(l, r) for _, l, r in open_source(video)]
-    e2e, _ = end_to_end(bundle, video, k, threads)
-    bare = bare_loop(bundle, manifest, frames, k, threads)
+    throughput = paired_throughput(bundle, manifest, video, frames, k, threads, pairs)
     at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)
-    return {"bundle": str(bundle), "k": k, "recsm_run_fps": e2e, "bare_fps": bare, "ratio": e2e / bare,
+    return {"bundle": str(bundle), "k": k, **throughput,
             "rss_after_50_mb": at_50, "rss_after_n_mb": at_n, "memory_frames": memory_frames, "growth_mb": at_n - at_50}
 
 
@@ -200,7 +199,7 @@ def markdown(results: dict) -> str:
         s = results["stream"]
         lines += ["", f"## recsm-run end to end ({s['bundle']}, K={s['k']})", "", "| measure | value |", "|---|---:|",
                   f"| recsm-run frames/s | {s['recsm_run_fps']:.2f} |", f"| bare session.run frames/s | {s['bare_fps']:.2f} |",
-                  f"| ratio (>= 0.9) | {s['ratio']:.3f} |",
+                  f"| ratio (>= 0.9), median of {s['pairs']} back-to-back pairs (range) | {s['ratio']:.3f} ({s['ratio_min']:.3f}-{s['ratio_max']:.3f}) |",
                   f"| RSS growth 50 -> {s['memory_frames']} frames (< 5 MB) | {s['growth_mb']:.2f} MB |"]
     return "\n".join(lines) + "\n"
 
@@ -284,7 +283,7 @@ def main() -> None:
         summary = json.loads(args.eval_report.read_text())["summary"]
         results["accuracy"] = {name: f"{100 * row['d1']:.2f} %" for name, row in summary.items()}
     if args.stream_bundle:
-        results["stream"] = stream_figures(args.stream_bundle, args.video, args.threads, args.memory_frames)
+        results["stream"] = stream_figures(args.stream_bundle, args.video, args.threads, args.memory_frames, args.rounds)
     args.out.mkdir(parents=True, exist_ok=True)
     text = markdown(results)
     (args.out / "benchmarks.md").write_text(text)

@@ -60,6 +60,18 @@ def end_to_end(bundle: Path, video: Path, k: int, threads: int) -> tuple[float, 
     return result.fps, result.frames
 
 
+def paired_throughput(bundle: Path, manifest: dict, video: Path, frames: list, k: int, threads: int, pairs: int) -> dict:
+    """recsm-run and the bare loop alternately, `pairs` times: the sample clip is a few seconds long and
+    this machine's speed drifts, so the ratio is taken within each pair and reported as the median."""
+    e2e, bare = [], []
+    for _ in range(pairs):
+        e2e.append(end_to_end(bundle, video, k, threads)[0])
+        bare.append(bare_loop(bundle, manifest, frames, k, threads))
+    ratios = [a / b for a, b in zip(e2e, bare)]
+    return {"recsm_run_fps": float(np.median(e2e)), "bare_fps": float(np.median(bare)), "ratio": float(np.median(ratios)),
+            "ratio_min": min(ratios), "ratio_max": max(ratios), "pairs": pairs}
+
+
 def memory_growth(bundle: Path, frames: list, k: int, total: int, threads: int) -> tuple[float, float]:
     runner = StreamRunner.open(bundle, k=k, providers=["CPUExecutionProvider"], threads=threads)
     at_50 = None
@@ -79,22 +91,25 @@ def main() -> None:
     parser.add_argument("--memory-frames", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--pairs", type=int, default=5, help="recsm-run / bare loop pairs (ratio taken within each)")
     args = parser.parse_args()
     manifest = load_manifest(args.bundle)
     k = args.k or max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
     frames = [(l, r) for _, l, r in open_source(args.video)]
-    e2e_fps, count = end_to_end(args.bundle, args.video, k, args.threads)
-    bare_fps = bare_loop(args.bundle, manifest, frames, k, args.threads)
+    throughput = paired_throughput(args.bundle, manifest, args.video, frames, k, args.threads, args.pairs)
+    e2e_fps, bare_fps = throughput["recsm_run_fps"], throughput["bare_fps"]
     at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
     result = {
-        "bundle": str(args.bundle), "video": str(args.video), "frames": count, "k": k,
-        "recsm_run_fps": e2e_fps, "bare_session_run_fps": bare_fps, "ratio": e2e_fps / bare_fps,
+        "bundle": str(args.bundle), "video": str(args.video), "frames": len(frames), "k": k,
+        "recsm_run_fps": e2e_fps, "bare_session_run_fps": bare_fps, "ratio": throughput["ratio"],
+        "ratio_range": [throughput["ratio_min"], throughput["ratio_max"]], "pairs": args.pairs,
         "rss_mb_after_50": at_50, f"rss_mb_after_{args.memory_frames}": at_n, "rss_growth_mb": at_n - at_50,
     }
     print("| measure | value |\n|---|---:|")
     print(f"| recsm-run end to end (decode + step + consistency check + PNG writing), frames/s | {e2e_fps:.3f} |")
     print(f"| bare session.run loop, same graph and frames, frames/s | {bare_fps:.3f} |")
-    print(f"| ratio (must be >= 0.9) | {e2e_fps / bare_fps:.3f} |")
+    print(f"| ratio (must be >= 0.9), median of {args.pairs} pairs (range) | {throughput['ratio']:.3f} "
+          f"({throughput['ratio_min']:.3f}-{throughput['ratio_max']:.3f}) |")
     print(f"| RSS after 50 frames, MB | {at_50:.1f} |")
     print(f"| RSS after {args.memory_frames} frames, MB | {at_n:.1f} |")
     print(f"| growth, MB (must be < 5) | {at_n - at_50:.2f} |")
