@@ -38,7 +38,7 @@ from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
 from recsm_export.export import example_inputs, export_graph  # noqa: E402
 from recsm_export.flops import count_flops  # noqa: E402
-from recsm_export.graphs import KEYFRAME_SPEC, GraphSpec, graph_module, step_spec  # noqa: E402
+from recsm_export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
 from recsm_export.cpu_layout import align_for_blocked_layout  # noqa: E402
 from recsm_export.simplify import simplify_graph  # noqa: E402
 

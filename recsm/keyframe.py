@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .correlation import residual_cost_volume, residual_offsets
+from .correlation import RowVolume, residual_cost_volume, residual_offsets
 from .extractor import conv_bn_relu
 from .resample import upsample_disparity
 from .soft_argmin import soft_argmin
@@ -37,7 +37,7 @@ class KeyframeHead(nn.Module):
             "candidates", (self.center + residual_offsets(self.radius)).view(1, candidates, 1, 1), persistent=False
         )
 
-    def forward(self, left_small: torch.Tensor, volume_small: torch.Tensor) -> torch.Tensor:
+    def forward(self, left_small: torch.Tensor, volume_small: RowVolume) -> torch.Tensor:
         """1/16 left features and row_correlation volume -> full-resolution coarse disparity in pixels."""
         center = torch.zeros_like(left_small[:, :1]) + self.center
         cost = residual_cost_volume(volume_small, center, self.radius)

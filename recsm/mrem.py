@@ -18,7 +18,7 @@ from torch import nn
 
 from .attention import TemporalAttention
 from .config import BRANCH_NAMES, BRANCH_STRIDES
-from .correlation import residual_cost_volume, residual_offsets
+from .correlation import RowVolume, residual_cost_volume, residual_offsets
 from .extractor import conv_bn_relu, near_zero_
 from .resample import downsample_disparity, upsample_disparity
 from .soft_argmin import soft_argmin
@@ -40,7 +40,7 @@ class ResidualBranch(nn.Module):
         near_zero_(self.logits)
         self.register_buffer("offsets", residual_offsets(radius).view(1, offsets, 1, 1), persistent=False)
 
-    def forward(self, left: torch.Tensor, volume: torch.Tensor, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+    def forward(self, left: torch.Tensor, volume: RowVolume, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
         """left features and row_correlation volume at this scale, estimate and context in its pixels."""
         cost = residual_cost_volume(volume, estimate, self.radius)
         if self.attention is not None:
@@ -85,7 +85,7 @@ class MREM(nn.Module):
         )
 
     def forward(
-        self, left: dict[str, torch.Tensor], volumes: dict[str, torch.Tensor], context: torch.Tensor, keep_branches: bool = False
+        self, left: dict[str, torch.Tensor], volumes: dict[str, RowVolume], context: torch.Tensor, keep_branches: bool = False
     ) -> MREMOutput:
         """left features and row_correlation volumes per branch name; context full resolution, pixels.
 
