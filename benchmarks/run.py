@@ -94,6 +94,37 @@ def export_reference(model: torch.nn.Module, path: Path, height: int, width: int
     return path
 
 
+def graph_timers(model: RecSM, resolutions, tmp: Path, threads: int) -> tuple[dict, dict]:
+    """Export every graph (and the full-range references) first; -> (name -> a callable that runs it once,
+    name -> its row of static figures). Torch eager timers only at the main resolution."""
+    timers, rows = {}, {}
+    for height, width in resolutions:
+        specs = [KEYFRAME_SPEC, step_spec(1), step_spec(2), step_spec(3)] if (height, width) == MAIN else [KEYFRAME_SPEC, step_spec(1), step_spec(3)]
+        for spec in specs:
+            key = f"{height}x{width}_{spec.file}"
+            path = tmp / key
+            export_graph(model, spec, path, 17, height, width)
+            simplify_graph(path)
+            align_for_blocked_layout(path)
+            inputs = example_inputs(spec, height, width, seed=1)
+            feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
+            session = ort_session(path, threads)
+            timers[key] = lambda session=session, feeds=feeds: session.run(None, feeds)
+            if (height, width) == MAIN:
+                module = graph_module(model, spec)
+                timers[f"torch_{key}"] = lambda module=module, inputs=inputs: module(*inputs)
+            flops = count_flops(path)
+            rows[key] = {"file": spec.file, "k": spec.k, "height": height, "width": width,
+                         "conv_matmul_gflop": flops.conv_matmul_flops / 1e9, "other_gop": flops.other_elementwise_ops / 1e9}
+    feeds = {name: t.numpy() for name, t in zip(KEYFRAME_SPEC.input_names, example_inputs(KEYFRAME_SPEC, *MAIN, seed=1))}
+    for index, (name, reference_class) in enumerate(REFERENCES.items()):
+        path = export_reference(reference_class(model.cfg).eval(), tmp / f"full_range_{index}.onnx", *MAIN)
+        session = ort_session(path, threads)
+        timers[f"reference_{index}"] = lambda session=session: session.run(None, feeds)
+        rows[f"reference_{index}"] = {"name": name, "conv_matmul_gflop": count_flops(path).conv_matmul_flops / 1e9}
+    return timers, rows
+
+
 def timed_rounds(timers: dict[str, object], rounds: int, runs: int) -> dict[str, list[float]]:
     """name -> one block median per round; every timer runs once per round, in a fixed order."""
     times: dict[str, list[float]] = {name: [] for name in timers}
@@ -229,34 +260,8 @@ def main() -> None:
     results["matmul_gflops"] = matmul_gflops(args.threads)
     print(f"matmul floor {results['matmul_gflops']:.1f} GFLOP/s", flush=True)
     resolutions = RESOLUTIONS[:2] if args.skip_largest else RESOLUTIONS
-    timers, rows = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        for height, width in resolutions:
-            specs = [KEYFRAME_SPEC, step_spec(1), step_spec(2), step_spec(3)] if (height, width) == MAIN else [KEYFRAME_SPEC, step_spec(1), step_spec(3)]
-            for spec in specs:
-                path = tmp / f"{height}x{width}_{spec.file}"
-                export_graph(model, spec, path, 17, height, width)
-                simplify_graph(path)
-                align_for_blocked_layout(path)
-                key = f"{height}x{width}_{spec.file}"
-                inputs = example_inputs(spec, height, width, seed=1)
-                feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
-                session = ort_session(path, args.threads)
-                timers[key] = lambda session=session, feeds=feeds: session.run(None, feeds)
-                if (height, width) == MAIN:
-                    module = graph_module(model, spec)
-                    timers[f"torch_{key}"] = lambda module=module, inputs=inputs: module(*inputs)
-                flops = count_flops(path)
-                rows[key] = {"file": spec.file, "k": spec.k, "height": height, "width": width,
-                             "conv_matmul_gflop": flops.conv_matmul_flops / 1e9, "other_gop": flops.other_elementwise_ops / 1e9}
-        for index, (name, reference_class) in enumerate(REFERENCES.items()):
-            ref_path = export_reference(reference_class(model.cfg).eval(), tmp / f"full_range_{index}.onnx", *MAIN)
-            feeds = {name_: t.numpy() for name_, t in zip(KEYFRAME_SPEC.input_names, example_inputs(KEYFRAME_SPEC, *MAIN, seed=1))}
-            session = ort_session(ref_path, args.threads)
-            timers[f"reference_{index}"] = lambda session=session, feeds=feeds: session.run(None, feeds)
-            flops = count_flops(ref_path)
-            rows[f"reference_{index}"] = {"name": name, "conv_matmul_gflop": flops.conv_matmul_flops / 1e9}
+        timers, rows = graph_timers(model, resolutions, Path(tmp), args.threads)
         with torch.no_grad():
             times = timed_rounds(timers, args.rounds, args.runs)
     for key, row in rows.items():
