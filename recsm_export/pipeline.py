@@ -42,7 +42,7 @@ class ExportOptions:
     out: Path = Path("bundle")
     providers: list[str] | None = None  # None: every available one
     frames: int = 10
-    atol: float = 0.05  # px: max abs difference open loop; p99 closed loop (see validate.py)
+    atol: float = 0.05  # px: max abs difference open loop; closed loop bounds derive from it (see validate.py)
     simplify: bool = True
     cpu_layout: bool = True  # exact rewrites for ONNX Runtime's blocked CPU layout (cpu_layout.py)
     profile: bool = True

@@ -5,11 +5,18 @@ compared open loop (the same context to both sides: the previous frame's ground 
 loop: each side feeds its own previous output back for N frames, as a deployment does, so errors
 that compound through the recursion show.
 
-Open loop, every pixel of every frame must be within atol. Closed loop, 99 % of the pixels must be
-within atol and none beyond CLOSED_LOOP_MAX_FACTOR x atol: a recursion amplifies float rounding at
-a few unstable pixels (where the soft-argmin is split between two candidates) frame after frame,
-and a max-only test then rejects a graph whose mean error is 1e-4 px; a systematic error still
-moves the 99th percentile, and a runaway pixel still exceeds the bound.
+Open loop, every pixel of every frame must be within atol. Closed loop the bounds are on the
+error's distribution, and they widen to what the model itself does with an error of the export's
+size. The trained recursion amplifies float rounding at a few unstable pixels (where a soft-argmin
+is split between two candidates) frame after frame: torch against torch, a K=3 closed loop started
+from a context perturbed by +-1e-4 px differs after 10 frames by p99 0.03 px and max 0.29 px at
+384x1248, about what ONNX Runtime's graph does; ORT's own kernels at another optimisation level
+moved 2 of 479,232 pixels past 0.5 px. So each closed-loop frame must have its 99th percentile
+within atol, its 99.9th within CLOSED_LOOP_TAIL_FACTOR x atol and every pixel within
+CLOSED_LOOP_MAX_FACTOR x atol, or within SENSITIVITY_FACTOR x the same statistic of a reference:
+torch's closed loop from the shared seed perturbed by uniform noise as large as this graph's worst
+open-loop error (at most REFERENCE_NOISE_CAP x atol), against torch's unperturbed one. An export error that compounds (a bias, a
+drifting region) fails the early frames, where the reference is still small; a NaN fails every bound.
 """
 
 from __future__ import annotations
@@ -27,7 +34,13 @@ from recsm.data.synthetic import StereoClip, generate_clip
 from .graphs import GraphSpec
 
 VALIDATION_SEED = 424_242  # a generated scene used only for numerical validation
-CLOSED_LOOP_MAX_FACTOR = 10.0
+CLOSED_LOOP_TAIL_FACTOR = 10.0  # bound on the 99.9th percentile, x atol
+CLOSED_LOOP_MAX_FACTOR = 40.0  # bound on every pixel, x atol
+SENSITIVITY_SEED = 7  # the reference perturbation's noise is drawn from this seed: validation is repeatable
+# The export adds a fresh error at every step where the reference is perturbed once, and which pixels a
+# chaotic recursion blows up changes with the noise: the closed-loop bounds allow 3x the reference's statistics.
+SENSITIVITY_FACTOR = 3.0
+REFERENCE_NOISE_CAP = 0.02  # x atol: the reference's perturbation is at most 1e-3 px at the default atol
 
 
 class ValidationError(RuntimeError):
@@ -41,24 +54,37 @@ class OutputComparison:
     max_abs: float
     mean_abs: float
     p99_abs: float
+    p999_abs: float
     max_rel: float  # |onnx - torch| / max(|torch|, 1 px)
-    smallest_passing_atol: float
-    atol: float  # bound on the 99th percentile, and on the max unless max_limit is larger
+    smallest_passing_atol: float  # the atol at which this comparison, with the same factors and reference, would pass
+    atol: float  # the tolerance asked for; every limit is at least this
+    p99_limit: float  # bound on the 99th percentile: atol, or the reference's if larger
+    tail_limit: float  # bound on the 99.9th percentile
     max_limit: float
     passed: bool
 
     @classmethod
-    def of(cls, onnx_out: np.ndarray, torch_out: np.ndarray, atol: float, max_limit: float | None = None) -> "OutputComparison":
+    def of(cls, onnx_out: np.ndarray, torch_out: np.ndarray, atol: float, tail_limit: float | None = None,
+           max_limit: float | None = None, reference: "OutputComparison | None" = None) -> "OutputComparison":
+        """reference: the model's own divergence at this frame (closed loop); each bound is at least
+        SENSITIVITY_FACTOR x its statistic."""
+        tail_limit = atol if tail_limit is None else tail_limit
         max_limit = atol if max_limit is None else max_limit
+        p99_limit = atol
+        if reference is not None:
+            p99_limit = max(atol, SENSITIVITY_FACTOR * reference.p99_abs)
+            tail_limit = max(tail_limit, SENSITIVITY_FACTOR * reference.p999_abs)
+            max_limit = max(max_limit, SENSITIVITY_FACTOR * reference.max_abs)
         if onnx_out.shape != torch_out.shape:
             raise ValidationError(f"output shape {onnx_out.shape} differs from torch's {torch_out.shape}")
         diff = np.abs(onnx_out.astype(np.float64) - torch_out.astype(np.float64))
         if not np.all(np.isfinite(diff)):
             diff = np.where(np.isfinite(diff), diff, np.inf)
-        max_abs, p99 = float(diff.max()), float(np.percentile(diff, 99))
-        smallest = max(p99, max_abs * atol / max_limit)
-        return cls(max_abs, float(diff.mean()), p99, float((diff / np.maximum(np.abs(torch_out), 1.0)).max()),
-                   smallest, atol, max_limit, max_abs <= max_limit and p99 <= atol)
+        max_abs, p99, p999 = float(diff.max()), float(np.percentile(diff, 99)), float(np.percentile(diff, 99.9))
+        smallest = max(p99 * atol / p99_limit, p999 * atol / tail_limit, max_abs * atol / max_limit)
+        passed = p99 <= p99_limit and p999 <= tail_limit and max_abs <= max_limit
+        return cls(max_abs, float(diff.mean()), p99, p999, float((diff / np.maximum(np.abs(torch_out), 1.0)).max()),
+                   smallest, atol, p99_limit, tail_limit, max_limit, passed)
 
 
 @dataclass
@@ -82,8 +108,8 @@ class GraphValidation:
             for frame, c in enumerate(rows):
                 if not c.passed:
                     return (f"{self.file} at {self.height}x{self.width}: {mode} frame {frame}: max abs error "
-                            f"{c.max_abs:.3g} px (limit {c.max_limit:.3g}), p99 {c.p99_abs:.3g} px (atol {c.atol:.3g}), "
-                            f"mean {c.mean_abs:.3g}")
+                            f"{c.max_abs:.3g} px (limit {c.max_limit:.3g}), p99.9 {c.p999_abs:.3g} px (limit {c.tail_limit:.3g}), "
+                            f"p99 {c.p99_abs:.3g} px (limit {c.p99_limit:.3g}), mean {c.mean_abs:.3g}")
         return None
 
     def to_dict(self) -> dict:
@@ -129,10 +155,18 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
         context = np.ascontiguousarray(clip.disparity[t - 1][None, None])
         onnx_out, torch_out = step_both(lefts[t], rights[t], context, context)
         result.open_loop.append(OutputComparison.of(onnx_out, torch_out, atol))
-    # Closed loop from a shared seed (torch's keyframe output), then each side on its own.
+    # Closed loop from a shared seed (torch's keyframe output), then each side on its own; beside it,
+    # torch from the seed perturbed by the export's own worst open-loop error: the model's sensitivity.
     seed = model.keyframe(torch.from_numpy(lefts[0]), torch.from_numpy(rights[0])).numpy()
+    # Capped: an export whose single steps are already far off must not buy itself a looser closed loop.
+    size = min(max([c.max_abs for c in result.open_loop] + [1e-5]), atol * REFERENCE_NOISE_CAP)
+    noise = np.random.default_rng(SENSITIVITY_SEED).uniform(-size, size, seed.shape).astype(np.float32)
     torch_prev = onnx_prev = seed
+    perturbed = seed + noise
     for t in range(1, n):
         onnx_prev, torch_prev = step_both(lefts[t], rights[t], torch_prev, onnx_prev)
-        result.closed_loop.append(OutputComparison.of(onnx_prev, torch_prev, atol, CLOSED_LOOP_MAX_FACTOR * atol))
+        perturbed = model(torch.from_numpy(lefts[t]), torch.from_numpy(rights[t]), torch.from_numpy(perturbed), k=spec.k).numpy()
+        reference = OutputComparison.of(perturbed, torch_prev, atol)
+        result.closed_loop.append(OutputComparison.of(onnx_prev, torch_prev, atol, CLOSED_LOOP_TAIL_FACTOR * atol,
+                                                      CLOSED_LOOP_MAX_FACTOR * atol, reference=reference))
     return result

@@ -150,16 +150,47 @@ def test_symlink_escaping_the_bundle_is_refused(bundle_copy, tmp_path):
         bundle_io.load(bundle_copy)
 
 
-def test_closed_loop_tolerates_a_few_amplified_pixels_but_not_a_systematic_error():
+def test_closed_loop_tolerates_a_few_amplified_pixels_but_not_a_drifting_region_or_a_systematic_error():
     from recsm_export.validate import OutputComparison
 
-    torch_out = np.zeros((1, 1, 20, 50), np.float32)
-    one_pixel = torch_out.copy()
-    one_pixel[0, 0, 3, 7] = 0.2  # a single pixel where the recursion amplified rounding
-    assert not OutputComparison.of(one_pixel, torch_out, atol=0.05).passed  # open loop: every pixel
-    assert OutputComparison.of(one_pixel, torch_out, atol=0.05, max_limit=0.5).passed
-    runaway = one_pixel.copy()
-    runaway[0, 0, 3, 8] = 0.6
-    assert not OutputComparison.of(runaway, torch_out, atol=0.05, max_limit=0.5).passed
+    bounds = dict(atol=0.05, tail_limit=0.5, max_limit=2.0)  # the closed-loop factors: 10x and 40x atol
+    torch_out = np.zeros((1, 1, 100, 100), np.float32)
+    few = torch_out.copy()
+    few[0, 0, 3, 7:12] = 0.6  # 5 of 10,000 pixels where the recursion amplified rounding past the tail bound
+    assert not OutputComparison.of(few, torch_out, atol=0.05).passed  # open loop: every pixel within atol
+    assert OutputComparison.of(few, torch_out, **bounds).passed
+    region = torch_out.copy()
+    region[0, 0, 3, 7:27] = 0.6  # 20 pixels (0.2 %): the 99.9th percentile shows it
+    assert not OutputComparison.of(region, torch_out, **bounds).passed
+    runaway = few.copy()
+    runaway[0, 0, 50, 50] = 3.0
+    assert not OutputComparison.of(runaway, torch_out, **bounds).passed
+    broken = few.copy()
+    broken[0, 0, 60, 60] = np.nan
+    assert not OutputComparison.of(broken, torch_out, **bounds).passed
     systematic = torch_out + 0.06  # every pixel a little off: the p99 shows it
-    assert not OutputComparison.of(systematic, torch_out, atol=0.05, max_limit=0.5).passed
+    assert not OutputComparison.of(systematic, torch_out, **bounds).passed
+    # Where the model itself diverges that far from a perturbation of the export's size, so may the export.
+    chaotic = OutputComparison.of(region, torch_out, atol=0.05)
+    assert OutputComparison.of(region, torch_out, **bounds, reference=chaotic).passed
+    calm = OutputComparison.of(torch_out, torch_out, atol=0.05)
+    assert not OutputComparison.of(region, torch_out, **bounds, reference=calm).passed
+
+def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tiny_bundle, monkeypatch):
+    from recsm_export import validate
+    from recsm_export.graphs import step_spec
+
+    model, _ = pipeline.load_model(tiny_options(tiny_bundle.bundle))
+    exact = validate._cpu_session
+
+    class Biased:  # 0.03 px too far on every step: within atol open loop, growing when fed back
+        def __init__(self, path):
+            self.session = exact(path)
+
+        def run(self, names, feeds):
+            return [out + 0.03 for out in self.session.run(names, feeds)]
+
+    monkeypatch.setattr(validate, "_cpu_session", Biased)
+    result = validate.validate_graph(model, step_spec(1), tiny_bundle.bundle / "recsm_k1.onnx", validate.validation_clip(64, 128, 5), 0.05)
+    assert result.open_loop and all(c.passed for c in result.open_loop)
+    assert not result.passed and "closed loop frame 1" in result.first_failure()

@@ -68,7 +68,7 @@ def run(
     out: Path = typer.Option(Path("bundle"), help="bundle directory (replaced only by a complete, validated bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to profile (default: all available)"),
     frames: int = typer.Option(10, help="closed-loop validation length"),
-    atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (no pixel beyond 10x)"),
+    atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
     no_cpu_layout: bool = typer.Option(False, "--no-cpu-layout", help="skip the exact rewrites for ONNX Runtime's blocked CPU layout"),
     skip_profile: bool = typer.Option(False, "--skip-profile"),
