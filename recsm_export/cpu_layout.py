@@ -10,7 +10,7 @@ ops that ORT runs blocked:
 * LeakyRelu(a) after an Add (every dilated residual block of the DOM): ORT fuses the Add into the
   convolution and then has no blocked LeakyRelu. Rewritten as y + Relu(-(1 - a) * y), the scaling
   a depthwise 1x1 Conv (equal: y >= 0 gives y, y < 0 gives y - (1 - a) y = a y).
-* A Conv fed by a Concat whose channel count is not a multiple of 16 (the first aggregation layer
+* A Conv fed by a channel Concat whose channel count is not a multiple of 16 (the first aggregation layer
   of every MREM branch and of the keyframe head: 2R+1 costs + features + estimate). Rewritten with
   zero channels appended to the Concat and zero input weights appended to the Conv. Needs a static
   spatial size (the zeros are a constant), so a graph exported with symbolic H, W keeps this Conv.
@@ -94,7 +94,7 @@ def _rewrite(path: Path, started: float) -> LayoutResult:
                 leaky += 1
                 continue
         if (node.op_type == "Conv" and source is not None and source.op_type == "Concat" and node.input[1] in initializers
-                and _attribute(node, "group", 1) == 1):
+                and _attribute(node, "group", 1) == 1 and _attribute(source, "axis", None) in (1, -3)):
             weights = numpy_helper.to_array(initializers[node.input[1]])
             extra = -weights.shape[1] % CHANNEL_BLOCK
             if extra and weights.shape[1] >= 8:  # ORT runs convs with < 8 input channels blocked as they are

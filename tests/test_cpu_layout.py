@@ -70,3 +70,16 @@ def test_a_graph_the_rewrite_cannot_read_is_kept_byte_for_byte(tmp_path):
     path.write_bytes(b"not an onnx file")
     result = align_for_blocked_layout(path)
     assert result.error and path.read_bytes() == b"not an onnx file"
+
+
+def test_a_concat_along_another_axis_is_left_alone(tmp_path):
+    rng = np.random.default_rng(1)
+    inputs = [helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 21, 3, 10]) for n in ("a", "b")]
+    weights = [numpy_helper.from_array(rng.standard_normal((16, 21, 3, 3)).astype(np.float32), "w")]
+    nodes = [helper.make_node("Concat", ["a", "b"], ["rows"], axis=2),  # stacks rows, not channels
+             helper.make_node("Conv", ["rows", "w"], ["y"], pads=[1, 1, 1, 1])]
+    graph = helper.make_graph(nodes, "g", inputs, [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], weights)
+    path = tmp_path / "rows.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
+    result = align_for_blocked_layout(path)
+    assert (result.convs_padded, result.error) == (0, None)
