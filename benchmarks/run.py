@@ -33,6 +33,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from full_range_reference import REFERENCES  # noqa: E402
+from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
@@ -125,6 +126,24 @@ def graph_timers(model: RecSM, resolutions, tmp: Path, threads: int) -> tuple[di
     return timers, rows
 
 
+OP_GROUPS = {"convolutions": ("Conv", "FusedConv"), "correlation matmuls": ("MatMul", "FusedMatMul"),
+             "cost lookups (gathers)": ("GatherElements", "Gather"),
+             "layout (reorders, transposes, slices, concats)": ("ReorderInput", "ReorderOutput", "Transpose", "Slice", "Concat", "Split", "Pad", "DepthToSpace")}
+
+
+def where_time_goes(path: Path, feeds: dict, threads: int, runs: int = 5) -> dict:
+    """ONNX Runtime's profiler on one graph: share of kernel time per op group, and kernel time per run."""
+    events = profile(path, feeds, runs, threads)
+    shares = {group: 0.0 for group in OP_GROUPS}
+    shares["elementwise and reductions"] = 0.0
+    for event in events:
+        op = event["args"]["op_name"]
+        group = next((g for g, ops in OP_GROUPS.items() if op in ops), "elementwise and reductions")
+        shares[group] += event["dur"]
+    total = sum(shares.values())
+    return {"kernel_ms_per_run": total / runs / 1e3, "shares": {g: v / total for g, v in shares.items()}}
+
+
 def timed_rounds(timers: dict[str, object], rounds: int, runs: int) -> dict[str, list[float]]:
     """name -> one block median per round; every timer runs once per round, in a fixed order."""
     times: dict[str, list[float]] = {name: [] for name in timers}
@@ -184,6 +203,18 @@ def plot(results: dict, path: Path) -> None:
     cv2.imwrite(str(path), canvas)
 
 
+def where_the_rest_goes(results: dict, k3_row: dict) -> str:
+    p = results["profile_k3"]
+    shares = ", ".join(f"{name} {100 * share:.0f} %" for name, share in sorted(p["shares"].items(), key=lambda kv: -kv[1]))
+    conv_rate = k3_row["conv_matmul_gflop"] / (p["kernel_ms_per_run"] * p["shares"]["convolutions"] / 1e3 + 1e-12)
+    return (f"Where the rest goes (ONNX Runtime's profiler on the K=3 graph, one more session after the rounds; "
+            f"`benchmarks/profile_layers.py` for detail): {p['kernel_ms_per_run']:.0f} ms of kernel time per run, of it {shares}. "
+            f"The FLOPs are nearly all in the convolutions, which ran at about {conv_rate:.0f} GFLOP/s under the profiler "
+            f"({100 * conv_rate / results['matmul_gflops']:.0f} % of the floor); the other groups are memory-bound work with "
+            "almost no FLOPs, so they and the time between kernels (scheduling ~760 nodes over the threads) are where the "
+            "efficiency goes.")
+
+
 def markdown(results: dict) -> str:
     g = {(r["file"], r["height"], r["width"]): r for r in results["graphs"]}
     main = lambda f: g[(f, *MAIN)]
@@ -214,6 +245,7 @@ def markdown(results: dict) -> str:
         lines.append(f"| K=3 time 768x2496 / 384x1248 (pixel ratio 4.0) | {ratio_cell(t)} ({t['median'] / 4:.2f} x pixels) | <= 1.1 x pixels |")
     lines += ["", f"Matrix-multiply floor: {rate:.1f} GFLOP/s sustained float32 (torch.mm 1024^2, same threads).",
               "Efficiency = (conv + matmul FLOPs / that rate) / measured time.", "",
+              where_the_rest_goes(results, main("recsm_k3.onnx")), "",
               "## Resolution scaling (ONNX Runtime CPU, ms)", "", "| graph | " + " | ".join(f"{h}x{w}" for h, w in RESOLUTIONS) + " |",
               "|---|" + "---:|" * len(RESOLUTIONS)]
     for f in ("init.onnx", "recsm_k1.onnx", "recsm_k3.onnx"):
@@ -264,6 +296,9 @@ def main() -> None:
         timers, rows = graph_timers(model, resolutions, Path(tmp), args.threads)
         with torch.no_grad():
             times = timed_rounds(timers, args.rounds, args.runs)
+        k3_spec = step_spec(3)
+        k3_feeds = {name: t.numpy() for name, t in zip(k3_spec.input_names, example_inputs(k3_spec, *MAIN, seed=1))}
+        results["profile_k3"] = where_time_goes(Path(tmp) / f"{MAIN[0]}x{MAIN[1]}_{k3_spec.file}", k3_feeds, args.threads)
     for key, row in rows.items():
         row["ort_s"], row["ort_rounds_s"] = float(np.median(times[key])), times[key]
         if f"torch_{key}" in times:
