@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from recsm.config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from recsm.correlation import residual_offsets
+from recsm.correlation import all_pairs_correlation, residual_offsets
 from recsm.extractor import FeaturePyramid, conv_bn_relu
 from recsm.resample import upsample_disparity
 from recsm.soft_argmin import soft_argmin
@@ -74,13 +74,8 @@ class GroupCorrelation3D(nn.Module):
         return upsample_disparity(soft_argmin(logits, self.values), STRIDE)
 
 
-def full_row_volume(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-    """[B, C, H, W] twice -> V [B, H, W, W], V[b, y, x, j] = mean_c left[b, c, y, x] * right[b, c, y, j]: every pair of a row."""
-    return torch.matmul(left.permute(0, 2, 3, 1), right.permute(0, 2, 1, 3)) / left.shape[1]
-
-
 def full_range_cost(volume: torch.Tensor, radius: int) -> torch.Tensor:
-    """volume [B, H, W, W] (full_row_volume) -> [B, 2R+1, H, W]: channel j is disparity 2R - j
+    """volume [B, H, W, W] (all_pairs_correlation) -> [B, 2R+1, H, W]: channel j is disparity 2R - j
     (RecSM's descending candidate order), V[b, y, x, x - d], zero where x - d falls left of the image.
 
     Every candidate of a full-range search is an integer column left of x: a gather with a mask."""
@@ -109,7 +104,7 @@ class Correlation2D(nn.Module):
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         l, r = self.features(left, right)
-        cost = full_range_cost(full_row_volume(l, r), self.radius)
+        cost = full_range_cost(all_pairs_correlation(l, r), self.radius)
         logits = self.logits(self.aggregate(torch.cat([cost, l], 1)))
         return upsample_disparity(soft_argmin(logits, self.values), STRIDE)
 

@@ -18,6 +18,7 @@ features sampled at x - d - r with linear interpolation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 import torch.nn.functional as F
@@ -54,11 +55,17 @@ class RowVolume:
     tile: int
 
 
+@lru_cache(maxsize=None)
 def choose_tile(width: int, band: CorrelationBand) -> int:
     """A divisor of the width near the band's own width: smaller tiles compute less, more tiles cost more graph nodes."""
     target = band.window(0)
     divisors = [t for t in range(1, width + 1) if width % t == 0]
     return min(divisors, key=lambda t: (abs(t - target), -t))
+
+
+def all_pairs_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """left [B, C, H, W], right [B, C, H, W'] -> [B, H, W, W'], entry [b, y, x, j] = mean_c left[b, c, y, x] * right[b, c, y, j]."""
+    return torch.matmul(left.permute(0, 2, 3, 1), right.permute(0, 2, 1, 3)) / left.shape[1]
 
 
 def row_correlation(left: torch.Tensor, right: torch.Tensor, band: CorrelationBand, tiled: bool = True) -> RowVolume:
@@ -74,7 +81,7 @@ def row_correlation(left: torch.Tensor, right: torch.Tensor, band: CorrelationBa
     # beyond the row (window - tile - reach_left, the same for every tile size).
     right = F.pad(right, (band.reach_left, band.radius + 1 - band.lowest))
     if tiles == 1:  # the padded row is the one window
-        return RowVolume(torch.matmul(left.permute(0, 2, 3, 1), right.permute(0, 2, 1, 3)) / c, band, tile)
+        return RowVolume(all_pairs_correlation(left, right), band, tile)
     windows = torch.stack([right[..., t * tile : t * tile + window] for t in range(tiles)], dim=3)  # [B, C, H, n, window]
     left_tiles = left.reshape(b, c, h, tiles, tile).permute(0, 2, 3, 4, 1)  # [B, H, n, T, C]
     values = torch.matmul(left_tiles, windows.permute(0, 2, 3, 1, 4)) / c  # [B, H, n, T, window]

@@ -12,6 +12,7 @@ estimate keeps the fine detail of the context (object edges) that a coarse branc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import nn
@@ -68,9 +69,9 @@ class MREMOutput:
     context_coarse: torch.Tensor  # the context at that scale, pixels of that scale
     branches: dict[str, torch.Tensor]  # full-resolution estimate after each branch (for the loss; empty unless kept)
 
-    @property
+    @cached_property
     def disparity(self) -> torch.Tensor:
-        """The MREM's estimate at full resolution: context + upsampled residual."""
+        """The MREM's estimate at full resolution: context + upsampled residual (computed once, when first asked)."""
         return self.context + upsample_disparity(self.residual, self.stride)
 
 

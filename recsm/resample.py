@@ -44,10 +44,14 @@ def bilinear_phase_kernel(factor: int, scale: float = 1.0) -> torch.Tensor:
     return torch.tensor(kernel, dtype=torch.float32)
 
 
+def _fixed_filter_3x3(x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+    """A fixed [K, 1, 3, 3] filter over the edge-repeated neighbourhood of a [B, 1, H, W] map."""
+    return F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kernel.to(x))
+
+
 def upsample_bilinear(x: torch.Tensor, factor: int, scale: float = 1.0) -> torch.Tensor:
     """scale * F.interpolate(x, scale_factor=factor, mode="bilinear", align_corners=False) for [B, 1, H, W]."""
-    kernel = bilinear_phase_kernel(factor, scale).to(x)
-    return F.pixel_shuffle(F.conv2d(F.pad(x, (1, 1, 1, 1), mode="replicate"), kernel), factor)
+    return F.pixel_shuffle(_fixed_filter_3x3(x, bilinear_phase_kernel(factor, scale)), factor)
 
 
 @lru_cache(maxsize=None)
@@ -65,8 +69,7 @@ def pooled_upsample(disparity: torch.Tensor, factor: int) -> torch.Tensor:
     scale ([1/8, 3/4, 1/8] in each direction for f = 2 and 4), and the value scalings cancel."""
     if factor == 1:
         return disparity
-    kernel = _pooled_upsample_kernel(factor).to(disparity)
-    return F.conv2d(F.pad(disparity, (1, 1, 1, 1), mode="replicate"), kernel)
+    return _fixed_filter_3x3(disparity, _pooled_upsample_kernel(factor))
 
 
 def upsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:

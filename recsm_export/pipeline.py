@@ -18,12 +18,12 @@ import torch
 from recsm import RecSM, RecSMConfig, load_checkpoint
 
 from . import bundle as bundle_io
+from .cpu_layout import align_for_blocked_layout
 from .export import ExportResult, export_graph
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .profile import ProfileReport, profile_graphs
 from .providers import ProviderStatus, resolve
 from .runtime import sha256_file
-from .cpu_layout import align_for_blocked_layout
 from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
 

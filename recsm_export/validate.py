@@ -146,10 +146,12 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
             result.open_loop.append(OutputComparison.of(onnx_out, torch_out, atol))
         return result
 
+    def torch_step(left, right, prev: np.ndarray) -> np.ndarray:
+        return model(torch.from_numpy(left), torch.from_numpy(right), torch.from_numpy(prev), k=spec.k).numpy()
+
     def step_both(left, right, torch_prev: np.ndarray, onnx_prev: np.ndarray):
         onnx_out = session.run(None, {"left": left, "right": right, "prev_disp": onnx_prev})[0]
-        torch_out = model(torch.from_numpy(left), torch.from_numpy(right), torch.from_numpy(torch_prev), k=spec.k).numpy()
-        return onnx_out, torch_out
+        return onnx_out, torch_step(left, right, torch_prev)
 
     for t in range(1, n):
         context = np.ascontiguousarray(clip.disparity[t - 1][None, None])
@@ -165,7 +167,7 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     perturbed = seed + noise
     for t in range(1, n):
         onnx_prev, torch_prev = step_both(lefts[t], rights[t], torch_prev, onnx_prev)
-        perturbed = model(torch.from_numpy(lefts[t]), torch.from_numpy(rights[t]), torch.from_numpy(perturbed), k=spec.k).numpy()
+        perturbed = torch_step(lefts[t], rights[t], perturbed)
         reference = OutputComparison.of(perturbed, torch_prev, atol)
         result.closed_loop.append(OutputComparison.of(onnx_prev, torch_prev, atol, CLOSED_LOOP_TAIL_FACTOR * atol,
                                                       CLOSED_LOOP_MAX_FACTOR * atol, reference=reference))
