@@ -50,7 +50,7 @@ class GroupCorrelation3D(nn.Module):
         super().__init__()
         self.features = _QuarterFeatures(cfg)
         self.candidates = cfg.max_disparity // STRIDE
-        width = cfg.aggregation_channels
+        width = cfg.aggregation_width(0)  # SCS 1's, the widest
         layers = [conv3d_bn_relu(self.GROUPS, width)]
         layers += [conv3d_bn_relu(width, width) for _ in range(cfg.aggregation_layers - 1)]
         self.aggregate = nn.Sequential(*layers, nn.Conv3d(width, 1, 3, 1, 1))
@@ -95,7 +95,7 @@ class Correlation2D(nn.Module):
         self.radius = cfg.max_disparity // STRIDE // 2
         candidates = 2 * self.radius + 1
         depth = cfg.aggregation_layers * cfg.num_scs
-        width = cfg.aggregation_channels
+        width = cfg.aggregation_width(0)  # SCS 1's, the widest
         layers = [conv_bn_relu(candidates + cfg.backbone.fpn_channels, width)]
         layers += [conv_bn_relu(width, width, dilation=2 if i % 2 else 1) for i in range(depth - 1)]
         self.aggregate = nn.Sequential(*layers)

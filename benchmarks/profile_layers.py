@@ -22,10 +22,9 @@ import onnxruntime as ort
 import torch
 
 from recsm import RecSM, RecSMConfig, load_checkpoint
-from recsm_export.export import example_inputs, export_graph
+from recsm_export.export import example_inputs
 from recsm_export.graphs import KEYFRAME_SPEC, step_spec
-from recsm_export.cpu_layout import align_for_blocked_layout
-from recsm_export.simplify import simplify_graph
+from recsm_export.pipeline import export_unvalidated
 
 
 def module_of(node_name: str, depth: int) -> str:
@@ -78,9 +77,7 @@ def main() -> None:
     height, width = args.size
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / spec.file
-        export_graph(model, spec, path, 17, height, width)
-        simplify_graph(path)
-        align_for_blocked_layout(path)
+        export_unvalidated(model, spec, path, height, width)
         feeds = {n: t.numpy() for n, t in zip(spec.input_names, example_inputs(spec, height, width, seed=1))}
         events = profile(path, feeds, args.runs, args.threads)
     by_module: dict[str, float] = defaultdict(float)

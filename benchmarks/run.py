@@ -37,10 +37,11 @@ from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
-from recsm_export.export import example_inputs, export_graph  # noqa: E402
+from recsm_export.cpu_layout import align_for_blocked_layout  # noqa: E402
+from recsm_export.export import example_inputs  # noqa: E402
 from recsm_export.flops import count_flops  # noqa: E402
 from recsm_export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
-from recsm_export.cpu_layout import align_for_blocked_layout  # noqa: E402
+from recsm_export.pipeline import export_unvalidated  # noqa: E402
 from recsm_export.simplify import simplify_graph  # noqa: E402
 
 RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
@@ -104,9 +105,7 @@ def graph_timers(model: RecSM, resolutions, tmp: Path, threads: int) -> tuple[di
         for spec in specs:
             key = f"{height}x{width}_{spec.file}"
             path = tmp / key
-            export_graph(model, spec, path, 17, height, width)
-            simplify_graph(path)
-            align_for_blocked_layout(path)
+            export_unvalidated(model, spec, path, height, width)
             inputs = example_inputs(spec, height, width, seed=1)
             feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
             session = ort_session(path, threads)

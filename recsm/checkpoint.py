@@ -80,19 +80,28 @@ def load_checkpoint(
     return model.eval()
 
 
-def load_matching_weights(model: RecSM, path: str | os.PathLike) -> list[str]:
-    """Fine-tuning into a grown architecture: load every tensor of the checkpoint into `model`.
+def load_matching_weights(model: RecSM, path: str | os.PathLike, reinitialise: tuple[str, ...] = ()) -> list[str]:
+    """Fine-tuning into a grown or partly replaced architecture: load the checkpoint's tensors into `model`.
 
-    Each checkpoint tensor must exist in the model with the same shape (a CheckpointError names the
-    first that does not); the model may have more. Returns the names of the model's tensors the
-    checkpoint did not have, which keep their fresh initialisation.
+    Tensors under a module named in `reinitialise` (e.g. "mrems.1") are not read: those modules keep
+    their fresh initialisation, so they may differ in shape. Every other checkpoint tensor must exist
+    in the model with the same shape (a CheckpointError names the first that does not); the model may
+    have more. Returns the names of the model's tensors that were not loaded.
     """
     path = Path(path)
     _recsm_metadata(path)
-    expected = model.state_dict()
-    state = _read_fitting_state(path, expected, allow_missing=True)
+    state_dict = model.state_dict()
+    for prefix in reinitialise:
+        if not any(_under(name, prefix) for name in state_dict):
+            raise CheckpointError(f"cannot reinitialise {prefix!r}: the model has no module of that name")
+    expected = {name: t for name, t in state_dict.items() if not any(_under(name, p) for p in reinitialise)}
+    state = _read_fitting_state(path, expected, allow_missing=True, ignore=reinitialise)
     model.load_state_dict(state, strict=False)
-    return sorted(set(expected) - set(state))
+    return sorted(set(state_dict) - set(state))
+
+
+def _under(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
 
 
 def _recsm_metadata(path: Path) -> dict[str, str]:
@@ -102,10 +111,12 @@ def _recsm_metadata(path: Path) -> dict[str, str]:
     return metadata
 
 
-def _read_fitting_state(path: Path, expected: dict[str, torch.Tensor], allow_missing: bool, device: str = "cpu") -> dict:
+def _read_fitting_state(path: Path, expected: dict[str, torch.Tensor], allow_missing: bool, device: str = "cpu",
+                        ignore: tuple[str, ...] = ()) -> dict:
     """The file's tensors, each checked against `expected` (the model's state_dict) before any is read:
     a model tensor missing from the file (unless allow_missing), a shape that differs, or a file
-    tensor the model has no place for raises CheckpointError naming the first."""
+    tensor the model has no place for (other than those under a module in `ignore`) raises
+    CheckpointError naming the first."""
     try:
         with safe_open(str(path), framework="pt", device=device) as f:
             names = set(f.keys())
@@ -117,7 +128,7 @@ def _read_fitting_state(path: Path, expected: dict[str, torch.Tensor], allow_mis
                 shape = tuple(f.get_slice(name).get_shape())
                 if shape != tuple(tensor.shape):
                     raise CheckpointError(f"{path}: tensor {name!r} has shape {shape}, model expects {tuple(tensor.shape)}")
-            unexpected = sorted(names - set(expected))
+            unexpected = sorted(n for n in names - set(expected) if not any(_under(n, p) for p in ignore))
             if unexpected:
                 raise CheckpointError(f"{path}: unexpected tensor {unexpected[0]!r} has no place in this model")
             return {name: f.get_tensor(name) for name in expected if name in names}

@@ -44,7 +44,8 @@ class RecSMConfig:
     # Per SCS: (small, medium, large). SCS beyond the table repeat its last row.
     residual_ranges: tuple[tuple[int, int, int], ...] = PAPER_RESIDUAL_RANGES
     max_disparity: int = 192
-    aggregation_channels: int = 32  # 2-D cost aggregation width in each MREM branch
+    # 2-D cost aggregation width of each MREM's branches, per SCS; SCS beyond the tuple repeat its last.
+    aggregation_channels: tuple[int, ...] = (32,)
     aggregation_layers: int = 3
     attention_channels: int = 16
     dom_channels: int = 16
@@ -65,6 +66,8 @@ class RecSMConfig:
             raise ValueError(f"num_scs must be >= 1, got {self.num_scs}")
         if not self.residual_ranges or any(len(r) != 3 or min(r) < 1 for r in self.residual_ranges):
             raise ValueError(f"residual_ranges must be rows of 3 positive ints, got {self.residual_ranges}")
+        if not self.aggregation_channels or any(not isinstance(c, int) or c < 1 for c in self.aggregation_channels):
+            raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):
@@ -77,6 +80,11 @@ class RecSMConfig:
         """(small, medium, large) residual range of SCS number scs_index (0-based)."""
         rows = self.residual_ranges
         return tuple(rows[min(scs_index, len(rows) - 1)])  # type: ignore[return-value]
+
+    def aggregation_width(self, scs_index: int) -> int:
+        """Aggregation channels of SCS number scs_index (0-based)."""
+        widths = self.aggregation_channels
+        return widths[min(scs_index, len(widths) - 1)]
 
     def scs_weight(self, scs_index: int) -> float:
         weights = self.scs_loss_weights
@@ -112,6 +120,8 @@ class RecSMConfig:
         if unknown:
             raise ValueError(f"unknown RecSMConfig fields: {', '.join(sorted(unknown))}")
         backbone = BackboneConfig(**_tuplify(data.pop("backbone", {})))
+        if isinstance(data.get("aggregation_channels"), int):  # configs stored before widths were per SCS
+            data["aggregation_channels"] = (data["aggregation_channels"],)
         return cls(backbone=backbone, **_tuplify(data))
 
     @classmethod
@@ -142,22 +152,23 @@ _PRESETS: dict[str, RecSMConfig] = {
             stage_blocks=(3, 4, 6, 3),
             fpn_channels=128,
         ),
-        aggregation_channels=64,
+        aggregation_channels=(64,),
         aggregation_layers=4,
         attention_channels=32,
         dom_channels=32,
         dom_stride=1,
         keyframe_channels=64,
     ),
-    # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling (see dom.py).
-    "lite": RecSMConfig(preset="lite", dom_stride=4, dom_upsample="convex"),
+    # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling (see dom.py). SCS 2 and 3 search
+    # a half and a quarter of SCS 1's range and aggregate it at half SCS 1's width.
+    "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex"),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
         backbone=BackboneConfig(
             stem_channels=8, stage_channels=(8, 12, 16), stage_blocks=(1, 1, 1), fpn_channels=8
         ),
-        aggregation_channels=8,
+        aggregation_channels=(8, 4),
         aggregation_layers=1,
         attention_channels=4,
         dom_channels=4,

@@ -115,6 +115,15 @@ def validation_sizes(options: ExportOptions, multiple: int) -> list[tuple[int, i
     return [(options.height, options.width), other]
 
 
+def export_unvalidated(model: RecSM, spec: GraphSpec, path: Path, height: int, width: int, opset: int = 17) -> Path:
+    """One graph as a bundle ships it (export -> simplify -> CPU layout), without validation or a
+    bundle: what the benchmarks and the profiler time."""
+    export_graph(model, spec, path, opset, height, width)
+    simplify_graph(path)
+    align_for_blocked_layout(path)
+    return path
+
+
 def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     started = time.perf_counter()
     model, provenance = load_model(options)

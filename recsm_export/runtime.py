@@ -179,6 +179,9 @@ class StreamRunner:
         options = ort.SessionOptions()
         if threads:
             options.intra_op_num_threads = threads
+        # ONNX Runtime's workers spin after each run by default, on the cores where the video reader
+        # and writer threads then want to run; stop them when a run returns.
+        options.add_session_config_entry("session.force_spinning_stop", "1")
         load = lambda name: ort.InferenceSession(str(self.bundle_dir / manifest["graphs"][name]["file"]), sess_options=options, providers=chain)
         self._step_session = load(steps[self.k])
         self._init_session = load(manifest["init_graph"])

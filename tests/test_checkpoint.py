@@ -66,3 +66,33 @@ def test_fine_tuning_into_a_grown_model_loads_what_fits_and_names_the_rest(tmp_p
     with pytest.raises(CheckpointError, match=r"'dom\.[a-z0-9.]+' has shape \(6, .*model expects \(4, "):
         load_matching_weights(grown, save_checkpoint(wider, tmp_path / "wider.safetensors"))
     assert all(torch.equal(before[k], v) for k, v in grown.state_dict().items())
+
+
+def test_fine_tuning_into_a_partly_replaced_model_reinitialises_only_the_named_modules(tmp_path):
+    torch.manual_seed(0)
+    uniform = RecSM(RecSMConfig.preset("tiny", aggregation_channels=(8,)))
+    path = save_checkpoint(uniform, tmp_path / "m.safetensors")
+    narrow = RecSM(RecSMConfig.preset("tiny", aggregation_channels=(8, 4)))  # SCS 2 and 3 half as wide
+    # Without naming them, the narrower SCS 2 is refused by its first tensor.
+    with pytest.raises(CheckpointError, match=r"'mrems\.1\.[a-z0-9.]+' has shape"):
+        load_matching_weights(narrow, path)
+    fresh_weight = narrow.mrems[1].branches["large"].logits.weight.clone()
+    fresh = load_matching_weights(narrow, path, reinitialise=("mrems.1", "mrems.2"))
+    assert fresh and all(name.startswith(("mrems.1.", "mrems.2.")) for name in fresh)
+    assert torch.equal(narrow.mrems[1].branches["large"].logits.weight, fresh_weight)
+    uniform_state = uniform.state_dict()
+    for name, tensor in narrow.state_dict().items():
+        if name not in fresh:
+            assert torch.equal(tensor, uniform_state[name]), name
+    with pytest.raises(CheckpointError, match="no module of that name"):
+        load_matching_weights(narrow, path, reinitialise=("mrem.1",))
+
+
+def test_configs_stored_with_one_aggregation_width_still_load():
+    stored = RecSMConfig.preset("tiny").to_dict()
+    stored["aggregation_channels"] = 8  # how checkpoints wrote it before widths were per SCS
+    cfg = RecSMConfig.from_dict(stored)
+    assert cfg.aggregation_channels == (8,) and [cfg.aggregation_width(i) for i in range(3)] == [8, 8, 8]
+    assert [RecSMConfig.preset("lite").aggregation_width(i) for i in range(3)] == [32, 16, 16]
+    with pytest.raises(ValueError, match="aggregation_channels must be positive ints"):
+        RecSMConfig.preset("tiny", aggregation_channels=(8, 0))

@@ -29,6 +29,8 @@ def run(
     out: Path = typer.Option(Path("runs/lite"), help="folder for checkpoints and logs"),
     resume: bool = typer.Option(False, help="continue from OUT/train_state.safetensors"),
     init_from: Optional[Path] = typer.Option(None, help="start from these weights (fine-tune) with a fresh schedule"),
+    reinitialise: Optional[list[str]] = typer.Option(None, metavar="MODULE", help="module (e.g. mrems.1) that starts fresh instead of from --init-from; repeatable"),
+    train_only: Optional[list[str]] = typer.Option(None, metavar="MODULE", help="module to optimise, the rest frozen as --init-from left it; repeatable"),
     seed: int = typer.Option(0),
     sequence_length: int = typer.Option(3, help="frames unrolled per sample (keyframe + steps)"),
     pool_clips: int = typer.Option(160, help="generated training clips kept in the pool"),
@@ -42,6 +44,7 @@ def run(
         preset=preset, k=k, data=data, data_root=str(data_root) if data_root else None, steps=steps,
         batch_size=batch_size, crop=tuple(crop), out=str(out), resume=resume, seed=seed,
         init_from=str(init_from) if init_from else None,
+        reinitialise=tuple(reinitialise or ()), train_only=tuple(train_only or ()),
         sequence_length=sequence_length, pool_clips=pool_clips, eval_every=eval_every,
         checkpoint_every=checkpoint_every, threads=threads,
     )

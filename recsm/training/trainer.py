@@ -45,6 +45,8 @@ class TrainConfig:
     out: str = "runs/lite"
     resume: bool = False
     init_from: str | None = None  # start from these weights (fine-tuning) with a fresh optimizer and schedule
+    reinitialise: tuple[str, ...] = ()  # modules (e.g. "mrems.1") that start fresh instead of from init_from
+    train_only: tuple[str, ...] = ()  # modules to optimise; the rest stays as init_from left it (BN statistics too)
     seed: int = 0
     sequence_length: int = 3
     own_output_probability: float = 0.5  # context of the 2nd frame: own output vs degraded ground truth
@@ -102,9 +104,32 @@ def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_out
     return total / frames
 
 
+def freeze_all_but(model: RecSM, modules: tuple[str, ...]) -> list[torch.nn.Parameter]:
+    """Only the parameters under `modules` keep requires_grad; returns them. Raises for a name that matches none."""
+    names = dict(model.named_parameters())
+    for module in modules:
+        if not any(n == module or n.startswith(module + ".") for n in names):
+            raise ValueError(f"--train-only {module!r}: the model has no parameters under that name")
+    trainable = []
+    for name, parameter in names.items():
+        parameter.requires_grad_(any(name == m or name.startswith(m + ".") for m in modules))
+        if parameter.requires_grad:
+            trainable.append(parameter)
+    return trainable
+
+
+def training_mode(model: RecSM) -> None:
+    """model.train(), except that batch norms with frozen parameters keep their running statistics:
+    a frozen module then computes exactly what it computed before fine-tuning."""
+    model.train()
+    for module in model.modules():
+        if isinstance(module, torch.nn.modules.batchnorm._BatchNorm) and not any(p.requires_grad for p in module.parameters()):
+            module.eval()
+
+
 def validate(model: RecSM, clips, k: int) -> dict:
     results = [sequence_metrics(run_closed_loop(model, clip, k=k), clip)["mean"] for clip in clips]
-    model.train()
+    training_mode(model)
     return {key: float(np.mean([r[key] for r in results])) for key in results[0]}
 
 
@@ -163,17 +188,23 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k)
-    model = RecSM(model_cfg).train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=PaperSchedule(cfg.steps).start_lr, betas=(0.9, 0.999))
+    model = RecSM(model_cfg)
+    if cfg.init_from and cfg.resume:
+        raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
+    if cfg.reinitialise and not cfg.init_from:
+        raise ValueError("--reinitialise names modules that do not load from --init-from: it needs --init-from")
+    if cfg.train_only and not (cfg.init_from or cfg.resume):
+        raise ValueError("--train-only keeps the other modules as a checkpoint left them: it needs --init-from (or --resume)")
+    if cfg.init_from:
+        fresh = load_matching_weights(model, cfg.init_from, tuple(cfg.reinitialise))
+        grown = [name for name in fresh if not any(name.startswith(m + ".") for m in cfg.reinitialise)]
+        log(f"initialised from {cfg.init_from}" + "".join(f"; newly initialised: {', '.join(names)}" for names in (list(cfg.reinitialise), grown) if names))
+    parameters = freeze_all_but(model, tuple(cfg.train_only)) if cfg.train_only else list(model.parameters())
+    training_mode(model)
+    optimizer = torch.optim.Adam(parameters, lr=PaperSchedule(cfg.steps).start_lr, betas=(0.9, 0.999))
     schedule = PaperSchedule(cfg.steps)
     state_path = out / "train_state.safetensors"
     step, history = 0, []
-    if cfg.init_from:
-        if cfg.resume:
-            raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
-        fresh = load_matching_weights(model, cfg.init_from)
-        model.train()
-        log(f"initialised from {cfg.init_from}" + (f"; newly initialised: {', '.join(fresh)}" if fresh else ""))
     if cfg.resume:
         if not state_path.exists():
             raise FileNotFoundError(f"--resume: no training state at {state_path}")
@@ -193,7 +224,7 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             raise FloatingPointError(f"loss is {loss.item()} at step {step}; lower the learning rate or check the data")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        torch.nn.utils.clip_grad_norm_(parameters, 1.0)
         optimizer.step()
         step += 1
         loss_value = float(loss.item())
