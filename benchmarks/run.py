@@ -11,7 +11,9 @@ then timed in --rounds rounds: each round times every ONNX Runtime session and t
 as a block of --runs runs after one warm-up run (a block is how a deployment runs a graph; the
 warm-up lets the previous block's spinning worker threads go idle). A time is the median over
 rounds of the block medians, and each ratio is taken inside a round, between blocks a few seconds
-apart, and reported as the median over rounds with its range: drift cancels in the ratio.
+apart, and reported as the median over rounds with its range: drift cancels in the ratio. The
+matrix-multiply floor is one more timer in every round, so each round's efficiency is taken
+against that round's rate.
 """
 
 from __future__ import annotations
@@ -59,15 +61,22 @@ def median_time(fn, runs: int, warmup: int = 1) -> float:
     return float(np.median(times))
 
 
-def matmul_gflops(threads: int, size: int = 1024, seconds: float = 2.0) -> float:
-    """Sustained float32 matrix-multiply rate of this machine with `threads` threads (torch/MKL)."""
-    a, b = torch.rand(size, size), torch.rand(size, size)
-    torch.mm(a, b)
-    count, started = 0, time.perf_counter()
-    while time.perf_counter() - started < seconds:
-        torch.mm(a, b)
-        count += 1
-    return 2 * size**3 * count / (time.perf_counter() - started) / 1e9
+MATMUL_SIZE, MATMUL_REPEATS = 1024, 8
+
+
+def matmul_timer():
+    """A callable doing MATMUL_REPEATS float32 1024^2 matrix products (torch/MKL, torch's thread count),
+    timed in every round beside the graphs: the machine's sustained rate drifts as much as they do."""
+    a, b = torch.rand(MATMUL_SIZE, MATMUL_SIZE), torch.rand(MATMUL_SIZE, MATMUL_SIZE)
+
+    def run():
+        for _ in range(MATMUL_REPEATS):
+            torch.mm(a, b)
+    return run
+
+
+def matmul_gflops(seconds: float) -> float:
+    return 2 * MATMUL_SIZE**3 * MATMUL_REPEATS / seconds / 1e9
 
 
 def ort_session(path: Path, threads: int) -> ort.InferenceSession:
@@ -229,9 +238,9 @@ def markdown(results: dict) -> str:
              "|---|---:|---:|---:|---:|---:|---:|"]
     for f in ("init.onnx", "recsm_k1.onnx", "recsm_k2.onnx", "recsm_k3.onnx"):
         r = main(f)
-        floor = r["conv_matmul_gflop"] / rate
+        e = r["efficiency"]
         lines.append(f"| {f} | {r['ort_s'] * 1e3:.1f} | {r['torch_s'] * 1e3:.1f} | {ratio_cell(ratios['torch_over_ort'][f])} | "
-                     f"{r['conv_matmul_gflop']:.2f} | {r['other_gop']:.2f} | {100 * floor / r['ort_s']:.0f} % |")
+                     f"{r['conv_matmul_gflop']:.2f} | {r['other_gop']:.2f} | {100 * e['median']:.0f} % ({100 * e['min']:.0f}-{100 * e['max']:.0f}) |")
     k3 = main("recsm_k3.onnx")["ort_s"]
     references = results["full_range_references"]
     lines += ["", "## Ratios", "", "| ratio | measured | target |", "|---|---:|---:|",
@@ -242,8 +251,10 @@ def markdown(results: dict) -> str:
     if "k3_768x2496_over_384x1248" in ratios:
         t = ratios["k3_768x2496_over_384x1248"]
         lines.append(f"| K=3 time 768x2496 / 384x1248 (pixel ratio 4.0) | {ratio_cell(t)} ({t['median'] / 4:.2f} x pixels) | <= 1.1 x pixels |")
-    lines += ["", f"Matrix-multiply floor: {rate:.1f} GFLOP/s sustained float32 (torch.mm 1024^2, same threads).",
-              "Efficiency = (conv + matmul FLOPs / that rate) / measured time.", "",
+    floors = results["matmul_gflops_rounds"]
+    lines += ["", f"Matrix-multiply floor: {rate:.1f} GFLOP/s ({min(floors):.0f}-{max(floors):.0f} over rounds) sustained float32 "
+              f"(torch.mm {MATMUL_SIZE}^2, same threads), timed in every round beside the graphs.",
+              "Efficiency = (conv + matmul FLOPs / that round's rate) / that round's time; median (range) over rounds.", "",
               where_the_rest_goes(results, main("recsm_k3.onnx")), "",
               "## Resolution scaling (ONNX Runtime CPU, ms)", "", "| graph | " + " | ".join(f"{h}x{w}" for h, w in RESOLUTIONS) + " |",
               "|---|" + "---:|" * len(RESOLUTIONS)]
@@ -288,11 +299,10 @@ def main() -> None:
     results = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
                "threads": args.threads, "rounds": args.rounds, "runs": args.runs, "created": time.strftime("%Y-%m-%d %H:%M"), "weights": weights,
                "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__}, "graphs": []}
-    results["matmul_gflops"] = matmul_gflops(args.threads)
-    print(f"matmul floor {results['matmul_gflops']:.1f} GFLOP/s", flush=True)
     resolutions = RESOLUTIONS[:2] if args.skip_largest else RESOLUTIONS
     with tempfile.TemporaryDirectory() as tmp:
         timers, rows = graph_timers(model, resolutions, Path(tmp), args.threads)
+        timers = {"matmul": matmul_timer(), **timers}
         with torch.no_grad():
             times = timed_rounds(timers, args.rounds, args.runs)
         k3_spec = step_spec(3)
@@ -302,6 +312,11 @@ def main() -> None:
         row["ort_s"], row["ort_rounds_s"] = float(np.median(times[key])), times[key]
         if f"torch_{key}" in times:
             row["torch_s"], row["torch_rounds_s"] = float(np.median(times[f"torch_{key}"])), times[f"torch_{key}"]
+    floor_rounds = [matmul_gflops(t) for t in times["matmul"]]
+    results["matmul_gflops"], results["matmul_gflops_rounds"] = float(np.median(floor_rounds)), floor_rounds
+    for row, key in ((row, key) for key, row in rows.items() if key in times):
+        # Efficiency per round, against that round's floor: (FLOPs / rate) / time.
+        row["efficiency"] = per_round([row["conv_matmul_gflop"] / rate for rate in floor_rounds], times[key])
     results["graphs"] = [row for key, row in rows.items() if not key.startswith("reference_")]
     results["full_range_references"] = {row["name"]: row for key, row in rows.items() if key.startswith("reference_")}
     main_key = lambda f: f"{MAIN[0]}x{MAIN[1]}_{f}"
