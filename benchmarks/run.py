@@ -282,7 +282,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, default=Path("artifacts/recsm-lite.safetensors"))
     parser.add_argument("--out", type=Path, default=Path("artifacts"))
     parser.add_argument("--runs", type=int, default=5, help="timed runs per block")
-    parser.add_argument("--rounds", type=int, default=5, help="rounds over all graphs (ratios are taken within a round)")
+    parser.add_argument("--rounds", type=int, default=9, help="rounds over all graphs (ratios are taken within a round)")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--eval-report", type=Path, default=Path("artifacts/eval-report.json"))
     parser.add_argument("--stream-bundle", type=Path, default=None, help="bundle for the recsm-run vs session.run figures")
