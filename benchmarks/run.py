@@ -314,7 +314,7 @@ def main() -> None:
             row["torch_s"], row["torch_rounds_s"] = float(np.median(times[f"torch_{key}"])), times[f"torch_{key}"]
     floor_rounds = [matmul_gflops(t) for t in times["matmul"]]
     results["matmul_gflops"], results["matmul_gflops_rounds"] = float(np.median(floor_rounds)), floor_rounds
-    for row, key in ((row, key) for key, row in rows.items() if key in times):
+    for key, row in rows.items():
         # Efficiency per round, against that round's floor: (FLOPs / rate) / time.
         row["efficiency"] = per_round([row["conv_matmul_gflop"] / rate for rate in floor_rounds], times[key])
     results["graphs"] = [row for key, row in rows.items() if not key.startswith("reference_")]

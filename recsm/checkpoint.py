@@ -92,16 +92,17 @@ def load_matching_weights(model: RecSM, path: str | os.PathLike, reinitialise: t
     _recsm_metadata(path)
     state_dict = model.state_dict()
     for prefix in reinitialise:
-        if not any(_under(name, prefix) for name in state_dict):
+        if not any(in_module(name, prefix) for name in state_dict):
             raise CheckpointError(f"cannot reinitialise {prefix!r}: the model has no module of that name")
-    expected = {name: t for name, t in state_dict.items() if not any(_under(name, p) for p in reinitialise)}
+    expected = {name: t for name, t in state_dict.items() if not any(in_module(name, p) for p in reinitialise)}
     state = _read_fitting_state(path, expected, allow_missing=True, ignore=reinitialise)
     model.load_state_dict(state, strict=False)
     return sorted(set(state_dict) - set(state))
 
 
-def _under(name: str, prefix: str) -> bool:
-    return name == prefix or name.startswith(prefix + ".")
+def in_module(name: str, module: str) -> bool:
+    """Whether the tensor or parameter `name` belongs to `module` ("mrems.1" holds "mrems.1.x", not "mrems.10.x")."""
+    return name == module or name.startswith(module + ".")
 
 
 def _recsm_metadata(path: Path) -> dict[str, str]:
@@ -128,7 +129,7 @@ def _read_fitting_state(path: Path, expected: dict[str, torch.Tensor], allow_mis
                 shape = tuple(f.get_slice(name).get_shape())
                 if shape != tuple(tensor.shape):
                     raise CheckpointError(f"{path}: tensor {name!r} has shape {shape}, model expects {tuple(tensor.shape)}")
-            unexpected = sorted(n for n in names - set(expected) if not any(_under(n, p) for p in ignore))
+            unexpected = sorted(n for n in names - set(expected) if not any(in_module(n, p) for p in ignore))
             if unexpected:
                 raise CheckpointError(f"{path}: unexpected tensor {unexpected[0]!r} has no place in this model")
             return {name: f.get_tensor(name) for name in expected if name in names}

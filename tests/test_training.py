@@ -113,16 +113,15 @@ def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
 
 
 def test_train_only_changes_the_named_modules_and_leaves_the_rest_exact(tmp_path):
-    first = train(tiny_train_config(tmp_path / "first", 1, preset="tiny"), log=lambda m: None)
+    first = train(tiny_train_config(tmp_path / "first", 1), log=lambda m: None)
     messages = []
     second = train(tiny_train_config(tmp_path / "second", 2, init_from=str(first.checkpoint), reinitialise=("mrems.2",),
                                      train_only=("mrems.1", "mrems.2")), log=messages.append)
-    assert any(m.endswith("newly initialised: mrems.2") for m in messages)
+    assert any(m.endswith("; reinitialised: mrems.2") for m in messages)
     before, after = load_checkpoint(first.checkpoint).state_dict(), load_checkpoint(second.checkpoint).state_dict()
+    # Running statistics included: the frozen batch norms of SCS 1, the backbone and the keyframe head are untouched.
     changed = {name for name in before if not torch.equal(before[name], after[name])}
     assert changed and all(name.startswith(("mrems.1.", "mrems.2.")) for name in changed)
-    # Frozen batch norms kept their running statistics: SCS 1 and the keyframe path compute what they did.
-    assert not any(name.startswith("features.") and "running_" in name for name in changed)
     with pytest.raises(ValueError, match="no parameters under that name"):
         train(tiny_train_config(tmp_path / "third", 1, init_from=str(first.checkpoint), train_only=("mrem.1",)), log=lambda m: None)
     with pytest.raises(ValueError, match="needs --init-from"):

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from safetensors import safe_open
 
-from ..checkpoint import CheckpointError, load_matching_weights, save_checkpoint, save_safetensors_atomically
+from ..checkpoint import CheckpointError, in_module, load_matching_weights, save_checkpoint, save_safetensors_atomically
 from ..config import RecSMConfig
 from ..data.synthetic import VALIDATION_SEEDS, generate_clip
 from ..evaluation import run_closed_loop, sequence_metrics
@@ -108,11 +108,11 @@ def freeze_all_but(model: RecSM, modules: tuple[str, ...]) -> list[torch.nn.Para
     """Only the parameters under `modules` keep requires_grad; returns them. Raises for a name that matches none."""
     names = dict(model.named_parameters())
     for module in modules:
-        if not any(n == module or n.startswith(module + ".") for n in names):
+        if not any(in_module(n, module) for n in names):
             raise ValueError(f"--train-only {module!r}: the model has no parameters under that name")
     trainable = []
     for name, parameter in names.items():
-        parameter.requires_grad_(any(name == m or name.startswith(m + ".") for m in modules))
+        parameter.requires_grad_(any(in_module(name, m) for m in modules))
         if parameter.requires_grad:
             trainable.append(parameter)
     return trainable
@@ -197,8 +197,13 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         raise ValueError("--train-only keeps the other modules as a checkpoint left them: it needs --init-from (or --resume)")
     if cfg.init_from:
         fresh = load_matching_weights(model, cfg.init_from, tuple(cfg.reinitialise))
-        grown = [name for name in fresh if not any(name.startswith(m + ".") for m in cfg.reinitialise)]
-        log(f"initialised from {cfg.init_from}" + "".join(f"; newly initialised: {', '.join(names)}" for names in (list(cfg.reinitialise), grown) if names))
+        grown = [name for name in fresh if not any(in_module(name, m) for m in cfg.reinitialise)]
+        message = f"initialised from {cfg.init_from}"
+        if cfg.reinitialise:
+            message += f"; reinitialised: {', '.join(cfg.reinitialise)}"
+        if grown:
+            message += f"; newly initialised: {', '.join(grown)}"
+        log(message)
     parameters = freeze_all_but(model, tuple(cfg.train_only)) if cfg.train_only else list(model.parameters())
     training_mode(model)
     optimizer = torch.optim.Adam(parameters, lr=PaperSchedule(cfg.steps).start_lr, betas=(0.9, 0.999))
