@@ -22,7 +22,7 @@ import onnxruntime as ort
 import torch
 
 from recsm import RecSM, RecSMConfig, load_checkpoint
-from recsm_export.export import example_inputs
+from recsm_export.export import as_feeds, example_inputs
 from recsm_export.graphs import KEYFRAME_SPEC, step_spec
 from recsm_export.pipeline import export_unvalidated
 
@@ -78,7 +78,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / spec.file
         export_unvalidated(model, spec, path, height, width)
-        feeds = {n: t.numpy() for n, t in zip(spec.input_names, example_inputs(spec, height, width, seed=1))}
+        feeds = as_feeds(spec, example_inputs(spec, height, width, seed=1))
         events = profile(path, feeds, args.runs, args.threads)
     by_module: dict[str, float] = defaultdict(float)
     by_op: dict[str, float] = defaultdict(float)

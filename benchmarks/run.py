@@ -40,7 +40,7 @@ from profile_layers import profile  # noqa: E402
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
 from recsm_export.cpu_layout import align_for_blocked_layout  # noqa: E402
-from recsm_export.export import example_inputs  # noqa: E402
+from recsm_export.export import as_feeds, example_inputs  # noqa: E402
 from recsm_export.flops import count_flops  # noqa: E402
 from recsm_export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
 from recsm_export.pipeline import export_unvalidated  # noqa: E402
@@ -116,7 +116,7 @@ def graph_timers(model: RecSM, resolutions, tmp: Path, threads: int) -> tuple[di
             path = tmp / key
             export_unvalidated(model, spec, path, height, width)
             inputs = example_inputs(spec, height, width, seed=1)
-            feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
+            feeds = as_feeds(spec, inputs)
             session = ort_session(path, threads)
             timers[key] = lambda session=session, feeds=feeds: session.run(None, feeds)
             if (height, width) == MAIN:
@@ -125,7 +125,7 @@ def graph_timers(model: RecSM, resolutions, tmp: Path, threads: int) -> tuple[di
             flops = count_flops(path)
             rows[key] = {"file": spec.file, "k": spec.k, "height": height, "width": width,
                          "conv_matmul_gflop": flops.conv_matmul_flops / 1e9, "other_gop": flops.other_elementwise_ops / 1e9}
-    feeds = {name: t.numpy() for name, t in zip(KEYFRAME_SPEC.input_names, example_inputs(KEYFRAME_SPEC, *MAIN, seed=1))}
+    feeds = as_feeds(KEYFRAME_SPEC, example_inputs(KEYFRAME_SPEC, *MAIN, seed=1))
     for index, (name, reference_class) in enumerate(REFERENCES.items()):
         path = export_reference(reference_class(model.cfg).eval(), tmp / f"full_range_{index}.onnx", *MAIN)
         session = ort_session(path, threads)
@@ -306,15 +306,14 @@ def main() -> None:
         with torch.no_grad():
             times = timed_rounds(timers, args.rounds, args.runs)
         k3_spec = step_spec(3)
-        k3_feeds = {name: t.numpy() for name, t in zip(k3_spec.input_names, example_inputs(k3_spec, *MAIN, seed=1))}
+        k3_feeds = as_feeds(k3_spec, example_inputs(k3_spec, *MAIN, seed=1))
         results["profile_k3"] = where_time_goes(Path(tmp) / f"{MAIN[0]}x{MAIN[1]}_{k3_spec.file}", k3_feeds, args.threads)
+    floor_rounds = [matmul_gflops(t) for t in times["matmul"]]
+    results["matmul_gflops"], results["matmul_gflops_rounds"] = float(np.median(floor_rounds)), floor_rounds
     for key, row in rows.items():
         row["ort_s"], row["ort_rounds_s"] = float(np.median(times[key])), times[key]
         if f"torch_{key}" in times:
             row["torch_s"], row["torch_rounds_s"] = float(np.median(times[f"torch_{key}"])), times[f"torch_{key}"]
-    floor_rounds = [matmul_gflops(t) for t in times["matmul"]]
-    results["matmul_gflops"], results["matmul_gflops_rounds"] = float(np.median(floor_rounds)), floor_rounds
-    for key, row in rows.items():
         # Efficiency per round, against that round's floor: (FLOPs / rate) / time.
         row["efficiency"] = per_round([row["conv_matmul_gflop"] / rate for rate in floor_rounds], times[key])
     results["graphs"] = [row for key, row in rows.items() if not key.startswith("reference_")]

@@ -43,6 +43,11 @@ def example_inputs(spec: GraphSpec, height: int, width: int, seed: int = 0) -> t
     return left, right, torch.rand(1, 1, height, width, generator=generator) * 32
 
 
+def as_feeds(spec: GraphSpec, inputs: tuple[torch.Tensor, ...]) -> dict:
+    """The graph's inputs as ONNX Runtime feeds: input name -> numpy array."""
+    return {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
+
+
 def read_opset(model: onnx.ModelProto) -> int:
     for entry in model.opset_import:
         if entry.domain in ("", "ai.onnx"):

@@ -12,7 +12,7 @@ import torch
 
 from recsm import RecSM
 
-from .export import example_inputs
+from .export import as_feeds, example_inputs
 from .graphs import GraphSpec, graph_module
 from .providers import ProviderFallbackError, ProviderStatus, create_session
 
@@ -77,7 +77,7 @@ def profile_graphs(
     try:
         for spec, path in graphs:
             inputs = example_inputs(spec, height, width, seed=1)
-            feeds = {name: t.numpy() for name, t in zip(spec.input_names, inputs)}
+            feeds = as_feeds(spec, inputs)
             module = graph_module(model, spec)
             for _ in range(warmup):
                 module(*inputs)
