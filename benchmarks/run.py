@@ -149,7 +149,8 @@ def where_time_goes(path: Path, feeds: dict, threads: int, runs: int = 5) -> dic
         group = next((g for g, ops in OP_GROUPS.items() if op in ops), "elementwise and reductions")
         shares[group] += event["dur"]
     total = sum(shares.values())
-    return {"kernel_ms_per_run": total / runs / 1e3, "shares": {g: v / total for g, v in shares.items()}}
+    return {"kernel_ms_per_run": total / runs / 1e3, "kernels_per_run": len(events) // runs,
+            "shares": {g: v / total for g, v in shares.items()}}
 
 
 def timed_rounds(timers: dict[str, object], rounds: int, runs: int) -> dict[str, list[float]]:
@@ -172,7 +173,7 @@ def ratio_cell(ratio: dict) -> str:
 
 
 def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, pairs: int) -> dict:
-    from stream_throughput import memory_growth, paired_throughput
+    from stream_throughput import io_bound, io_cpu_ms, memory_growth, paired_throughput
 
     from recsm_export.runtime import load_manifest
     from recsm_export.streams import open_source
@@ -181,8 +182,9 @@ def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, 
     k = max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
     frames = [(l, r) for _, l, r in open_source(video)]
     throughput = paired_throughput(bundle, manifest, video, frames, k, threads, pairs)
+    io = io_cpu_ms(bundle, video, frames, k, threads)
     at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)
-    return {"bundle": str(bundle), "k": k, **throughput,
+    return {"bundle": str(bundle), "k": k, **throughput, **io, **io_bound(io, throughput["bare_fps"], threads),
             "rss_after_50_mb": at_50, "rss_after_n_mb": at_n, "memory_frames": memory_frames, "growth_mb": at_n - at_50}
 
 
@@ -219,8 +221,8 @@ def where_the_rest_goes(results: dict, k3_row: dict) -> str:
             f"`benchmarks/profile_layers.py` for detail): {p['kernel_ms_per_run']:.0f} ms of kernel time per run, of it {shares}. "
             f"The FLOPs are nearly all in the convolutions, which ran at about {conv_rate:.0f} GFLOP/s under the profiler "
             f"({100 * conv_rate / results['matmul_gflops']:.0f} % of the floor); the other groups are memory-bound work with "
-            "almost no FLOPs, so they and the time between kernels (scheduling ~760 nodes over the threads) are where the "
-            "efficiency goes.")
+            f"almost no FLOPs, so they and the time between kernels (scheduling {p['kernels_per_run']} kernels per run over the threads) are "
+            "where the efficiency goes.")
 
 
 def markdown(results: dict) -> str:
@@ -273,6 +275,9 @@ def markdown(results: dict) -> str:
         lines += ["", f"## recsm-run end to end ({s['bundle']}, K={s['k']})", "", "| measure | value |", "|---|---:|",
                   f"| recsm-run frames/s | {s['recsm_run_fps']:.2f} |", f"| bare session.run frames/s | {s['bare_fps']:.2f} |",
                   f"| ratio (>= 0.9), median of {s['pairs']} back-to-back pairs (range) | {s['ratio']:.3f} ({s['ratio_min']:.3f}-{s['ratio_max']:.3f}) |",
+                  f"| decoding the source / writing the KITTI PNG, CPU ms per frame | {s['decode_cpu_ms']:.1f} / {s['png_cpu_ms']:.1f} |",
+                  f"| both, as a share of the {results['threads']} cores at the bare loop's rate (ratio ceiling 1 / (1 + share)) | "
+                  f"{100 * s['io_share_of_cores']:.0f} % ({s['ratio_ceiling']:.2f}) |",
                   f"| RSS growth 50 -> {s['memory_frames']} frames (< 5 MB) | {s['growth_mb']:.2f} MB |"]
     return "\n".join(lines) + "\n"
 

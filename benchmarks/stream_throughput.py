@@ -5,12 +5,16 @@ and the resident memory of one StreamRunner stream after 50 and after N frames. 
 
 The bare loop feeds the step graph pre-padded frames and its own previous output, with nothing
 else (no decoding, no consistency check, no writing): the ceiling recsm-run is measured against.
+Beside it, the CPU time per frame of the work recsm-run adds on other threads (decoding the source,
+writing each disparity as a KITTI PNG), as a share of the cores at the bare loop's rate: on a
+machine whose cores the model already fills, that share is what recsm-run cannot hide.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import tempfile
 import time
@@ -19,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from recsm.disparity_io import write_kitti_png
 from recsm_export.runtime import StreamRunner, load_manifest
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
@@ -72,6 +77,30 @@ def paired_throughput(bundle: Path, manifest: dict, video: Path, frames: list, k
             "ratio_min": min(ratios), "ratio_max": max(ratios), "pairs": pairs}
 
 
+def io_cpu_ms(bundle: Path, video: Path, frames: list, k: int, threads: int) -> dict:
+    """CPU milliseconds per frame, all threads counted, of decoding `video` and of writing the
+    model's disparities for its frames as KITTI PNGs (recsm-run's reader and writer work)."""
+    started = time.process_time()
+    decoded = sum(1 for _ in open_source(video))
+    decode_ms = 1e3 * (time.process_time() - started) / decoded
+    runner = StreamRunner.open(bundle, k=k, providers=["CPUExecutionProvider"], threads=threads)
+    disparities = [runner.step(left, right) for left, right in frames]
+    with tempfile.TemporaryDirectory() as tmp:
+        started = time.process_time()
+        for index, disparity in enumerate(disparities):
+            write_kitti_png(Path(tmp) / f"{index:06d}.png", disparity)
+        write_ms = 1e3 * (time.process_time() - started) / len(disparities)
+    return {"decode_cpu_ms": decode_ms, "png_cpu_ms": write_ms}
+
+
+def io_bound(io: dict, bare_fps: float, cores: int) -> dict:
+    """The reader's and writer's CPU per frame as a share of what the cores offer per bare-loop frame,
+    and the ratio recsm-run / bare loop that leaves if the model's threads keep every core busy
+    (a frame then needs the bare loop's time plus that share of it)."""
+    share = (io["decode_cpu_ms"] + io["png_cpu_ms"]) / (cores * 1e3 / bare_fps)
+    return {"io_share_of_cores": share, "ratio_ceiling": 1 / (1 + share)}
+
+
 def memory_growth(bundle: Path, frames: list, k: int, total: int, threads: int) -> tuple[float, float]:
     runner = StreamRunner.open(bundle, k=k, providers=["CPUExecutionProvider"], threads=threads)
     at_50 = None
@@ -98,11 +127,14 @@ def main() -> None:
     frames = [(l, r) for _, l, r in open_source(args.video)]
     throughput = paired_throughput(args.bundle, manifest, args.video, frames, k, args.threads, args.pairs)
     e2e_fps, bare_fps = throughput["recsm_run_fps"], throughput["bare_fps"]
+    io = io_cpu_ms(args.bundle, args.video, frames, k, args.threads)
+    cores = args.threads or os.cpu_count() or 1
+    bound = io_bound(io, bare_fps, cores)
     at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
     result = {
         "bundle": str(args.bundle), "video": str(args.video), "frames": len(frames), "k": k,
         "recsm_run_fps": e2e_fps, "bare_session_run_fps": bare_fps, "ratio": throughput["ratio"],
-        "ratio_range": [throughput["ratio_min"], throughput["ratio_max"]], "pairs": args.pairs,
+        "ratio_range": [throughput["ratio_min"], throughput["ratio_max"]], "pairs": args.pairs, **io, **bound,
         "rss_mb_after_50": at_50, f"rss_mb_after_{args.memory_frames}": at_n, "rss_growth_mb": at_n - at_50,
     }
     print("| measure | value |\n|---|---:|")
@@ -110,6 +142,10 @@ def main() -> None:
     print(f"| bare session.run loop, same graph and frames, frames/s | {bare_fps:.3f} |")
     print(f"| ratio (must be >= 0.9), median of {args.pairs} pairs (range) | {throughput['ratio']:.3f} "
           f"({throughput['ratio_min']:.3f}-{throughput['ratio_max']:.3f}) |")
+    print(f"| decoding the source, CPU ms per frame | {io['decode_cpu_ms']:.1f} |")
+    print(f"| writing the KITTI PNG, CPU ms per frame | {io['png_cpu_ms']:.1f} |")
+    print(f"| both, as a share of {cores} cores at the bare loop's rate (ratio ceiling 1 / (1 + share)) | "
+          f"{100 * bound['io_share_of_cores']:.0f} % ({bound['ratio_ceiling']:.2f}) |")
     print(f"| RSS after 50 frames, MB | {at_50:.1f} |")
     print(f"| RSS after {args.memory_frames} frames, MB | {at_n:.1f} |")
     print(f"| growth, MB (must be < 5) | {at_n - at_50:.2f} |")

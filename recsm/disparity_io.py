@@ -15,14 +15,18 @@ KITTI_MAX = 65535 / KITTI_SCALE
 
 def write_kitti_png(path: str | os.PathLike, disparity: np.ndarray, valid: np.ndarray | None = None) -> None:
     """Write HxW disparity (px) as KITTI uint16 PNG; invalid, non-finite or <= 0 pixels become 0."""
-    disparity = np.asarray(disparity, np.float64)
+    disparity = np.asarray(disparity)
     if disparity.ndim != 2:
         raise ValueError(f"disparity must be HxW, got shape {disparity.shape}")
+    # float32 stays float32 (x 256 is exact there): recsm-run's writer encodes every frame.
+    if disparity.dtype != np.float32:
+        disparity = disparity.astype(np.float64)
     ok = np.isfinite(disparity) & (disparity > 0)
     if valid is not None:
         ok &= np.asarray(valid, bool)
-    encoded = np.zeros(disparity.shape, np.uint16)
-    encoded[ok] = np.clip(np.rint(disparity[ok] * KITTI_SCALE), 1, 65535).astype(np.uint16)
+    with np.errstate(invalid="ignore"):  # non-finite pixels are zeroed below
+        scaled = np.clip(np.rint(disparity * KITTI_SCALE), 1, 65535)
+    encoded = np.where(ok, scaled, 0).astype(np.uint16)
     path = Path(path)
     if not cv2.imwrite(str(path), encoded):
         raise OSError(f"{path}: could not write PNG")

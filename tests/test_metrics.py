@@ -68,6 +68,18 @@ def test_kitti_png_round_trip_and_invalid_zero(tmp_path):
         read_kitti_png(tmp_path / "rgb.png")
 
 
+def test_kitti_png_encodes_float32_and_float64_alike(tmp_path):
+    # recsm-run writes float32 in float32; other callers pass float64: the files must not differ.
+    disp = np.random.default_rng(1).uniform(-5, 300, (4, 9)).astype(np.float32)
+    disp[0, :4] = [np.inf, -np.inf, 1e-4, 0.0]
+    write_kitti_png(tmp_path / "f32.png", disp)
+    write_kitti_png(tmp_path / "f64.png", disp.astype(np.float64))
+    f32, valid = read_kitti_png(tmp_path / "f32.png")
+    np.testing.assert_array_equal(f32, read_kitti_png(tmp_path / "f64.png")[0])
+    assert valid[0, :4].tolist() == [False, False, True, False]  # a tiny positive disparity stays valid
+    np.testing.assert_allclose(f32[valid], np.clip(disp[valid], 1 / 256, 65535 / 256), atol=0.5 / 256)
+
+
 def test_pfm_round_trip(tmp_path):
     data = np.random.default_rng(0).random((5, 7)).astype(np.float32)
     write_pfm(tmp_path / "d.pfm", data)
