@@ -50,6 +50,8 @@ class RecSMConfig:
     attention_channels: int = 16
     dom_channels: int = 16
     dom_dilations: tuple[int, ...] = (1, 2, 4, 8, 1, 1)
+    # The first dom_image_blocks dilated blocks see only the left image: once per frame, not per SCS.
+    dom_image_blocks: int = 0
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
     # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
@@ -72,6 +74,8 @@ class RecSMConfig:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):
             raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
+        if not 0 <= self.dom_image_blocks <= len(self.dom_dilations):
+            raise ValueError(f"dom_image_blocks must be between 0 and len(dom_dilations)={len(self.dom_dilations)}, got {self.dom_image_blocks}")
         if self.dom_upsample not in ("bilinear", "convex"):
             raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
 
@@ -159,9 +163,11 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_stride=1,
         keyframe_channels=64,
     ),
-    # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling (see dom.py). SCS 2 and 3 search
-    # a half and a quarter of SCS 1's range and aggregate it at half SCS 1's width.
-    "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex"),
+    # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling, four of its six blocks on the image
+    # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
+    # aggregate it at half SCS 1's width.
+    "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
+                        dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -176,5 +182,6 @@ _PRESETS: dict[str, RecSMConfig] = {
         keyframe_channels=8,
         dom_stride=4,
         dom_upsample="convex",
+        dom_image_blocks=4,
     ),
 }

@@ -8,9 +8,17 @@ full resolution and added to the full-resolution MREM disparity, so the context'
 where nothing changes. With `dom_upsample="convex"` the residual that leaves the step (the last SCS's)
 is upsampled by a learned convex combination that puts edges where the image has them; residuals
 that only feed the next SCS are upsampled bilinearly, which costs a tenth as much.
+
+With `image_blocks` > 0 the first of the dilated blocks see the left image alone. They do not
+depend on the disparity, so they run once per frame (`prepare`), and each SCS adds their features
+to its own head's (disparity and photometric error) before the remaining blocks, as RAFT computes
+its context features once for all its iterations: the DOM's share of each further SCS shrinks by
+the blocks moved.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -38,37 +46,60 @@ class DilatedResidualBlock(nn.Module):
         return F.leaky_relu(x + self.body(x), 0.2)
 
 
+@dataclass
+class DOMFrame:
+    """What the DOM needs of one frame, shared by every SCS: the normalised images at its scale and
+    the features of its image-only blocks (None without them)."""
+
+    left: torch.Tensor
+    right: torch.Tensor
+    image_features: torch.Tensor | None
+
+
+def _head(cin: int, channels: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, channels, 3, 1, 1, bias=False), nn.BatchNorm2d(channels), nn.LeakyReLU(0.2, inplace=True))
+
+
 class DOM(nn.Module):
     def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, photometric: bool, max_disparity: int,
-                 upsample: str = "bilinear"):
+                 upsample: str = "bilinear", image_blocks: int = 0):
         super().__init__()
         self.stride = stride
         self.photometric = photometric
         self.max_disparity = float(max_disparity)
-        cin = 1 + 3 + (3 if photometric else 0)
-        self.head = nn.Sequential(
-            nn.Conv2d(cin, channels, 3, 1, 1, bias=False), nn.BatchNorm2d(channels), nn.LeakyReLU(0.2, inplace=True)
-        )
-        self.blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations))
+        self.image_blocks = None
+        if image_blocks:
+            self.image_head = _head(3, channels)
+            self.image_blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations[:image_blocks]))
+        # Per SCS: the disparity, the photometric error and (without image-only blocks) the image.
+        cin = 1 + (0 if image_blocks else 3) + (3 if photometric else 0)
+        self.head = _head(cin, channels)
+        self.blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations[image_blocks:]))
         self.residual = nn.Conv2d(channels, 1, 3, 1, 1)
         near_zero_(self.residual)  # starts as the identity: relu(d + ~0)
         self.upsampler = ConvexUpsampler(channels, stride) if upsample == "convex" and stride > 1 else None
 
-    def downsample_images(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The images at the DOM's scale; computed once per frame and shared by every SCS."""
-        if self.stride == 1:
-            return left, right
-        return F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
+    def prepare(self, left: torch.Tensor, right: torch.Tensor) -> DOMFrame:
+        """Normalised full-resolution images -> what every SCS of this frame shares (computed once)."""
+        if self.stride > 1:
+            left, right = F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
+        image_features = self.image_blocks(self.image_head(left)) if self.image_blocks is not None else None
+        return DOMFrame(left, right, image_features)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
-    def refine(self, estimate: MREMOutput, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """estimate: the MREM's output; left/right normalised images from downsample_images.
+    def refine(self, estimate: MREMOutput, frame: DOMFrame) -> tuple[torch.Tensor, torch.Tensor]:
+        """estimate: the MREM's output; frame: from prepare().
         Returns the residual at the DOM's scale and the features it came from."""
         d = self._estimate_at_dom_scale(estimate)
-        inputs = [d / self.max_disparity, left]
+        inputs = [d / self.max_disparity]
+        if frame.image_features is None:
+            inputs.append(frame.left)
         if self.photometric:
-            inputs.append(left - warp_horizontal(right, d.detach()))
-        features = self.blocks(self.head(torch.cat(inputs, dim=1)))
+            inputs.append(frame.left - warp_horizontal(frame.right, d.detach()))
+        x = self.head(torch.cat(inputs, dim=1))
+        if frame.image_features is not None:
+            x = x + frame.image_features
+        features = self.blocks(x)
         return self.residual(features), features
 
     def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:

@@ -44,7 +44,8 @@ class RecSM(nn.Module):
             MREM(channels, cfg.range_for(i), cfg.aggregation_width(i), cfg.aggregation_layers, cfg.attention_channels)
             for i in range(cfg.num_scs)
         )
-        self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample)
+        self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample,
+                       cfg.dom_image_blocks)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
         # The part of each scale's correlation volume any lookup reads: estimates in 0..max_disparity
         # with the widest radius used at that scale as slack each side (a branch's estimate carries the
@@ -96,10 +97,10 @@ class RecSM(nn.Module):
         if context is None:
             context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
-        left_dom, right_dom = self.dom.downsample_images(left_n, right_n)
+        dom_frame = self.dom.prepare(left_n, right_n)
         for index, mrem in enumerate(self.mrems[:k]):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
-            refined = self.dom.refine(out, left_dom, right_dom)
+            refined = self.dom.refine(out, dom_frame)
             last = index == k - 1
             context = self.dom.add_residual(out, refined, sharp=last)
             if keep_branches:

@@ -63,7 +63,7 @@ def test_fine_tuning_into_a_grown_model_loads_what_fits_and_names_the_rest(tmp_p
     # A checkpoint tensor that does not fit is refused by name, and nothing is half-loaded.
     before = {k: v.clone() for k, v in grown.state_dict().items()}
     wider = RecSM(RecSMConfig.preset("tiny", dom_channels=6))
-    with pytest.raises(CheckpointError, match=r"'dom\.[a-z0-9.]+' has shape \(6, .*model expects \(4, "):
+    with pytest.raises(CheckpointError, match=r"'dom\.[a-z0-9._]+' has shape \(6, .*model expects \(4, "):
         load_matching_weights(grown, save_checkpoint(wider, tmp_path / "wider.safetensors"))
     assert all(torch.equal(before[k], v) for k, v in grown.state_dict().items())
 

@@ -1,3 +1,6 @@
+import dataclasses
+from collections import Counter
+
 import pytest
 import torch
 
@@ -43,16 +46,25 @@ def test_k1_equals_first_scs_of_full_forward(tiny_model, small_clip):
     torch.testing.assert_close(full, stages.scs[-1].dom)
 
 
-def test_one_dom_instance_serves_every_scs(tiny_model):
-    doms = [m for m in tiny_model.modules() if type(m).__name__ == "DOM"]
+@pytest.mark.parametrize("image_blocks", [0, 4])
+def test_one_dom_serves_every_scs_and_its_image_blocks_run_once_per_frame(tiny_cfg, image_blocks):
+    model = RecSM(dataclasses.replace(tiny_cfg, dom_image_blocks=image_blocks)).eval()
+    doms = [m for m in model.modules() if type(m).__name__ == "DOM"]
     assert len(doms) == 1
-    calls = []
-    handle = doms[0].head.register_forward_hook(lambda *a: calls.append(1))
+    dom, calls = doms[0], Counter()
+    hooks = [dom.head.register_forward_hook(lambda *a: calls.update(["per SCS"]))]
+    if image_blocks:
+        hooks.append(dom.image_blocks.register_forward_hook(lambda *a: calls.update(["per frame"])))
+    else:  # StereoNet's form: the image enters every SCS's head
+        assert dom.image_blocks is None and dom.head[0].in_channels == 1 + 3 + 3
     x = torch.rand(1, 3, 64, 128) * 255
     with torch.no_grad():
-        tiny_model(x, x, torch.full((1, 1, 64, 128), 4.0))
-    handle.remove()
-    assert len(calls) == tiny_model.cfg.num_scs
+        model(x, x, torch.full((1, 1, 64, 128), 4.0))
+    for hook in hooks:
+        hook.remove()
+    assert calls == Counter({"per SCS": model.cfg.num_scs, **({"per frame": 1} if image_blocks else {})})
+    with pytest.raises(ValueError, match="dom_image_blocks must be between 0 and len"):
+        dataclasses.replace(tiny_cfg, dom_image_blocks=len(tiny_cfg.dom_dilations) + 1)
 
 
 def test_gradients_reach_every_parameter(tiny_cfg, small_clip):
