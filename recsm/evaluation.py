@@ -17,15 +17,34 @@ def to_tensor(image: np.ndarray) -> torch.Tensor:
 
 
 @torch.no_grad()
-def run_closed_loop(model: RecSM, clip: StereoClip, k: int | None = None) -> np.ndarray:
-    """-> [N,H,W] float32 predictions."""
+def run_closed_loop(model: RecSM, clip: StereoClip, k: int | None = None, seed: np.ndarray | None = None) -> np.ndarray:
+    """-> [N,H,W] float32 predictions: the keyframe path on frame 0, then each step from the previous output.
+
+    With `seed` (HxW px), frame 0's output is the seed itself (a run started from a given disparity)."""
     model.eval()
     predictions, previous = [], None
     for left, right in zip(clip.left, clip.right):
         l, r = to_tensor(left), to_tensor(right)
-        previous = model.keyframe(l, r) if previous is None else model(l, r, previous, k=k)
+        if previous is None:
+            previous = model.keyframe(l, r) if seed is None else torch.from_numpy(np.asarray(seed, np.float32))[None, None]
+        else:
+            previous = model(l, r, previous, k=k)
         predictions.append(previous[0, 0].numpy())
     return np.stack(predictions)
+
+
+def filled_ground_truth(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Ground truth with each hole filled by its nearest known pixel: a seed a step can start from."""
+    import cv2
+
+    known = valid.astype(bool)
+    if known.all() or not known.any():
+        return np.where(known, disparity, 0).astype(np.float32)
+    # Labels of the nearest zero of the input: the known pixels are the zeros here.
+    _, labels = cv2.distanceTransformWithLabels((~known).astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    values = np.zeros(labels.max() + 1, np.float32)
+    values[labels[known]] = disparity[known]
+    return np.where(known, disparity, values[labels]).astype(np.float32)
 
 
 def sequence_metrics(predictions: np.ndarray, clip: StereoClip) -> dict:
@@ -42,6 +61,29 @@ def sequence_metrics(predictions: np.ndarray, clip: StereoClip) -> dict:
     keys = frames[0].keys() | {"tepe"}
     mean = {key: float(np.nanmean([f[key] for f in frames if key in f])) for key in sorted(keys)}
     return {"frames": frames, "mean": mean}
+
+
+def real_clip_report(model: RecSM, clip: StereoClip, ks: list[int]) -> dict:
+    """A real clip scored by its protocol (means over *all* frames, frame 0 included; holes are errors):
+    RecSM closed loop for each k, a run seeded with the (inpainted) ground truth of frame 0 at the
+    largest k, and StereoSGBM with the protocol's settings. Also returns the predictions for pictures."""
+    from .baselines import sgbm_disparity, sgbm_matcher
+
+    runs = {f"recsm_k{k}": run_closed_loop(model, clip, k=k) for k in ks}
+    runs[f"recsm_k{ks[-1]}_gt_seeded"] = run_closed_loop(model, clip, k=ks[-1], seed=filled_ground_truth(clip.disparity[0], clip.valid[0]))
+    width = clip.left.shape[2]
+    matcher = sgbm_matcher(min(128.0, 16.0 * ((width - 1) // 16 - 1)))  # the protocol's 128 where the width allows
+    runs["sgbm"] = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
+    summary = {}
+    for name, predictions in runs.items():
+        scored = sequence_metrics(predictions, clip)
+        d1 = [f["d1"] for f in scored["frames"]]
+        row = dict(scored["mean"])
+        row["d1_first10"], row["d1_last10"] = float(np.mean(d1[:10])), float(np.mean(d1[-10:]))
+        row["drift_d1_last10_over_first10"] = row["d1_last10"] / max(row["d1_first10"], 1e-9)
+        row["d1_per_frame"] = d1
+        summary[name] = row
+    return {"summary": summary, "predictions": runs}
 
 
 def _summary(per_clip: list[dict], first_frame: int) -> dict:

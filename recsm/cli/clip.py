@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
+import numpy as np
 import typer
 
 from ..data.clip_writer import write_clip_folders, write_side_by_side_video
@@ -20,11 +22,34 @@ def run(
     frames: int = typer.Option(30),
     height: int = typer.Option(256),
     width: int = typer.Option(512),
+    generator: str = typer.Option("flying", help="'flying' (objects textured with real photographs) or 'road' (procedural road scenes)"),
+    texture_bank: Optional[Path] = typer.Option(None, help="texture bank folder for --generator flying; built there if missing"),
+    camera_effects: bool = typer.Option(True, help="per-view camera realism (exposure, colour, blur, vignetting, noise, JPEG); geometry untouched"),
 ) -> None:
-    clip = generate_clip(seed, height, width, frames)
+    if generator == "road":
+        clip = generate_clip(seed, height, width, frames)
+    elif generator == "flying":
+        from ..data.flying import generate_flying_clip
+        from ..data.texture_bank import TextureBank, ensure_texture_bank
+
+        try:
+            bank = TextureBank.load(ensure_texture_bank(texture_bank, log=typer.echo))
+        except (ValueError, FileNotFoundError, FileExistsError) as error:
+            typer.echo(f"error: {error}", err=True)
+            raise typer.Exit(2)
+        clip = generate_flying_clip(seed, height, width, frames, bank)
+    else:
+        raise typer.BadParameter(f"unknown generator {generator!r}; use 'flying' or 'road'")
+    if camera_effects:
+        from ..data.camera import capture, draw_rig
+
+        rng = np.random.default_rng([seed, 11])
+        left_sensor, right_sensor = draw_rig(rng)
+        clip.left = np.stack([capture(f, left_sensor, rng) for f in clip.left])
+        clip.right = np.stack([capture(f, right_sensor, rng) for f in clip.right])
     write_clip_folders(clip, out, images=images)
     write_side_by_side_video(clip, out / "stereo.mkv")
-    typer.echo(f"wrote {frames} frames of seed {seed} at {height}x{width} to {out}")
+    typer.echo(f"wrote {frames} frames of {generator} seed {seed} at {height}x{width} to {out}")
 
 
 def main() -> None:

@@ -1,5 +1,6 @@
-"""recsm-eval: closed-loop evaluation of a checkpoint on held-out generated clips, beside
-StereoSGBM and copy-previous."""
+"""recsm-eval: closed-loop evaluation of a checkpoint on held-out generated clips and on the
+real Aloe clip, beside StereoSGBM and copy-previous, with the recursion's stability and a
+picture per clip."""
 
 from __future__ import annotations
 
@@ -7,13 +8,15 @@ import json
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
 from ..checkpoint import CheckpointError, load_checkpoint
+from ..data.aloe import aloe_clip, find_aloe
 from ..data.synthetic import EVAL_SEEDS, generate_clip
-from ..evaluation import evaluate_clips
+from ..evaluation import evaluate_clips, real_clip_report, run_closed_loop
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -36,6 +39,28 @@ def render_table(report: dict) -> Table:
     return table
 
 
+def render_real_table(name: str, report: dict) -> Table:
+    table = Table(title=f"{name} clip, closed loop (means over all frames, holes count as errors)")
+    for column in ("method", "EPE", "D1 %", "bad-3 %", "TEPE", "density %", "D1 first10 %", "D1 last10 %", "drift"):
+        table.add_column(column, justify="right")
+    for method, row in report["summary"].items():
+        table.add_row(method, f"{row['epe']:.3f}", f"{100 * row['d1']:.2f}", f"{100 * row['bad3']:.2f}", f"{row['tepe']:.3f}",
+                      f"{100 * row['density']:.1f}", f"{100 * row['d1_first10']:.2f}", f"{100 * row['d1_last10']:.2f}",
+                      f"{row['drift_d1_last10_over_first10']:.2f}")
+    return table
+
+
+def render_stability_table(stability: dict) -> Table:
+    table = Table(title="stability of the recursion (largest K)")
+    for column in ("clip", "seed +-0.01 px: p99 gap at last frame", "max gap", "static: p99 |d10 - d9|", "D1 step 1 %", "D1 step 10 %"):
+        table.add_column(column, justify="right")
+    for clip, row in stability.items():
+        g, c = row["perturbation"], row["static"]
+        table.add_row(clip, f"{g['p99_last']:.4f}", f"{g['max_last']:.3f}", f"{c['change_p99_last']:.4f}",
+                      f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}")
+    return table
+
+
 @app.command()
 def run(
     checkpoint: Path = typer.Option(Path("artifacts/recsm-lite.safetensors"), help="weights to evaluate"),
@@ -44,10 +69,16 @@ def run(
     height: int = typer.Option(256),
     width: int = typer.Option(512),
     k: Optional[str] = typer.Option(None, help="comma-separated K values (default 1..num_scs)"),
-    out: Optional[Path] = typer.Option(None, help="write the JSON report here"),
+    out: Optional[Path] = typer.Option(None, help="write the JSON report here (and the pictures beside it)"),
     threads: int = typer.Option(0, help="torch threads (0: default)"),
+    aloe: Optional[Path] = typer.Option(None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png (default: OpenCV's sample data, opencv-doc)"),
+    real: bool = typer.Option(True, help="evaluate the real Aloe clip too (skipped with a note when it is not installed)"),
+    stability: bool = typer.Option(True, help="measure perturbation growth and static-scene convergence"),
 ) -> None:
     import torch
+
+    from ..figures import comparison_figure
+    from ..stability import perturbation_growth, static_convergence
 
     if threads:
         torch.set_num_threads(threads)
@@ -60,13 +91,51 @@ def run(
     bad = [v for v in ks if not 1 <= v <= model.cfg.num_scs]
     if bad:
         raise typer.BadParameter(f"K {bad[0]} is outside 1..{model.cfg.num_scs} for this checkpoint")
+    real_clips = {}
+    if real:
+        try:
+            real_clips["aloe"] = aloe_clip(find_aloe(aloe))
+        except (FileNotFoundError, ValueError) as error:
+            if aloe is not None:
+                console.print(f"[red]error:[/red] {error}")
+                raise typer.Exit(2)
+            console.print(f"note: real clip skipped: {error}")
     clips = [generate_clip(s, height, width, frames) for s in _parse_ints(seeds)]
     report = evaluate_clips(model, clips, ks)
     report["checkpoint"] = str(checkpoint)
     console.print(render_table(report))
+    figures_dir = out.parent if out else None
+    report["real"] = {}
+    for name, clip in real_clips.items():
+        result = real_clip_report(model, clip, ks)
+        report["real"][name] = {"frames": len(clip), "height": clip.left.shape[1], "width": clip.left.shape[2], "summary": result["summary"]}
+        console.print(render_real_table(name, result))
+        if figures_dir:
+            best = f"recsm_k{ks[-1]}"
+            scores = {"recsm": result["summary"][best]["d1_per_frame"], "sgbm": result["summary"]["sgbm"]["d1_per_frame"]}
+            path = comparison_figure(clip, result["predictions"][best], result["predictions"]["sgbm"],
+                                     figures_dir / f"eval-{name}.png", recsm_name=f"RecSM K={ks[-1]}", scores=scores)
+            console.print(f"picture written to {path}")
+    if figures_dir and clips:
+        from ..baselines import sgbm_disparity, sgbm_matcher
+
+        clip, k_top = clips[0], ks[-1]
+        predictions = run_closed_loop(model, clip, k=k_top)
+        matcher = sgbm_matcher(float(clip.disparity.max()))
+        sgbm = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
+        path = comparison_figure(clip, predictions, sgbm, figures_dir / f"eval-synthetic-{clip.seed}.png", recsm_name=f"RecSM K={k_top}")
+        console.print(f"picture written to {path}")
+    if stability:
+        report["stability"] = {}
+        for name, clip in [*real_clips.items(), (f"synthetic {clips[0].seed}", clips[0])]:
+            report["stability"][name] = {"perturbation": perturbation_growth(model, clip, k=ks[-1]),
+                                         "static": static_convergence(model, clip, k=ks[-1])}
+        console.print(render_stability_table(report["stability"]))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=1))
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(json.dumps(report, indent=1))
+        tmp.replace(out)
         console.print(f"report written to {out}")
 
 

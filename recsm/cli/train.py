@@ -37,6 +37,12 @@ def run(
     eval_every: int = typer.Option(500),
     checkpoint_every: int = typer.Option(250),
     threads: int = typer.Option(0, help="torch threads (0: default)"),
+    flying_fraction: float = typer.Option(0.0, help="share of the clip pool from the flying-objects generator (real photographs as textures)"),
+    texture_bank: Optional[Path] = typer.Option(None, help="texture bank folder; built there from the installed packages' photographs if missing"),
+    camera_effects: bool = typer.Option(False, help="per-view camera realism: exposure, colour, blur, vignetting, noise, JPEG"),
+    static_probability: float = typer.Option(0.0, help="share of sequences that repeat one frame (a still scene)"),
+    consistency_weight: float = typer.Option(0.0, help="weight of the contraction term |step(c + noise) - step(c)|"),
+    consistency_noise: float = typer.Option(0.5, help="amplitude (px) of the noise added to the context for that term"),
 ) -> None:
     if preset not in RecSMConfig.preset_names():
         raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}")
@@ -46,7 +52,9 @@ def run(
         init_from=str(init_from) if init_from else None,
         reinitialise=tuple(reinitialise or ()), train_only=tuple(train_only or ()),
         sequence_length=sequence_length, pool_clips=pool_clips, eval_every=eval_every,
-        checkpoint_every=checkpoint_every, threads=threads,
+        checkpoint_every=checkpoint_every, threads=threads, flying_fraction=flying_fraction,
+        texture_bank=str(texture_bank) if texture_bank else None, camera_effects=camera_effects,
+        static_probability=static_probability, consistency_weight=consistency_weight, consistency_noise=consistency_noise,
     )
     columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.3f}"),
                TextColumn("{task.fields[speed]:.2f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn())

@@ -1,7 +1,16 @@
-"""Training batches from generated clips: a cached pool of clips, random crops and start frames."""
+"""Training batches from generated clips: a cached pool of clips, random crops and start frames.
+
+The pool mixes the road-scene generator (`data/synthetic.py`) with the flying-objects generator
+(`data/flying.py`, real photographs as textures) as `DataMix` says. At sampling time each
+sequence gets a stereo rig of its own (`data/camera.py`: per-view exposure, colour, blur,
+vignetting, noise, JPEG) and a share of sequences repeat one frame (a still scene, where only the
+sensor noise changes), so the recursion learns to settle instead of flicker.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -9,7 +18,26 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..data.camera import capture, draw_rig
 from ..data.synthetic import StereoClip, generate_clip, is_held_out_seed
+
+_BANKS: dict[str, object] = {}  # texture banks loaded once per (worker) process
+
+
+@dataclass(frozen=True)
+class DataMix:
+    flying_fraction: float = 0.0  # share of the pool drawn by the flying-objects generator
+    texture_bank: str | None = None  # folder with bank.json (data/texture_bank.py); needed when flying_fraction > 0
+    camera_effects: bool = False  # per-view camera realism at sampling time (else a plain per-view gain jitter)
+    static_probability: float = 0.0  # sequences that repeat one frame
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.flying_fraction <= 1.0:
+            raise ValueError(f"flying_fraction must be in [0, 1], got {self.flying_fraction}")
+        if not 0.0 <= self.static_probability <= 1.0:
+            raise ValueError(f"static_probability must be in [0, 1], got {self.static_probability}")
+        if self.flying_fraction > 0 and not self.texture_bank:
+            raise ValueError("the flying-objects generator needs a texture bank (--texture-bank DIR)")
 
 
 @dataclass
@@ -33,22 +61,48 @@ def training_seeds(count: int, base_seed: int) -> list[int]:
     return seeds
 
 
+def _bank(folder: str):
+    from ..data.texture_bank import TextureBank
+
+    if folder not in _BANKS:
+        _BANKS[folder] = TextureBank.load(folder)
+    return _BANKS[folder]
+
+
 def _generate_cached(args) -> Path:
-    seed, height, width, frames, cache_dir = args
-    path = Path(cache_dir) / f"clip_{seed}_{height}x{width}x{frames}.npz"
+    kind, seed, height, width, frames, cache_dir, bank_folder, bank_tag = args
+    prefix = "clip" if kind == "road" else f"flying{bank_tag}"
+    path = Path(cache_dir) / f"{prefix}_{seed}_{height}x{width}x{frames}.npz"
     if not path.exists():
-        clip = generate_clip(seed, height, width, frames)
-        tmp = path.with_suffix(".tmp.npz")
+        if kind == "road":
+            clip = generate_clip(seed, height, width, frames)
+        else:
+            from ..data.flying import generate_flying_clip
+
+            clip = generate_flying_clip(seed, height, width, frames, _bank(bank_folder))
+        tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
         np.savez(tmp, left=clip.left, right=clip.right, disparity=clip.disparity, valid=clip.valid)
         tmp.rename(path)
     return path
 
 
 class SyntheticSource:
-    def __init__(self, clips: int, height: int, width: int, frames: int, cache_dir: str | Path, base_seed: int = 0, workers: int = 2):
+    def __init__(self, clips: int, height: int, width: int, frames: int, cache_dir: str | Path, base_seed: int = 0, workers: int = 2,
+                 mix: DataMix = DataMix()):
         self.cache_dir = Path(cache_dir)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
-        jobs = [(s, height, width, frames, self.cache_dir) for s in training_seeds(clips, base_seed)]
+        self.mix = mix
+        flying = round(clips * mix.flying_fraction)
+        bank_tag = ""
+        if flying:
+            manifest = Path(mix.texture_bank) / "bank.json"
+            if not manifest.is_file():
+                raise FileNotFoundError(f"{mix.texture_bank}: not a texture bank (no bank.json)")
+            bank_tag = hashlib.sha256(manifest.read_bytes()).hexdigest()[:8]  # a rebuilt bank gets new clips
+        # Flying clips draw from their own seed series, so road and flying pools never share a seed's scene.
+        jobs = [("road", s, height, width, frames, self.cache_dir, None, "") for s in training_seeds(clips - flying, base_seed)]
+        jobs += [("flying", s, height, width, frames, self.cache_dir, mix.texture_bank, bank_tag)
+                 for s in training_seeds(flying, base_seed + 5000)]
         if workers > 1:
             with ProcessPoolExecutor(workers) as pool:
                 paths = list(pool.map(_generate_cached, jobs))
@@ -69,12 +123,21 @@ class SyntheticSource:
                 raise ValueError(f"crop {ch}x{cw} x {length} frames does not fit clips of {h}x{w} x {n}")
             t0 = rng.integers(0, n - length + 1)
             y0, x0 = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
-            window = (slice(t0, t0 + length), slice(y0, y0 + ch), slice(x0, x0 + cw))
-            gain = rng.uniform(0.8, 1.2, size=(2, 1, 1, 1, 3))  # per-view photometric jitter
-            lefts.append(np.clip(clip.left[window] * gain[0], 0, 255))
-            rights.append(np.clip(clip.right[window] * gain[1], 0, 255))
+            still = self.mix.static_probability > 0 and rng.random() < self.mix.static_probability
+            times = np.full(length, t0) if still else np.arange(t0, t0 + length)
+            window = (times, slice(y0, y0 + ch), slice(x0, x0 + cw))
+            if self.mix.camera_effects:
+                left_sensor, right_sensor = draw_rig(rng)
+                lefts.append(np.stack([capture(f, left_sensor, rng) for f in clip.left[window]]).astype(np.float32))
+                rights.append(np.stack([capture(f, right_sensor, rng) for f in clip.right[window]]).astype(np.float32))
+            else:
+                gain = rng.uniform(0.8, 1.2, size=(2, 1, 1, 1, 3))  # per-view photometric jitter
+                lefts.append(np.clip(clip.left[window] * gain[0], 0, 255))
+                rights.append(np.clip(clip.right[window] * gain[1], 0, 255))
             disps.append(clip.disparity[window])
-            valids.append(clip.valid[window])
+            # A left pixel whose match lies left of the crop cannot be found in it: not supervised.
+            inside_crop = np.arange(cw, dtype=np.float32)[None, None, :] - clip.disparity[window] >= 0
+            valids.append(clip.valid[window] & inside_crop)
 
         def stack(arrays, channels_last: bool):
             t = torch.from_numpy(np.stack(arrays, axis=1).astype(np.float32 if channels_last or arrays[0].dtype != bool else bool))

@@ -57,6 +57,15 @@ class TrainConfig:
     checkpoint_every: int = 250
     eval_frames: int = 10
     threads: int = 0  # 0: torch's default
+    # Real image statistics (issue 13): share of the pool from the flying-objects generator, its photographs,
+    # per-view camera realism, and still sequences.
+    flying_fraction: float = 0.0
+    texture_bank: str | None = None  # folder; built from the installed packages' photographs when it has no bank.json
+    camera_effects: bool = False
+    static_probability: float = 0.0
+    # Contraction: weight of |step(c + noise) - step(c)| on the last frame of each sequence, and the noise (px).
+    consistency_weight: float = 0.0
+    consistency_noise: float = 0.5
 
 
 @dataclass
@@ -70,10 +79,11 @@ class TrainResult:
 
 def build_source(cfg: TrainConfig):
     if cfg.data == "synthetic":
-        from .synthetic_source import SyntheticSource
+        from .synthetic_source import DataMix, SyntheticSource
 
         cache = Path(cfg.out) / "clip_cache"
-        return SyntheticSource(cfg.pool_clips, *cfg.clip_size, cfg.clip_frames, cache, base_seed=cfg.seed)
+        mix = DataMix(cfg.flying_fraction, cfg.texture_bank, cfg.camera_effects, cfg.static_probability)
+        return SyntheticSource(cfg.pool_clips, *cfg.clip_size, cfg.clip_frames, cache, base_seed=cfg.seed, mix=mix)
     if cfg.data == "kitti":
         from ..data.kitti import KittiSource
 
@@ -83,8 +93,23 @@ def build_source(cfg: TrainConfig):
     raise ValueError(f"unknown data source {cfg.data!r}; use 'synthetic' or 'kitti'")
 
 
-def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_output_probability: float) -> torch.Tensor:
-    """Unroll one batch of sequences and sum the per-frame losses (averaged over frames)."""
+def context_noise(context: torch.Tensor, amplitude: float) -> torch.Tensor:
+    """Uniform per-pixel noise of +-amplitude plus a smooth field of the same size: what a slightly
+    different runtime, seed or sensor frame does to the previous disparity."""
+    b, _, h, w = context.shape
+    pixel = (torch.rand_like(context) * 2 - 1) * amplitude
+    coarse = torch.rand(b, 1, max(h // 16, 1), max(w // 16, 1), dtype=context.dtype) * 2 - 1
+    smooth = torch.nn.functional.interpolate(coarse, size=(h, w), mode="bilinear", align_corners=False) * amplitude
+    return context + pixel + smooth
+
+
+def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_output_probability: float,
+                  consistency_weight: float = 0.0, consistency_noise: float = 0.5) -> torch.Tensor:
+    """Unroll one batch of sequences and sum the per-frame losses (averaged over frames).
+
+    With consistency_weight > 0 the last step also runs from its context plus noise, and the
+    distance between the two outputs is penalised: the step learns to be contractive, so tiny
+    differences in the previous disparity die out over a stream instead of growing."""
     cfg = model.cfg
     total, previous = 0.0, None
     frames = batch.left.shape[0]
@@ -100,6 +125,10 @@ def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_out
             else:
                 context = previous.detach()
             previous, out = model(left, right, context, k=k)
+            if consistency_weight > 0 and t == frames - 1:
+                perturbed, _ = model(left, right, context_noise(context, consistency_noise), k=k)
+                gap = torch.nn.functional.smooth_l1_loss(perturbed, previous.detach(), beta=0.1)
+                total = total + frames * consistency_weight * gap
         total = total + recsm_loss(cfg, out, gt, valid)
     return total / frames
 
@@ -215,8 +244,19 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             raise FileNotFoundError(f"--resume: no training state at {state_path}")
         step, history = load_train_state(state_path, model, optimizer, rng)
         log(f"resumed at step {step}")
+    if cfg.flying_fraction > 0:
+        from ..data.texture_bank import ensure_texture_bank
+
+        ensure_texture_bank(cfg.texture_bank, log)
     source = build_source(cfg)
     validation_clips = [generate_clip(s, *cfg.clip_size, cfg.eval_frames) for s in VALIDATION_SEEDS[:2]]
+    flying_validation = []
+    if cfg.flying_fraction > 0:
+        from ..data.flying import generate_flying_clip
+        from ..data.texture_bank import TextureBank
+
+        bank = TextureBank.load(cfg.texture_bank)
+        flying_validation = [generate_flying_clip(s, *cfg.clip_size, cfg.eval_frames, bank) for s in VALIDATION_SEEDS[:2]]
     log_path = out / "train_log.jsonl"
     started, recent = time.time(), []
     loss_value = float("nan")
@@ -224,7 +264,7 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         for group in optimizer.param_groups:
             group["lr"] = schedule.lr(step)
         batch = source.sample(rng, cfg.batch_size, cfg.crop, cfg.sequence_length)
-        loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability)
+        loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability, cfg.consistency_weight, cfg.consistency_noise)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at step {step}; lower the learning rate or check the data")
         optimizer.zero_grad(set_to_none=True)
@@ -238,6 +278,9 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         if step % cfg.eval_every == 0 or step == cfg.steps:
             record["validation"] = validate(model, validation_clips, cfg.k)
             log(f"step {step}: validation {record['validation']}")
+            if flying_validation:
+                record["validation_flying"] = validate(model, flying_validation, cfg.k)
+                log(f"step {step}: validation (flying) {record['validation_flying']}")
         with open(log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
         history.append({"step": step, "loss": float(np.mean(recent[-50:]))})

@@ -1,0 +1,85 @@
+"""Camera realism for training views: what makes two real cameras of a rig differ.
+
+Each view of a sequence gets its own sensor (drawn once per sequence, so it is stable over time as
+a real camera is): defocus blur, vignetting about an off-centre point, exposure and per-channel
+colour balance, gamma; and per frame: shot and read noise, 8-bit quantisation and, for part of the
+sequences, JPEG compression (the block artefacts of video and of JPEG stills). Geometry is never
+touched, so the ground truth stays exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    exposure: tuple[float, float] = (0.65, 1.35)  # shared gain of the rig
+    view_gain_spread: float = 0.12  # each view's gain differs from the rig's by up to this factor
+    colour_balance: float = 0.08  # per-channel gain spread per view
+    gamma: tuple[float, float] = (0.8, 1.25)
+    blur_probability: float = 0.5
+    blur_sigma: tuple[float, float] = (0.3, 1.2)
+    vignetting: tuple[float, float] = (0.0, 0.35)  # brightness lost at the corners
+    read_noise: tuple[float, float] = (0.5, 3.5)  # 8-bit levels
+    shot_noise: tuple[float, float] = (0.0, 0.6)  # sigma = shot * sqrt(level)
+    jpeg_probability: float = 0.5
+    jpeg_quality: tuple[int, int] = (35, 95)
+
+
+@dataclass(frozen=True)
+class ViewSensor:
+    gain: np.ndarray  # [3] per-channel gain
+    gamma: float
+    blur_sigma: float
+    vignetting: float
+    vignette_centre: tuple[float, float]  # as a fraction of width, height
+    read_noise: float
+    shot_noise: float
+    jpeg_quality: int | None
+
+
+def draw_rig(rng: np.random.Generator, settings: CameraSettings = CameraSettings()) -> tuple[ViewSensor, ViewSensor]:
+    """Two sensors that share the rig's exposure and JPEG setting and differ in everything else."""
+    exposure = rng.uniform(*settings.exposure)
+    quality = int(rng.integers(settings.jpeg_quality[0], settings.jpeg_quality[1] + 1)) if rng.random() < settings.jpeg_probability else None
+    sensors = []
+    for _ in range(2):
+        gain = exposure * rng.uniform(1 - settings.view_gain_spread, 1 + settings.view_gain_spread)
+        balance = rng.uniform(1 - settings.colour_balance, 1 + settings.colour_balance, 3)
+        sensors.append(ViewSensor(
+            gain=(gain * balance).astype(np.float32),
+            gamma=float(rng.uniform(*settings.gamma)),
+            blur_sigma=float(rng.uniform(*settings.blur_sigma)) if rng.random() < settings.blur_probability else 0.0,
+            vignetting=float(rng.uniform(*settings.vignetting)),
+            vignette_centre=(float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.3, 0.7))),
+            read_noise=float(rng.uniform(*settings.read_noise)),
+            shot_noise=float(rng.uniform(*settings.shot_noise)),
+            jpeg_quality=quality,
+        ))
+    return sensors[0], sensors[1]
+
+
+def capture(image: np.ndarray, sensor: ViewSensor, rng: np.random.Generator) -> np.ndarray:
+    """HxWx3 RGB (uint8 or float 0..255) as this sensor records it: uint8 RGB."""
+    x = image.astype(np.float32)
+    if sensor.blur_sigma > 0:
+        x = cv2.GaussianBlur(x, (0, 0), sensor.blur_sigma)
+    h, w = x.shape[:2]
+    if sensor.vignetting > 0:
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        cx, cy = sensor.vignette_centre[0] * w, sensor.vignette_centre[1] * h
+        r2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (0.25 * (w * w + h * h))
+        x = x * (1.0 - sensor.vignetting * np.clip(r2, 0, 1))[..., None]
+    x = np.clip(x * sensor.gain / 255.0, 0, 1) ** sensor.gamma * 255.0
+    sigma = np.sqrt(sensor.read_noise**2 + sensor.shot_noise**2 * x)
+    x = x + sigma * rng.standard_normal(x.shape, dtype=np.float32)
+    out = np.clip(np.rint(x), 0, 255).astype(np.uint8)
+    if sensor.jpeg_quality is not None:
+        ok, encoded = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, sensor.jpeg_quality])
+        if ok:
+            out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)[..., ::-1]
+    return np.ascontiguousarray(out)

@@ -1,0 +1,288 @@
+"""A bank of real photographs used as surface textures by the flying-objects generator.
+
+Photographs come from packages anyone can install here, found where those packages put them
+(`default_sources`): OpenCV's sample images (Debian `opencv-doc`), scikit-image's bundled
+single-view photographs, and the Debian wallpaper packages (`gnome-backgrounds`,
+`mate-backgrounds`, `ukui-wallpapers`, `plasma-workspace-wallpapers`). Nothing is downloaded.
+
+Data hygiene. Views of real stereo pairs with ground truth are evaluation data only: they are
+never textures. Every candidate is checked against `evaluation_views.json` (Aloe, scikit-image's
+Middlebury motorcycle, OpenCV's stereo samples) by the SHA-256 of its file *and* by a 64-bit
+difference hash of its pixels, so a re-encoded or resized copy is refused too. Files whose names
+mark them as one view of a stereo pair (left01.jpg, ...R.png) are skipped as well.
+
+The bank on disk is a folder of PNGs (each at most `max_side` pixels on its longer side) with
+`bank.json` naming every source, its hash and what was refused and why.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+BANK_FORMAT = "recsm-texture-bank/1"
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff"}
+# dHash distance at or below which two images are taken to be the same picture.
+SAME_PICTURE_BITS = 6
+# Names that mark one view of a stereo or calibration pair (OpenCV's left01.jpg/right01.jpg, aloeL.jpg).
+_PAIR_WORD = re.compile(r"^(left|right)\d*\.|[_-](left|right)\.", re.IGNORECASE)
+_PAIR_LETTER = re.compile(r"[a-z0-9](L|R)\.[A-Za-z]+$")  # case matters: aloeL.jpg, not cell.png
+
+
+def _named_as_pair_view(name: str) -> bool:
+    return bool(_PAIR_WORD.search(name) or _PAIR_LETTER.search(name))
+
+
+class EvaluationViewError(ValueError):
+    """The image is (a copy of) a view of a real stereo pair with ground truth."""
+
+
+@dataclass(frozen=True)
+class EvaluationView:
+    name: str
+    sha256: str
+    dhash: int
+
+
+def _known_views() -> list[EvaluationView]:
+    text = resources.files("recsm.data").joinpath("evaluation_views.json").read_text()
+    return [EvaluationView(v["name"], v["sha256"], int(v["dhash"], 16)) for v in json.loads(text)["views"]]
+
+
+EVALUATION_VIEWS: tuple[EvaluationView, ...] = tuple(_known_views())
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def difference_hash(image: np.ndarray) -> int:
+    """64-bit dHash of an image (any size, grey or colour): robust to re-encoding and resizing."""
+    grey = image if image.ndim == 2 else cv2.cvtColor(image[..., :3], cv2.COLOR_BGR2GRAY)
+    small = cv2.resize(grey.astype(np.float32), (9, 8), interpolation=cv2.INTER_AREA)
+    bits = (small[:, 1:] > small[:, :-1]).ravel()
+    return int(sum(1 << i for i, bit in enumerate(bits) if bit))
+
+
+def check_not_evaluation_view(path: str | os.PathLike, image: np.ndarray | None = None) -> None:
+    """Raise EvaluationViewError when `path` is a known evaluation view, by file hash or by its pixels."""
+    path = Path(path)
+    sha = file_sha256(path)
+    for view in EVALUATION_VIEWS:
+        if sha == view.sha256:
+            raise EvaluationViewError(f"{path}: is the evaluation view {view.name} (same file); evaluation data is never a texture")
+    if image is None:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        return
+    code = difference_hash(image)
+    for view in EVALUATION_VIEWS:
+        distance = bin(code ^ view.dhash).count("1")
+        if distance <= SAME_PICTURE_BITS:
+            raise EvaluationViewError(
+                f"{path}: looks like the evaluation view {view.name} (dHash {distance} bits apart); evaluation data is never a texture")
+
+
+def default_sources() -> list[Path]:
+    """Folders of photographs from installable packages that exist on this machine."""
+    candidates = [Path("/usr/share/doc/opencv-doc/examples/data"), Path("/usr/share/backgrounds"), Path("/usr/share/wallpapers")]
+    try:
+        import skimage
+
+        candidates.append(Path(skimage.__file__).parent / "data")
+    except ImportError:
+        pass
+    return [path for path in candidates if path.is_dir()]
+
+
+def _candidate_files(sources: list[Path]) -> list[Path]:
+    files = []
+    for source in sources:
+        if source.is_file():
+            files.append(source)
+        else:
+            files.extend(p for p in sorted(source.rglob("*")) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    return files
+
+
+@dataclass
+class BankEntry:
+    file: str  # PNG inside the bank
+    source: str
+    sha256: str
+    height: int
+    width: int
+
+
+@dataclass
+class BankReport:
+    out: str
+    entries: list[BankEntry] = field(default_factory=list)
+    refused: list[tuple[str, str]] = field(default_factory=list)  # (source, why)
+
+
+def detail_score(image: np.ndarray) -> float:
+    """Mean |Laplacian| of the grey image at 512 pixels wide: how much there is to match on."""
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    grey = cv2.resize(grey, (512, max(1, round(512 * grey.shape[0] / grey.shape[1]))), interpolation=cv2.INTER_AREA)
+    return float(np.abs(cv2.Laplacian(grey, cv2.CV_32F)).mean())
+
+
+def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] | None = None, max_side: int = 1280,
+                       min_side: int = 96, min_detail: float = 2.0) -> BankReport:
+    """Collect photographs from `sources` (files or folders; default: default_sources()) into `out`.
+
+    Refused: evaluation views (by hash), stereo-pair views (by name), unreadable, too small or
+    too smooth images (detail_score below min_detail: gradients, flat illustrations), and
+    duplicates of an image already taken. Raises when nothing is left.
+    An existing bank at `out` is replaced only once the new one is complete.
+    """
+    out = Path(out)
+    roots = [Path(s) for s in sources] if sources is not None else default_sources()
+    missing = [str(r) for r in roots if not r.exists()]
+    if missing:
+        raise FileNotFoundError(f"texture source not found: {', '.join(missing)}")
+    if out.exists() and not (out / "bank.json").is_file():
+        raise FileExistsError(f"{out} exists and is not a texture bank; choose another folder")
+    staging = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    staging.mkdir(parents=True, exist_ok=False)
+    report = BankReport(out=str(out))
+    seen_hashes: list[int] = []
+    seen_sha: set[str] = set()
+    for path in _candidate_files(roots):
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            report.refused.append((str(path), "unreadable by OpenCV"))
+            continue
+        try:
+            check_not_evaluation_view(path, image)
+        except EvaluationViewError as error:
+            report.refused.append((str(path), str(error)))
+            continue
+        if _named_as_pair_view(path.name):
+            report.refused.append((str(path), "named as one view of a stereo pair"))
+            continue
+        sha = file_sha256(path)
+        code = difference_hash(image)
+        if sha in seen_sha or any(bin(code ^ other).count("1") <= SAME_PICTURE_BITS for other in seen_hashes):
+            report.refused.append((str(path), "duplicate of an image already in the bank"))
+            continue
+        h, w = image.shape[:2]
+        if min(h, w) < min_side:
+            report.refused.append((str(path), f"too small ({w}x{h})"))
+            continue
+        detail = detail_score(image)
+        if detail < min_detail:
+            report.refused.append((str(path), f"too smooth (detail {detail:.1f} < {min_detail})"))
+            continue
+        scale = min(1.0, max_side / max(h, w))
+        if scale < 1.0:
+            image = cv2.resize(image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+        name = f"{len(report.entries):04d}.png"
+        cv2.imwrite(str(staging / name), image)
+        seen_sha.add(sha)
+        seen_hashes.append(code)
+        report.entries.append(BankEntry(name, str(path), sha, image.shape[0], image.shape[1]))
+    if not report.entries:
+        _remove_staging(staging)
+        raise ValueError(f"no usable photograph in {', '.join(map(str, roots))}; install opencv-doc, scikit-image or a wallpaper package")
+    manifest = {"format": BANK_FORMAT, "max_side": max_side, "entries": [asdict(e) for e in report.entries],
+                "refused": [{"source": s, "why": why} for s, why in report.refused]}
+    (staging / "bank.json").write_text(json.dumps(manifest, indent=1))
+    _swap_into_place(staging, out)
+    return report
+
+
+def ensure_texture_bank(folder: str | os.PathLike | None, log=print) -> Path:
+    """The bank at `folder`, built there from the installed packages' photographs if it has none."""
+    if not folder:
+        raise ValueError("the flying-objects generator needs a texture bank: pass --texture-bank DIR (built there if missing)")
+    folder = Path(folder)
+    if not (folder / "bank.json").is_file():
+        report = build_texture_bank(folder)
+        log(f"texture bank: {len(report.entries)} photographs in {folder}, {len(report.refused)} files refused (bank.json says why)")
+    return folder
+
+
+def _remove_staging(staging: Path) -> None:
+    for child in staging.iterdir():
+        child.unlink()
+    staging.rmdir()
+
+
+def _swap_into_place(staging: Path, out: Path) -> None:
+    if out.exists():  # only ever a bank (checked above): set aside, swap, then remove
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        out.rename(old)
+        staging.rename(out)
+        for child in old.iterdir():
+            child.unlink()
+        old.rmdir()
+    else:
+        staging.rename(out)
+
+
+class TextureBank:
+    """Photographs in memory as RGB uint8 arrays, with the means to cut textures from them."""
+
+    def __init__(self, images: list[np.ndarray], names: list[str] | None = None):
+        if not images:
+            raise ValueError("a texture bank needs at least one image")
+        self.images = images
+        self.names = names or [f"image {i}" for i in range(len(images))]
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike) -> "TextureBank":
+        folder = Path(folder)
+        manifest_path = folder / "bank.json"
+        if not manifest_path.is_file():
+            raise FileNotFoundError(f"{folder}: not a texture bank (no bank.json); build one with recsm-textures")
+        manifest = json.loads(manifest_path.read_text())
+        if manifest.get("format") != BANK_FORMAT:
+            raise ValueError(f"{manifest_path}: unknown texture bank format {manifest.get('format')!r}")
+        images, names = [], []
+        for entry in manifest["entries"]:
+            image = cv2.imread(str(folder / entry["file"]), cv2.IMREAD_COLOR)
+            if image is None:
+                raise ValueError(f"{folder / entry['file']}: missing or unreadable texture")
+            images.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+            names.append(entry["source"])
+        return cls(images, names)
+
+    def crop(self, rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+        """A random crop of one photograph as a height x width texture, randomly flipped and
+        colour-shifted; float32 RGB 0..255. Each texture pixel covers 0.6-2.5 photograph pixels
+        (mostly minified, so detail reaches the pixel level as in a camera image)."""
+        image = self.images[int(rng.integers(len(self.images)))]
+        h, w = image.shape[:2]
+        factor = float(np.exp(rng.uniform(np.log(0.6), np.log(2.5))))
+        factor = min(factor, h / height, w / width)  # a small photograph cannot be minified as far
+        ch, cw = max(2, min(h, round(height * factor))), max(2, min(w, round(width * factor)))
+        y0, x0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+        patch = image[y0 : y0 + ch, x0 : x0 + cw]
+        interpolation = cv2.INTER_AREA if ch > height else cv2.INTER_CUBIC
+        patch = cv2.resize(patch, (width, height), interpolation=interpolation).astype(np.float32)
+        if rng.random() < 0.5:
+            patch = patch[:, ::-1]
+        if rng.random() < 0.3:
+            patch = patch[::-1]
+        # Hue/saturation/brightness variety so ~130 photographs give many surfaces.
+        grey = patch.mean(-1, keepdims=True)
+        patch = grey + (patch - grey) * rng.uniform(0.6, 1.3)
+        patch = patch * rng.uniform(0.75, 1.2, 3).astype(np.float32) + rng.uniform(-20, 20)
+        return np.ascontiguousarray(np.clip(patch, 0, 255))

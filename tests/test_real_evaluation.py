@@ -1,0 +1,118 @@
+"""recsm-eval on a real clip, the stability measurements, the comparison picture and the
+contraction term of the training loss."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from recsm import RecSM
+from recsm.checkpoint import save_checkpoint
+from recsm.cli.evaluate import app as eval_app
+from recsm.data.synthetic import generate_clip
+from recsm.evaluation import filled_ground_truth, real_clip_report, run_closed_loop
+from recsm.figures import comparison_figure
+from recsm.stability import perturbation_growth, static_convergence
+from recsm.training.synthetic_source import SyntheticSource
+from recsm.training.trainer import context_noise, sequence_loss
+
+
+def test_seeded_closed_loop_starts_from_the_seed(tiny_model, small_clip):
+    seed = filled_ground_truth(small_clip.disparity[0], small_clip.valid[0])
+    predictions = run_closed_loop(tiny_model, small_clip, k=1, seed=seed)
+    np.testing.assert_array_equal(predictions[0], seed)
+    assert predictions.shape == small_clip.disparity.shape
+    assert not np.array_equal(predictions[1], seed)
+
+
+def test_filled_ground_truth_keeps_known_pixels_and_fills_holes():
+    gt = np.full((32, 48), 20.0, np.float32)
+    valid = np.ones_like(gt, bool)
+    valid[10:14, 10:20] = False
+    gt[~valid] = 0
+    filled = filled_ground_truth(gt, valid)
+    np.testing.assert_array_equal(filled[valid], gt[valid])
+    assert np.allclose(filled[~valid], 20.0, atol=0.5)
+
+
+def test_real_clip_report_scores_every_frame_and_sgbm(tiny_model, small_clip):
+    report = real_clip_report(tiny_model, small_clip, [1, 3])
+    names = set(report["summary"])
+    assert names == {"recsm_k1", "recsm_k3", "recsm_k3_gt_seeded", "sgbm"}
+    for row in report["summary"].values():
+        assert len(row["d1_per_frame"]) == len(small_clip)
+        assert row["d1"] == pytest.approx(np.mean(row["d1_per_frame"]))  # frame 0 included: the protocol's mean
+    assert report["summary"]["recsm_k3_gt_seeded"]["d1_per_frame"][0] < 0.01
+
+
+def test_stability_measures_respond_to_the_model(tiny_model, small_clip):
+    growth = perturbation_growth(tiny_model, small_clip, k=3, amplitude=0.01)
+    assert len(growth["p99_per_frame"]) == len(small_clip)
+    assert 0 < growth["p99_per_frame"][0] <= 0.01  # frame 0: the seed's own noise
+    static = static_convergence(tiny_model, small_clip, k=3, steps=4)
+    assert len(static["change_p99_per_step"]) == 4 and static["change_p99_last"] >= 0
+
+    class Doubling(torch.nn.Module):  # a step that doubles any difference in its context: must show growth
+        cfg = tiny_model.cfg
+
+        def keyframe(self, left, right):
+            return torch.full_like(left[:, :1], 10.0)
+
+        def forward(self, left, right, previous, k=None):
+            return 2 * previous - 10.0
+
+    grown = perturbation_growth(Doubling(), small_clip, amplitude=0.01)
+    assert grown["p99_last"] > 0.01 * 2 ** (len(small_clip) - 2)
+
+
+def test_comparison_figure_is_written_whole(tmp_path, small_clip):
+    path = comparison_figure(small_clip, small_clip.disparity, small_clip.disparity * 0, tmp_path / "fig.png",
+                             scores={"recsm": [0.0] * len(small_clip), "sgbm": [1.0] * len(small_clip)})
+    image = cv2.imread(str(path))
+    h, w = small_clip.disparity.shape[1:]
+    assert image.shape == (2 * h, 4 * w, 3)
+    assert [p.name for p in tmp_path.iterdir()] == ["fig.png"]
+
+
+def test_consistency_term_adds_the_perturbed_step(tmp_path, tiny_cfg):
+    source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
+    batch = source.sample(np.random.default_rng(0), 2, (32, 64), 3)
+    model = RecSM(tiny_cfg).train()
+
+    def loss(weight):
+        torch.manual_seed(1)
+        return sequence_loss(model, batch, 3, np.random.default_rng(1), 0.0, consistency_weight=weight).item()
+
+    assert loss(1.0) > loss(0.0)
+    context = torch.zeros(1, 1, 16, 32)
+    noisy = context_noise(context, 0.5)
+    assert 0 < noisy.abs().max() <= 1.0 + 1e-6
+
+
+def test_recsm_eval_with_a_real_clip_writes_report_and_pictures(tmp_path, tiny_cfg):
+    rng = np.random.default_rng(0)
+    folder = tmp_path / "pair"
+    folder.mkdir()
+    # A stand-in for the Aloe files at their full size: textured views 40 px apart, known truth.
+    base = cv2.resize(rng.uniform(0, 255, (139, 166, 3)).astype(np.float32), (1322, 1110), interpolation=cv2.INTER_CUBIC)
+    base = np.clip(base + rng.normal(0, 20, base.shape), 0, 255).astype(np.uint8)
+    cv2.imwrite(str(folder / "aloeL.jpg"), base[:, 40:])
+    cv2.imwrite(str(folder / "aloeR.jpg"), base[:, :-40])
+    cv2.imwrite(str(folder / "aloeGT.png"), np.full((1110, 1282), 40, np.uint8))
+    torch.manual_seed(0)
+    save_checkpoint(RecSM(tiny_cfg), tmp_path / "tiny.safetensors")
+    out = tmp_path / "report" / "eval.json"
+    result = CliRunner().invoke(eval_app, ["--checkpoint", str(tmp_path / "tiny.safetensors"), "--seeds", "900001", "--frames", "3",
+                                           "--height", "64", "--width", "128", "--k", "1", "--threads", "2", "--aloe", str(folder),
+                                           "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.read_text())
+    assert report["real"]["aloe"]["frames"] == 30
+    assert set(report["real"]["aloe"]["summary"]) == {"recsm_k1", "recsm_k1_gt_seeded", "sgbm"}
+    assert set(report["stability"]) == {"aloe", "synthetic 900001"}
+    assert (out.parent / "eval-aloe.png").is_file() and (out.parent / "eval-synthetic-900001.png").is_file()
+    missing = CliRunner().invoke(eval_app, ["--checkpoint", str(tmp_path / "tiny.safetensors"), "--aloe", str(tmp_path / "none")])
+    assert missing.exit_code == 2 and "aloeL.jpg" in missing.output
