@@ -113,7 +113,7 @@ def evaluate_clips(model: RecSM, clips: list[StereoClip], ks: list[int]) -> dict
 
     methods: dict[str, list[dict]] = {f"recsm_k{k}": [] for k in ks}
     methods["sgbm"], methods["copy_previous_gt"] = [], []
-    keyframe = []
+    keyframe, first_clip_predictions = [], {}
     for clip in clips:
         for k in ks:
             predictions = run_closed_loop(model, clip, k=k)
@@ -121,6 +121,8 @@ def evaluate_clips(model: RecSM, clips: list[StereoClip], ks: list[int]) -> dict
         keyframe.append(methods[f"recsm_k{ks[-1]}"][-1]["frames"][0])
         matcher = sgbm_matcher(float(clip.disparity.max()))
         sgbm = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
+        if not first_clip_predictions:  # kept for the picture of the first clip
+            first_clip_predictions = {f"recsm_k{ks[-1]}": predictions, "sgbm": sgbm}
         methods["sgbm"].append(sequence_metrics(sgbm, clip))
         copy = np.concatenate([clip.disparity[:1] * 0, clip.disparity[:-1]])  # frame 0 has no previous
         methods["copy_previous_gt"].append(sequence_metrics(copy, clip))
@@ -129,4 +131,5 @@ def evaluate_clips(model: RecSM, clips: list[StereoClip], ks: list[int]) -> dict
         "summary": {name: _summary(per_clip, first_frame=1) for name, per_clip in methods.items()},
         "keyframe_frame0": {k: float(np.nanmean([f[k] for f in keyframe])) for k in keyframe[0]},
         "per_clip": {name: [{"seed": c.seed, **r} for c, r in zip(clips, per_clip)] for name, per_clip in methods.items()},
+        "first_clip_predictions": first_clip_predictions,  # arrays, not for JSON: recsm-eval pops them
     }

@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -16,7 +15,7 @@ from rich.table import Table
 from ..checkpoint import CheckpointError, load_checkpoint
 from ..data.aloe import aloe_clip, find_aloe
 from ..data.synthetic import EVAL_SEEDS, generate_clip
-from ..evaluation import evaluate_clips, real_clip_report, run_closed_loop
+from ..evaluation import evaluate_clips, real_clip_report
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -102,6 +101,7 @@ def run(
             console.print(f"note: real clip skipped: {error}")
     clips = [generate_clip(s, height, width, frames) for s in _parse_ints(seeds)]
     report = evaluate_clips(model, clips, ks)
+    first_clip = report.pop("first_clip_predictions")
     report["checkpoint"] = str(checkpoint)
     console.print(render_table(report))
     figures_dir = out.parent if out else None
@@ -117,13 +117,9 @@ def run(
                                      figures_dir / f"eval-{name}.png", recsm_name=f"RecSM K={ks[-1]}", scores=scores)
             console.print(f"picture written to {path}")
     if figures_dir and clips:
-        from ..baselines import sgbm_disparity, sgbm_matcher
-
-        clip, k_top = clips[0], ks[-1]
-        predictions = run_closed_loop(model, clip, k=k_top)
-        matcher = sgbm_matcher(float(clip.disparity.max()))
-        sgbm = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
-        path = comparison_figure(clip, predictions, sgbm, figures_dir / f"eval-synthetic-{clip.seed}.png", recsm_name=f"RecSM K={k_top}")
+        clip, best = clips[0], f"recsm_k{ks[-1]}"
+        path = comparison_figure(clip, first_clip[best], first_clip["sgbm"], figures_dir / f"eval-synthetic-{clip.seed}.png",
+                                 recsm_name=f"RecSM K={ks[-1]}")
         console.print(f"picture written to {path}")
     if stability:
         report["stability"] = {}
