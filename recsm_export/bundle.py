@@ -11,9 +11,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
+
+from recsm.staging import commit, staging_directory  # noqa: F401  (the export's staging and commit)
 
 from . import runtime
 from .runtime import (  # noqa: F401  (re-exported: the toolkit's view of the bundle errors)
@@ -26,40 +26,6 @@ RUNNER_FILE = "runner.py"
 def load(path: str | os.PathLike) -> dict:
     """Verify a bundle (schema, presence, sizes, sha256, paths inside it) and return its manifest."""
     return runtime.load_manifest(path)
-
-
-@contextmanager
-def staging_directory(destination: Path):
-    """A temporary sibling of `destination`, removed unless `commit` moved it into place."""
-    destination = Path(destination)
-    destination.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{destination.name}.partial-", dir=destination.parent))
-    try:
-        yield staging
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
-
-
-def commit(staging: Path, destination: Path) -> Path:
-    """Move a complete staging directory to `destination`, replacing an older bundle there."""
-    destination = Path(destination)
-    if destination.exists() and not destination.is_dir():
-        raise FileExistsError(f"{destination} exists and is not a directory; refusing to replace it")
-    os.chmod(staging, 0o755)  # mkdtemp makes it private; a bundle is meant to be shared
-    backup = None
-    if destination.exists():
-        backup = destination.with_name(f".{destination.name}.old-{os.getpid()}")
-        os.rename(destination, backup)
-    try:
-        os.rename(staging, destination)
-    except OSError:
-        if backup is not None:
-            os.rename(backup, destination)
-        raise
-    if backup is not None:
-        shutil.rmtree(backup, ignore_errors=True)
-    return destination
 
 
 def write_runner(staging: Path) -> Path:

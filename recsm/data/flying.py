@@ -156,7 +156,7 @@ def _texture(rng: np.random.Generator, bank: TextureBank | None, height: int, wi
     return bank.crop(rng, height, width)
 
 
-def _shape_params(rng: np.random.Generator, shape: str, size: float) -> dict:
+def _shape_params(rng: np.random.Generator, shape: str) -> dict:
     if shape == "ellipse":
         return {"a": rng.uniform(0.35, 1.0), "b": rng.uniform(0.35, 1.0)}
     if shape in ("blob", "ring"):
@@ -214,7 +214,7 @@ class _Scene:
             self.surfaces.append(Surface(
                 d0=float(d0), b=float(b), c=float(c), q=q, x0=float(rng.uniform(-0.1, 1.1) * width),
                 y0=float(rng.uniform(-0.1, 1.1) * height), theta=float(rng.uniform(0, 2 * np.pi)), size=size, shape=shape,
-                shape_params=_shape_params(rng, shape, size), texture=tex, texel=texel, tex_offset=(tex_side / 2, tex_side / 2)))
+                shape_params=_shape_params(rng, shape), texture=tex, texel=texel, tex_offset=(tex_side / 2, tex_side / 2)))
             speed = settings.object_speed_fraction * width
             self.motions.append(_Motion(
                 vx=float(rng.normal(0, speed)), vy=float(rng.normal(0, speed * 0.6)), growth=float(np.exp(rng.normal(0, 0.02))),

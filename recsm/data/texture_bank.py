@@ -28,6 +28,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..staging import commit, staging_directory
+
 BANK_FORMAT = "recsm-texture-bank/1"
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff"}
 # dHash distance at or below which two images are taken to be the same picture.
@@ -76,23 +78,28 @@ def difference_hash(image: np.ndarray) -> int:
     return int(sum(1 << i for i, bit in enumerate(bits) if bit))
 
 
-def check_not_evaluation_view(path: str | os.PathLike, image: np.ndarray | None = None) -> None:
-    """Raise EvaluationViewError when `path` is a known evaluation view, by file hash or by its pixels."""
-    path = Path(path)
-    sha = file_sha256(path)
+def _evaluation_view_error(path: Path, sha: str, code: int | None) -> EvaluationViewError | None:
     for view in EVALUATION_VIEWS:
         if sha == view.sha256:
-            raise EvaluationViewError(f"{path}: is the evaluation view {view.name} (same file); evaluation data is never a texture")
-    if image is None:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        return
-    code = difference_hash(image)
+            return EvaluationViewError(f"{path}: is the evaluation view {view.name} (same file); evaluation data is never a texture")
+    if code is None:
+        return None
     for view in EVALUATION_VIEWS:
         distance = bin(code ^ view.dhash).count("1")
         if distance <= SAME_PICTURE_BITS:
-            raise EvaluationViewError(
+            return EvaluationViewError(
                 f"{path}: looks like the evaluation view {view.name} (dHash {distance} bits apart); evaluation data is never a texture")
+    return None
+
+
+def check_not_evaluation_view(path: str | os.PathLike, image: np.ndarray | None = None) -> None:
+    """Raise EvaluationViewError when `path` is a known evaluation view, by file hash or by its pixels."""
+    path = Path(path)
+    if image is None:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    error = _evaluation_view_error(path, file_sha256(path), None if image is None else difference_hash(image))
+    if error is not None:
+        raise error
 
 
 def default_sources() -> list[Path]:
@@ -156,8 +163,14 @@ def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] 
         raise FileNotFoundError(f"texture source not found: {', '.join(missing)}")
     if out.exists() and not (out / "bank.json").is_file():
         raise FileExistsError(f"{out} exists and is not a texture bank; choose another folder")
-    staging = out.with_name(f".{out.name}.partial-{os.getpid()}")
-    staging.mkdir(parents=True, exist_ok=False)
+    with staging_directory(out) as staging:
+        report = _collect(roots, staging, out, max_side, min_side, min_detail)
+        commit(staging, out)
+    return report
+
+
+def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_side: int, min_detail: float) -> BankReport:
+    """Write the accepted photographs and bank.json into `staging`."""
     report = BankReport(out=str(out))
     seen_hashes: list[int] = []
     seen_sha: set[str] = set()
@@ -166,16 +179,14 @@ def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] 
         if image is None:
             report.refused.append((str(path), "unreadable by OpenCV"))
             continue
-        try:
-            check_not_evaluation_view(path, image)
-        except EvaluationViewError as error:
+        sha, code = file_sha256(path), difference_hash(image)
+        error = _evaluation_view_error(path, sha, code)
+        if error is not None:
             report.refused.append((str(path), str(error)))
             continue
         if _named_as_pair_view(path.name):
             report.refused.append((str(path), "named as one view of a stereo pair"))
             continue
-        sha = file_sha256(path)
-        code = difference_hash(image)
         if sha in seen_sha or any(bin(code ^ other).count("1") <= SAME_PICTURE_BITS for other in seen_hashes):
             report.refused.append((str(path), "duplicate of an image already in the bank"))
             continue
@@ -196,12 +207,10 @@ def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] 
         seen_hashes.append(code)
         report.entries.append(BankEntry(name, str(path), sha, image.shape[0], image.shape[1]))
     if not report.entries:
-        _remove_staging(staging)
         raise ValueError(f"no usable photograph in {', '.join(map(str, roots))}; install opencv-doc, scikit-image or a wallpaper package")
     manifest = {"format": BANK_FORMAT, "max_side": max_side, "entries": [asdict(e) for e in report.entries],
                 "refused": [{"source": s, "why": why} for s, why in report.refused]}
     (staging / "bank.json").write_text(json.dumps(manifest, indent=1))
-    _swap_into_place(staging, out)
     return report
 
 
@@ -214,24 +223,6 @@ def ensure_texture_bank(folder: str | os.PathLike | None, log=print) -> Path:
         report = build_texture_bank(folder)
         log(f"texture bank: {len(report.entries)} photographs in {folder}, {len(report.refused)} files refused (bank.json says why)")
     return folder
-
-
-def _remove_staging(staging: Path) -> None:
-    for child in staging.iterdir():
-        child.unlink()
-    staging.rmdir()
-
-
-def _swap_into_place(staging: Path, out: Path) -> None:
-    if out.exists():  # only ever a bank (checked above): set aside, swap, then remove
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        out.rename(old)
-        staging.rename(out)
-        for child in old.iterdir():
-            child.unlink()
-        old.rmdir()
-    else:
-        staging.rename(out)
 
 
 class TextureBank:
