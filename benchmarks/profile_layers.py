@@ -18,13 +18,13 @@ import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-import onnxruntime as ort
 import torch
 
 from recsm import RecSM, RecSMConfig, load_checkpoint
 from recsm_export.export import as_feeds, example_inputs
 from recsm_export.graphs import KEYFRAME_SPEC, step_spec
 from recsm_export.pipeline import export_unvalidated
+from recsm_export.providers import SessionSettings, create_session
 
 
 def module_of(node_name: str, depth: int) -> str:
@@ -33,11 +33,7 @@ def module_of(node_name: str, depth: int) -> str:
 
 
 def profile(path: Path, feeds: dict, runs: int, threads: int) -> list[dict]:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.enable_profiling = True
-    options.profile_file_prefix = str(path.with_suffix(""))
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    session = create_session(path, SessionSettings(threads=threads, profile_prefix=str(path.with_suffix(""))))
     session.run(None, feeds)  # warm-up, excluded below
     for _ in range(runs):
         session.run(None, feeds)

@@ -44,6 +44,7 @@ from recsm_export.export import as_feeds, example_inputs  # noqa: E402
 from recsm_export.flops import count_flops  # noqa: E402
 from recsm_export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
 from recsm_export.pipeline import export_unvalidated  # noqa: E402
+from recsm_export.providers import SessionSettings, create_session  # noqa: E402
 from recsm_export.simplify import simplify_graph  # noqa: E402
 
 RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
@@ -79,11 +80,8 @@ def matmul_gflops(seconds: float) -> float:
     return 2 * MATMUL_SIZE**3 * MATMUL_REPEATS / seconds / 1e9
 
 
-def ort_session(path: Path, threads: int) -> ort.InferenceSession:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+def ort_session(path: Path, threads: int, provider: str = "CPUExecutionProvider", precision: str = "fp32"):
+    return create_session(path, SessionSettings(provider, precision, threads))
 
 
 class _Module(torch.nn.Module):

@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
 from recsm.disparity_io import write_kitti_png
+from recsm_export.providers import SessionSettings, create_session
 from recsm_export.runtime import StreamRunner, load_manifest
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
@@ -39,11 +39,9 @@ def rss_mb() -> float:
 def bare_loop(bundle: Path, manifest: dict, frames: list, k: int, threads: int) -> float:
     graph = manifest["graphs"][f"recsm_k{k}"]
     _, _, gh, gw = graph["inputs"][0]["shape"]
-    options = ort.SessionOptions()
-    if threads:
-        options.intra_op_num_threads = threads
-    step = ort.InferenceSession(str(bundle / graph["file"]), options, providers=["CPUExecutionProvider"])
-    init = ort.InferenceSession(str(bundle / manifest["graphs"]["init"]["file"]), options, providers=["CPUExecutionProvider"])
+    settings = SessionSettings(threads=threads)
+    step = create_session(bundle / graph["file"], settings)
+    init = create_session(bundle / manifest["graphs"]["init"]["file"], settings)
 
     def prepare(image):
         h, w = image.shape[:2]

@@ -57,6 +57,11 @@ class RecSMConfig:
     # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
     dom_upsample: str = "bilinear"
     dom_photometric: bool = True  # feed |left - warp(right, d)| to the DOM
+    # What an SCS's output is built from. "full": the full-resolution context plus upsampled residuals,
+    # so the context's detail finer than the residual scale passes through unchanged, frame after frame.
+    # "coarse": the upsampled coarse estimate (pooled context + residuals); detail below that scale is
+    # drawn again from the image by the upsampler every step, so the recursion cannot accumulate it.
+    recursion_state: str = "full"
     keyframe_channels: int = 32
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
@@ -76,6 +81,8 @@ class RecSMConfig:
             raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
         if not 0 <= self.dom_image_blocks <= len(self.dom_dilations):
             raise ValueError(f"dom_image_blocks must be between 0 and len(dom_dilations)={len(self.dom_dilations)}, got {self.dom_image_blocks}")
+        if self.recursion_state not in ("full", "coarse"):
+            raise ValueError(f"recursion_state must be 'full' or 'coarse', got {self.recursion_state!r}")
         if self.dom_upsample not in ("bilinear", "convex"):
             raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
 
@@ -166,8 +173,10 @@ _PRESETS: dict[str, RecSMConfig] = {
     # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling, four of its six blocks on the image
     # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
     # aggregate it at half SCS 1's width.
+    # The recursion's state is the 1/4 estimate (recursion_state="coarse"): a ±0.01 px seed perturbation
+    # then dies out where the full-resolution state let it grow.
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
-                        dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4),
+                        dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse"),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -183,5 +192,6 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_stride=4,
         dom_upsample="convex",
         dom_image_blocks=4,
+        recursion_state="coarse",
     ),
 }

@@ -106,6 +106,12 @@ class DOM(nn.Module):
         """relu(MREM estimate + DOM residual) at full resolution; `sharp` picks convex over bilinear
         upsampling when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
         residual, features = refined
+        if estimate.coarse_state and estimate.stride == self.stride:
+            # The whole estimate lives at the DOM's scale: it is upsampled, not added to the context.
+            coarse = estimate.coarse + residual
+            if sharp and self.upsampler is not None:
+                return F.relu(self.upsampler(coarse, features))
+            return F.relu(upsample_disparity(coarse, self.stride))
         if sharp and self.upsampler is not None:
             return F.relu(estimate.disparity + self.upsampler(residual, features))
         if estimate.stride == self.stride:
@@ -115,7 +121,10 @@ class DOM(nn.Module):
 
     def _estimate_at_dom_scale(self, estimate: MREMOutput) -> torch.Tensor:
         """downsample_disparity(estimate.disparity, stride), from the coarse parts when the MREM's
-        residual is already at the DOM's scale (the pooled context is the MREM's own)."""
+        residual is already at the DOM's scale (the pooled context is the MREM's own); with a coarse
+        state, the coarse estimate itself."""
         if estimate.stride == self.stride:
+            if estimate.coarse_state:
+                return estimate.coarse
             return estimate.context_coarse + pooled_upsample(estimate.residual, self.stride)
         return downsample_disparity(estimate.disparity, self.stride)

@@ -41,7 +41,8 @@ class RecSM(nn.Module):
         self.features = FeaturePyramid(cfg.backbone)
         channels = self.features.channels
         self.mrems = nn.ModuleList(
-            MREM(channels, cfg.range_for(i), cfg.aggregation_width(i), cfg.aggregation_layers, cfg.attention_channels)
+            MREM(channels, cfg.range_for(i), cfg.aggregation_width(i), cfg.aggregation_layers, cfg.attention_channels,
+                 coarse_state=cfg.recursion_state == "coarse")
             for i in range(cfg.num_scs)
         )
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample,

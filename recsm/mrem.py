@@ -68,16 +68,27 @@ class MREMOutput:
     stride: int  # that scale
     context_coarse: torch.Tensor  # the context at that scale, pixels of that scale
     branches: dict[str, torch.Tensor]  # full-resolution estimate after each branch (for the loss; empty unless kept)
+    coarse_state: bool = False  # RecSMConfig.recursion_state == "coarse"
+
+    @property
+    def coarse(self) -> torch.Tensor:
+        """The MREM's estimate at its finest branch scale, pixels of that scale."""
+        return self.context_coarse + self.residual
 
     @cached_property
     def disparity(self) -> torch.Tensor:
-        """The MREM's estimate at full resolution: context + upsampled residual (computed once, when first asked)."""
+        """The MREM's estimate at full resolution (computed once, when first asked): the context plus
+        the upsampled residual, or with a coarse state the upsampled coarse estimate."""
+        if self.coarse_state:
+            return upsample_disparity(self.coarse, self.stride)
         return self.context + upsample_disparity(self.residual, self.stride)
 
 
 class MREM(nn.Module):
-    def __init__(self, feature_channels: int, ranges: tuple[int, int, int], channels: int, layers: int, attention_channels: int):
+    def __init__(self, feature_channels: int, ranges: tuple[int, int, int], channels: int, layers: int, attention_channels: int,
+                 coarse_state: bool = False):
         super().__init__()
+        self.coarse_state = coarse_state
         self.branches = nn.ModuleDict(
             {
                 name: ResidualBranch(feature_channels, radius, channels, layers, attention_channels if name == "large" else 0)
@@ -105,6 +116,9 @@ class MREM(nn.Module):
             residual = epsilon if residual is None else residual + epsilon
             previous_stride = stride
             if keep_branches:
-                branches[name] = context + upsample_disparity(residual, stride)
+                if self.coarse_state:
+                    branches[name] = upsample_disparity(context_here + residual, stride)
+                else:
+                    branches[name] = context + upsample_disparity(residual, stride)
         return MREMOutput(context=context, residual=residual, stride=previous_stride, context_coarse=contexts[previous_stride],
-                          branches=branches)
+                          branches=branches, coarse_state=self.coarse_state)

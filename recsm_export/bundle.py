@@ -28,11 +28,18 @@ def load(path: str | os.PathLike) -> dict:
     return runtime.load_manifest(path)
 
 
-def write_runner(staging: Path) -> Path:
-    """runner.py: a verbatim copy of recsm_export/runtime.py (numpy + onnxruntime only)."""
-    target = staging / RUNNER_FILE
-    shutil.copyfile(runtime.__file__, target)
-    return target
+DEPTH_FILE = "recsm_depth.py"
+
+
+def write_runner(staging: Path) -> list[str]:
+    """runner.py, recsm_providers.py and recsm_depth.py: verbatim copies of recsm_export/runtime.py,
+    providers.py and depth.py (numpy + onnxruntime only). Returns their names."""
+    from . import depth, providers
+
+    shutil.copyfile(runtime.__file__, staging / RUNNER_FILE)
+    shutil.copyfile(providers.__file__, staging / runtime.PROVIDERS_FILE)
+    shutil.copyfile(depth.__file__, staging / DEPTH_FILE)
+    return [RUNNER_FILE, runtime.PROVIDERS_FILE, DEPTH_FILE]
 
 
 def file_table(staging: Path, names: list[str]) -> dict:
@@ -72,7 +79,12 @@ from runner import StreamRunner          # this folder's runner.py, a copy of re
 runner = StreamRunner.open(".")          # verifies every file's sha256 first
 disp = runner.step(left_rgb, right_rgb)  # HxWx3 uint8 -> HxW float32 pixels; state is kept inside
 runner.reset()                           # e.g. after a scene cut; the next frame runs init.onnx
+
+from recsm_depth import depth_from_disparity, point_cloud   # metres and point clouds, numpy only
+depth_m = depth_from_disparity(disp, fx, baseline)          # fx: rectified px; baseline: metres; 0 = invalid
 ```
+
+`runner.py` needs `recsm_providers.py` beside it (the execution providers it may use).
 
 `validation.json` holds the torch-vs-ONNX Runtime comparison (open and closed loop), `profile.json`
 the timings per provider, `manifest.json` what to load, how to preprocess and where it came from.

@@ -22,7 +22,7 @@ from .cpu_layout import align_for_blocked_layout
 from .export import ExportResult, export_graph
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .profile import ProfileReport, profile_graphs
-from .providers import ProviderStatus, resolve
+from .providers import CPU, ProviderStatus, SessionSettings, resolve
 from .runtime import sha256_file
 from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
@@ -130,7 +130,10 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     cfg = model.cfg
     check_options(options, cfg)
     specs = [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]
-    providers: list[ProviderStatus] = resolve(options.providers) if options.profile else []
+    providers: list[ProviderStatus] = resolve(options.providers)
+    # The CPU provider validates every graph (a failure there refuses the bundle); every other usable
+    # provider asked for is validated too, and a failure there only keeps it out of the bundle's sessions.
+    session_settings = [SessionSettings(CPU)] + [SessionSettings(p.name) for p in providers if p.available and p.name != CPU]
     with bundle_io.staging_directory(Path(options.out)) as staging:
         exports, simplifications, layouts, validations = [], [], [], []
         for spec in specs:
@@ -154,24 +157,28 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
                 layouts.append(None)
         for height, width in validation_sizes(options, cfg.size_multiple):
             clip = validation_clip(height, width, options.frames + 1)
-            for spec in specs:
-                log(f"validate {spec.file} at {height}x{width} ({'open loop' if spec.is_keyframe else f'open + closed loop, {options.frames} frames'})")
-                validation = validate_graph(model, spec, staging / spec.file, clip, options.atol)
-                validations.append(validation)
-                failure = validation.first_failure()
-                if failure:
-                    raise ValidationError(f"validation failed: {failure}; no bundle written")
+            for settings in session_settings:
+                for spec in specs:
+                    log(f"validate {spec.file} at {height}x{width} on {settings.provider} "
+                        f"({'open loop' if spec.is_keyframe else f'open + closed loop, {options.frames} frames'})")
+                    validation = validate_graph(model, spec, staging / spec.file, clip, options.atol, settings)
+                    validations.append(validation)
+                    failure = validation.first_failure()
+                    if failure and settings.provider == CPU:
+                        raise ValidationError(f"validation failed: {failure}; no bundle written")
+                    if failure:
+                        log(f"  {failure}: {settings.provider} stays out of the bundle's sessions")
         profile = None
         if options.profile:
             log("profile " + ", ".join(p.name for p in providers if p.available))
             profile = profile_graphs(model, [(s, staging / s.file) for s in specs], providers, options.height, options.width,
                                      runs=options.profile_runs, threads=options.threads)
         manifest = build_manifest(options, cfg, provenance, specs, exports, simplifications, layouts, validations, profile)
+        manifest["sessions"] = validated_sessions(session_settings, validations, profile, f"recsm_k{max(options.k)}.onnx")
         bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
                                                            "graphs": [v.to_dict() for v in validations]})
         bundle_io.write_json(staging / "profile.json", profile.to_dict() if profile else {"skipped": True})
-        bundle_io.write_runner(staging)
-        names = [s.file for s in specs] + ["validation.json", "profile.json", bundle_io.RUNNER_FILE]
+        names = [s.file for s in specs] + ["validation.json", "profile.json"] + bundle_io.write_runner(staging)
         manifest["files"] = bundle_io.file_table(staging, names)
         (staging / "README.md").write_text(bundle_io.bundle_readme(manifest))
         manifest["files"].update(bundle_io.file_table(staging, ["README.md"]))
@@ -179,6 +186,22 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         destination = bundle_io.commit(staging, Path(options.out))
     bundle_io.load(destination)  # what we wrote must verify
     return ExportReport(destination, exports, simplifications, validations, profile, time.perf_counter() - started, manifest)
+
+
+def validated_sessions(candidates: list[SessionSettings], validations: list[GraphValidation], profile: ProfileReport | None,
+                       timed_file: str) -> list[dict]:
+    """The (provider, precision) pairs every graph passed validation on, fastest first by the
+    profiled step graph `timed_file` (unprofiled ones after, the CPU provider first): what the
+    runner picks from."""
+    rows = []
+    for settings in candidates:
+        own = [v for v in validations if v.provider == settings.provider and v.precision == settings.precision]
+        if not own or not all(v.passed for v in own):
+            continue
+        timings = [g.onnxruntime.median_ms for g in (profile.graphs if profile else []) if g.provider == settings.provider and g.file == timed_file]
+        rows.append({"provider": settings.provider, "precision": settings.precision, "validated": True,
+                     "step_median_ms": round(timings[0], 2) if timings else None})
+    return sorted(rows, key=lambda r: (r["step_median_ms"] is None, r["step_median_ms"] or 0.0))
 
 
 def _version(package: str) -> str:
@@ -196,8 +219,12 @@ def build_manifest(options, cfg, provenance, specs, exports, simplifications, la
                              "nodes_after": simplified.nodes_after, "simplified": simplified.simplified,
                              "simplify_error": simplified.error, "export_seconds": round(exported.seconds, 2),
                              "cpu_layout": layout.to_dict() if layout else "skipped (--no-cpu-layout)"}
-    per_graph = {}
+    per_graph, per_session = {}, {}
     for v in validations:
+        key = f"{v.provider} ({v.precision})"
+        per_session[key] = per_session.get(key, True) and v.passed
+        if v.provider != CPU:
+            continue  # the per-graph figures are the CPU provider's, which every bundle passed
         row = per_graph.setdefault(v.file, {"passed": True, "worst_max_abs_px": 0.0, "closed_loop_final_max_abs_px": None})
         row["passed"] &= v.passed
         row["worst_max_abs_px"] = max(row["worst_max_abs_px"], v.worst_max_abs)
@@ -226,7 +253,8 @@ def build_manifest(options, cfg, provenance, specs, exports, simplifications, la
                   "residual_ranges": [list(cfg.range_for(i)) for i in range(max(options.k))],
                   "max_disparity": cfg.max_disparity, "weights": provenance["weights"], "trained": provenance["trained"],
                   "config": cfg.to_dict()},
-        "validation": {"atol_px": options.atol, "frames": options.frames, "passed": all(v.passed for v in validations), "graphs": per_graph},
+        "validation": {"atol_px": options.atol, "frames": options.frames, "passed": all(v.passed for v in validations if v.provider == CPU),
+                       "graphs": per_graph, "sessions": per_session},
         "profile": profile_summary,
         # Where it came from.
         "provenance": {

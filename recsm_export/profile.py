@@ -14,7 +14,7 @@ from recsm import RecSM
 
 from .export import as_feeds, example_inputs
 from .graphs import GraphSpec, graph_module
-from .providers import ProviderFallbackError, ProviderStatus, create_session
+from .providers import ProviderFallbackError, ProviderStatus, ProviderUnavailableError, SessionSettings, create_session
 
 
 @dataclass
@@ -87,8 +87,8 @@ def profile_graphs(
                     continue
                 started = time.perf_counter()
                 try:
-                    session = create_session(path, status.name, threads)
-                except ProviderFallbackError as error:
+                    session = create_session(path, SessionSettings(status.name, threads=threads))
+                except (ProviderFallbackError, ProviderUnavailableError) as error:
                     status.available, status.reason = False, str(error)
                     continue
                 created = time.perf_counter() - started

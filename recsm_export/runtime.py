@@ -1,9 +1,10 @@
 """Stateful RecSM runtime: bundle verification and StreamRunner. numpy + onnxruntime only.
 
-This file is copied verbatim into every bundle as runner.py, so it must never import torch or the
-rest of the toolkit: a robot or car computer has neither.
+This file is copied verbatim into every bundle as runner.py (and providers.py beside it as
+recsm_providers.py), so it must never import torch or the rest of the toolkit: a robot or car
+computer has neither.
 
-    runner = StreamRunner.open("bundle/")          # verifies checksums; best provider; largest K
+    runner = StreamRunner.open("bundle/")          # verifies checksums; fastest validated provider here; largest K
     disp = runner.step(left_rgb, right_rgb)       # HxWx3 uint8 (or float32 0..255) -> HxW float32 px
     runner.reset()                                # next step runs the keyframe graph
     runner.reset(initial_disparity=d0)            # seed from your own disparity
@@ -35,9 +36,17 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+try:
+    from . import providers as _providers
+except ImportError:  # inside a bundle: runner.py sits beside its copy of providers.py
+    import recsm_providers as _providers
+
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
-PROVIDER_PREFERENCE = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+PROVIDERS_FILE = "recsm_providers.py"  # the bundle's copy of recsm_export/providers.py
+# Without a "sessions" list in the manifest (bundles from before it), the providers a bundle may
+# run on: every graph was validated on the CPU provider, and the GPU ones compute in fp32 too.
+_UNLISTED_PREFERENCE = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 
 
 # --- bundle verification ------------------------------------------------------------------------
@@ -123,6 +132,8 @@ def load_manifest(bundle_dir: str | os.PathLike) -> dict:
 @dataclass
 class RunnerStats:
     provider: str = ""
+    precision: str = "fp32"
+    fallback: str = ""  # why the runner does not run on the bundle's first choice ("" when it does)
     k: int = 0
     frames: int = 0
     keyframes: int = 0
@@ -140,21 +151,36 @@ class RunnerStats:
     def to_dict(self) -> dict:
         recent = np.asarray(self.latency_ms) if self.latency_ms else np.asarray([np.nan])
         return {
-            "provider": self.provider, "k": self.k, "frames": self.frames, "keyframes": self.keyframes,
+            "provider": self.provider, "precision": self.precision, "fallback": self.fallback, "k": self.k, "frames": self.frames, "keyframes": self.keyframes,
             "external_seeds": self.external_seeds, "keyframe_reasons": dict(self.keyframe_reasons), "keyframe_frames": list(self.keyframe_frames),
             "mean_latency_ms": self.mean_latency_ms, "median_latency_ms_recent": float(np.median(recent)),
             "p90_latency_ms_recent": float(np.percentile(recent, 90)), "last_photometric_error": self.last_photometric_error,
         }
 
 
-def _best_provider(requested) -> list[str]:
-    offered = ort.get_available_providers()
+def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_providers.SessionSettings, str]:
+    """(settings, note): what the runner runs the bundle with, and why when that is not the bundle's first choice.
+
+    The manifest's "sessions" lists the validated (provider, precision) pairs, fastest first; the
+    first whose provider is usable here wins. `requested` (provider names or aliases) restricts the
+    choice to those, in the user's order, and raises ValueError when none of them is usable."""
+    listed = manifest.get("sessions") or [{"provider": p, "precision": "fp32"} for p in _UNLISTED_PREFERENCE]
+    skipped = []
     if requested:
-        missing = [p for p in requested if p not in offered]
-        if missing:
-            raise ValueError(f"provider(s) {', '.join(missing)} not offered by this onnxruntime (offers {', '.join(offered)})")
-        return list(requested)
-    return [p for p in PROVIDER_PREFERENCE if p in offered][:1]
+        names = [_providers.canonical(p) for p in requested]
+        candidates = [entry for name in names for entry in listed if entry["provider"] == name]
+        if not candidates:
+            raise ValueError(f"the bundle was not validated on {', '.join(names)} (it lists {', '.join(e['provider'] for e in listed)})")
+    else:
+        candidates = listed
+    for entry in candidates:
+        state = _providers.status(entry["provider"])
+        if state.available:
+            listed_by_bundle = bool(manifest.get("sessions"))  # an old bundle's guesses are not fallbacks
+            note = "" if not (skipped and listed_by_bundle) else "; ".join(skipped) + f"; running on {entry['provider']} ({entry['precision']})"
+            return _providers.SessionSettings(entry["provider"], entry["precision"], threads, stop_spinning=True), note
+        skipped.append(f"{entry['provider']} ({entry['precision']}) absent: {state.reason}")
+    raise ValueError("no provider this bundle was validated on is usable here: " + "; ".join(skipped))
 
 
 class StreamRunner:
@@ -175,25 +201,19 @@ class StreamRunner:
         self.keyframe_every = keyframe_every
         self.consistency_ratio = consistency_ratio
         self.consistency_floor = consistency_floor
-        chain = _best_provider(providers)
-        options = ort.SessionOptions()
-        if threads:
-            options.intra_op_num_threads = threads
         # ONNX Runtime's workers spin after each run by default, on the cores where the video reader
-        # and writer threads then want to run; stop them when a run returns.
-        options.add_session_config_entry("session.force_spinning_stop", "1")
-        load = lambda name: ort.InferenceSession(str(self.bundle_dir / manifest["graphs"][name]["file"]), sess_options=options, providers=chain)
+        # and writer threads then want to run: the settings stop them when a run returns.
+        self.session_settings, fallback = choose_session(manifest, providers, threads)
+        load = lambda name: _providers.create_session(self.bundle_dir / manifest["graphs"][name]["file"], self.session_settings)
         self._step_session = load(steps[self.k])
         self._init_session = load(manifest["init_graph"])
-        self.provider = self._step_session.get_providers()[0]
-        if self.provider != chain[0]:
-            raise RuntimeError(f"asked for {chain[0]}, onnxruntime runs the bundle on {self.provider}")
+        self.provider = self.session_settings.provider
         shape = manifest["graphs"][steps[self.k]]["inputs"][0]["shape"]
         self.dynamic = not all(isinstance(v, int) for v in shape[2:])
         self.graph_size = None if self.dynamic else (int(shape[2]), int(shape[3]))
         self.size_multiple = int(manifest["input"]["padding_multiple"])
-        self._use_device_state = self.provider in ("CUDAExecutionProvider", "TensorrtExecutionProvider")
-        self.stats = RunnerStats(provider=self.provider, k=self.k)
+        self._use_device_state = _providers.spec(self.provider).device == "gpu"
+        self.stats = RunnerStats(provider=self.provider, precision=self.session_settings.precision, fallback=fallback, k=self.k)
         self._state = None  # previous disparity at graph resolution ([1,1,h,w] numpy, or an OrtValue on device)
         self._frame_size = None
         self._seed = None  # a user's initial disparity waiting for the next step

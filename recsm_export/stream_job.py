@@ -22,6 +22,9 @@ import numpy as np
 from recsm import metrics
 from recsm.disparity_io import read_kitti_png, write_kitti_png
 
+from .calibration import StereoCalibration
+from .depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
+from .rectify import Rectifier
 from .runtime import StreamRunner
 from .streams import StereoSource
 
@@ -42,6 +45,19 @@ class RunOptions:
     max_frames: int | None = None
     gt_dir: Path | None = None
     queue_size: int = 8
+    # A calibrated rig (recsm_export/calibration.py): raw frames are rectified first, and depth can be written.
+    calibration: StereoCalibration | None = None
+    write_depth: bool = False  # depth/NNNNNN.png: 16-bit millimetres, 0 = invalid
+    write_depth_npy: bool = False  # depth_npy/NNNNNN.npy: float32 metres, 0 = invalid
+    ply_every: int = 0  # ply/NNNNNN.ply every Nth frame (coloured by the left image); 0: none
+    depth_preview: bool = False  # depth_preview.mp4: left frame beside its colourised depth
+
+    def __post_init__(self) -> None:
+        wants_depth = self.write_depth or self.write_depth_npy or self.ply_every or self.depth_preview
+        if wants_depth and self.calibration is None:
+            raise ValueError("depth, point clouds and the depth preview need the rig's calibration (--calib FILE)")
+        if self.ply_every < 0:
+            raise ValueError(f"ply_every must be >= 0, got {self.ply_every}")
 
 
 @dataclass
@@ -88,6 +104,8 @@ class _Writer(threading.Thread):
         self.error: BaseException | None = None
         self.preview = None
         self.scale_max = None
+        self.depth_preview = None
+        self.depth_max = None
 
     def run(self) -> None:
         try:
@@ -103,13 +121,37 @@ class _Writer(threading.Thread):
                     np.save(out / "npy" / f"{index:06d}.npy", disparity)
                 if self.options.preview:
                     self._preview(out, left, disparity)
+                if self.options.calibration is not None:
+                    self._depth(out, index, left, disparity)
         except BaseException as error:  # reported by the main thread
             self.error = error
             while self.jobs.get() is not _END:  # keep draining so the producer never blocks
                 pass
         finally:
-            if self.preview is not None:
-                self.preview.release()
+            for video in (self.preview, self.depth_preview):
+                if video is not None:
+                    video.release()
+
+    def _depth(self, out: Path, index: int, left: np.ndarray, disparity: np.ndarray) -> None:
+        calibration, options = self.options.calibration, self.options
+        depth = depth_from_disparity(disparity, calibration.fx, calibration.baseline)
+        if options.write_depth:
+            _write_png(out / "depth" / f"{index:06d}.png", depth_png_millimetres(depth))
+        if options.write_depth_npy:
+            np.save(out / "depth_npy" / f"{index:06d}.npy", depth)
+        if options.ply_every and index % options.ply_every == 0:
+            points, colours = point_cloud(disparity, calibration.q, colours=left)
+            write_ply(out / "ply" / f"{index:06d}.ply", points, colours)
+        if options.depth_preview:
+            if self.depth_max is None:
+                valid = depth[depth > 0]
+                self.depth_max = float(np.percentile(valid, 95)) if valid.size else 1.0
+            # Near is bright: the inverse of the depth colourised, as for disparity.
+            nearness = np.where(depth > 0, self.depth_max / np.maximum(depth, 1e-6), 0.0)
+            frame = np.concatenate([cv2.cvtColor(left, cv2.COLOR_RGB2BGR), colorize(nearness, 4.0)], axis=1)
+            if self.depth_preview is None:
+                self.depth_preview = _video_writer(out / "depth_preview.mp4", self.fps, frame)
+            self.depth_preview.write(frame)
 
     def _preview(self, out: Path, left: np.ndarray, disparity: np.ndarray) -> None:
         if self.scale_max is None:
@@ -118,11 +160,20 @@ class _Writer(threading.Thread):
             self.scale_max = float(np.percentile(finite, 99) * 1.25) if finite.size else 1.0
         frame = np.concatenate([cv2.cvtColor(left, cv2.COLOR_RGB2BGR), colorize(disparity, self.scale_max)], axis=1)
         if self.preview is None:
-            path = out / "preview.mp4"
-            self.preview = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (frame.shape[1], frame.shape[0]))
-            if not self.preview.isOpened():
-                raise OSError(f"{path}: cannot open an mp4v video writer")
+            self.preview = _video_writer(out / "preview.mp4", self.fps, frame)
         self.preview.write(frame)
+
+
+def _video_writer(path: Path, fps: float, frame: np.ndarray):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (frame.shape[1], frame.shape[0]))
+    if not writer.isOpened():
+        raise OSError(f"{path}: cannot open an mp4v video writer")
+    return writer
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"{path}: cannot write the PNG")
 
 
 def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
@@ -133,7 +184,11 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
         (out / "disp").mkdir()
     if options.write_npy:
         (out / "npy").mkdir()
+    for wanted, folder in ((options.write_depth, "depth"), (options.write_depth_npy, "depth_npy"), (options.ply_every, "ply")):
+        if wanted:
+            (out / folder).mkdir()
     gt_files = ground_truth_files(options.gt_dir) if options.gt_dir else None
+    rectify = Rectifier(options.calibration) if options.calibration is not None else None
 
     frames_in: queue.Queue = queue.Queue(maxsize=options.queue_size)
     reader_error: list[BaseException] = []
@@ -143,6 +198,9 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
             for item in source:
                 if options.max_frames is not None and item[0] >= options.max_frames:
                     break
+                if rectify is not None:  # here, so that remapping overlaps inference
+                    index, left, right = item
+                    item = (index, *rectify(left, right))
                 frames_in.put(item)
         except BaseException as error:
             reader_error.append(error)

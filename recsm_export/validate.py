@@ -25,13 +25,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 import torch
 
 from recsm import RecSM
 from recsm.data.synthetic import StereoClip, generate_clip
 
 from .graphs import GraphSpec
+from .providers import SessionSettings, create_session
 
 VALIDATION_SEED = 424_242  # a generated scene used only for numerical validation
 CLOSED_LOOP_TAIL_FACTOR = 10.0  # bound on the 99.9th percentile, x atol
@@ -92,6 +92,8 @@ class GraphValidation:
     file: str
     height: int
     width: int
+    provider: str = "CPUExecutionProvider"
+    precision: str = "fp32"
     open_loop: list[OutputComparison] = field(default_factory=list)
     closed_loop: list[OutputComparison] = field(default_factory=list)
 
@@ -107,13 +109,14 @@ class GraphValidation:
         for mode, rows in (("open loop", self.open_loop), ("closed loop", self.closed_loop)):
             for frame, c in enumerate(rows):
                 if not c.passed:
-                    return (f"{self.file} at {self.height}x{self.width}: {mode} frame {frame}: max abs error "
+                    return (f"{self.file} at {self.height}x{self.width} on {self.provider} ({self.precision}): {mode} frame {frame}: max abs error "
                             f"{c.max_abs:.3g} px (limit {c.max_limit:.3g}), p99.9 {c.p999_abs:.3g} px (limit {c.tail_limit:.3g}), "
                             f"p99 {c.p99_abs:.3g} px (limit {c.p99_limit:.3g}), mean {c.mean_abs:.3g}")
         return None
 
     def to_dict(self) -> dict:
-        return {"file": self.file, "height": self.height, "width": self.width, "passed": self.passed,
+        return {"file": self.file, "height": self.height, "width": self.width, "provider": self.provider,
+                "precision": self.precision, "passed": self.passed,
                 "worst_max_abs": self.worst_max_abs,
                 "open_loop": [asdict(c) for c in self.open_loop], "closed_loop": [asdict(c) for c in self.closed_loop]}
 
@@ -126,17 +129,15 @@ def _image(array: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(array.transpose(2, 0, 1)[None].astype(np.float32))
 
 
-def _cpu_session(path: Path) -> ort.InferenceSession:
-    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-
-
 @torch.no_grad()
-def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, atol: float) -> GraphValidation:
-    """Keyframe graph: open loop on every frame. Step graph: open loop, then closed loop over the clip."""
+def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, atol: float,
+                   settings: SessionSettings = SessionSettings()) -> GraphValidation:
+    """Keyframe graph: open loop on every frame. Step graph: open loop, then closed loop over the clip.
+    The graph runs in a session made with `settings` (the CPU provider by default)."""
     model.eval()
-    session = _cpu_session(path)
+    session = create_session(path, settings)
     n, h, w = clip.disparity.shape
-    result = GraphValidation(path.name, h, w)
+    result = GraphValidation(path.name, h, w, settings.provider, settings.precision)
     lefts = [_image(f) for f in clip.left]
     rights = [_image(f) for f in clip.right]
     if spec.is_keyframe:

@@ -76,7 +76,7 @@ def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_p
         return result
 
     monkeypatch.setattr(pipeline, "simplify_graph", perturbing_simplify)
-    with pytest.raises(ValidationError, match=r"init.onnx at 64x128: open loop frame 0: max abs error .* px \(limit 0.05\)"):
+    with pytest.raises(ValidationError, match=r"init.onnx at 64x128 on CPUExecutionProvider \(fp32\): open loop frame 0: max abs error .* px \(limit 0.05\)"):
         export_bundle(tiny_options(out, k=[1, 2], frames=2), log=lambda m: None)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert [p.name for p in tmp_path.iterdir()] == ["bundle"]  # no partial directory left behind
@@ -181,16 +181,16 @@ def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tin
     from recsm_export.graphs import step_spec
 
     model, _ = pipeline.load_model(tiny_options(tiny_bundle.bundle))
-    exact = validate._cpu_session
+    exact = validate.create_session
 
     class Biased:  # 0.03 px too far on every step: within atol open loop, growing when fed back
-        def __init__(self, path):
-            self.session = exact(path)
+        def __init__(self, path, settings):
+            self.session = exact(path, settings)
 
         def run(self, names, feeds):
             return [out + 0.03 for out in self.session.run(names, feeds)]
 
-    monkeypatch.setattr(validate, "_cpu_session", Biased)
+    monkeypatch.setattr(validate, "create_session", Biased)
     result = validate.validate_graph(model, step_spec(1), tiny_bundle.bundle / "recsm_k1.onnx", validate.validation_clip(64, 128, 5), 0.05)
     assert result.open_loop and all(c.passed for c in result.open_loop)
     assert not result.passed and "closed loop frame 1" in result.first_failure()

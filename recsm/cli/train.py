@@ -41,6 +41,8 @@ def run(
     texture_bank: Optional[Path] = typer.Option(None, help="texture bank folder; built there from the installed packages' photographs if missing"),
     camera_effects: bool = typer.Option(False, help="per-view camera realism: exposure, colour, blur, vignetting, noise, JPEG"),
     static_probability: float = typer.Option(0.0, help="share of sequences that repeat one frame (a still scene)"),
+    road_photo_fraction: float = typer.Option(0.0, help="share of the road clips with photographs on half their surfaces (needs --texture-bank)"),
+    settle_weight: float = typer.Option(0.0, help="weight of |step(c) - c| on still sequences, c the model's own output"),
     consistency_weight: float = typer.Option(0.0, help="weight of the contraction term |step(c + noise) - step(c)|"),
     consistency_noise: float = typer.Option(0.5, help="amplitude (px) of the noise added to the context for that term"),
 ) -> None:
@@ -54,7 +56,8 @@ def run(
         sequence_length=sequence_length, pool_clips=pool_clips, eval_every=eval_every,
         checkpoint_every=checkpoint_every, threads=threads, flying_fraction=flying_fraction,
         texture_bank=str(texture_bank) if texture_bank else None, camera_effects=camera_effects,
-        static_probability=static_probability, consistency_weight=consistency_weight, consistency_noise=consistency_noise,
+        static_probability=static_probability, road_photo_fraction=road_photo_fraction, settle_weight=settle_weight,
+        consistency_weight=consistency_weight, consistency_noise=consistency_noise,
     )
     columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.3f}"),
                TextColumn("{task.fields[speed]:.2f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn())

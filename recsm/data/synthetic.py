@@ -262,15 +262,24 @@ def _render_view(layers: list[Layer], textures: list[np.ndarray], h: int, w: int
 
 
 def generate_clip(
-    seed: int, height: int = 256, width: int = 512, frames: int = 30, settings: SceneSettings | None = None
+    seed: int, height: int = 256, width: int = 512, frames: int = 30, settings: SceneSettings | None = None,
+    bank=None, photo_share: float = 0.5,
 ) -> StereoClip:
-    """A reproducible stereo clip: the same (seed, size, frames, settings) gives identical arrays."""
+    """A reproducible stereo clip: the same (seed, size, frames, settings, bank) gives identical arrays.
+
+    With a texture bank (`data/texture_bank.TextureBank`), each surface takes a crop of a photograph
+    instead of a procedural texture with probability photo_share."""
     if height < 16 or width < 16 or frames < 1:
         raise ValueError(f"clip size must be at least 16x16 with 1 frame, got {height}x{width}, {frames} frames")
     settings = settings or SceneSettings()
     rng = np.random.default_rng(seed)
     scene = _Scene(rng, height, width, settings)
     textures = [make_texture(rng, settings.texture_size) for _ in range(scene.textures_needed)]
+    if bank is not None:
+        # Drawn from a generator of their own so that the scene of a seed is the same with or without a bank.
+        photo_rng = np.random.default_rng([seed, 2])
+        size = settings.texture_size
+        textures = [bank.crop(photo_rng, size, size) if photo_rng.random() < photo_share else t for t in textures]
     noise_rng = np.random.default_rng([seed, 1])
     lefts, rights, disps, valids = [], [], [], []
     xs = np.arange(width, dtype=np.float32)[None, :]

@@ -30,14 +30,19 @@ class DataMix:
     texture_bank: str | None = None  # folder with bank.json (data/texture_bank.py); needed when flying_fraction > 0
     camera_effects: bool = False  # per-view camera realism at sampling time (else a plain per-view gain jitter)
     static_probability: float = 0.0  # sequences that repeat one frame
+    road_photo_fraction: float = 0.0  # share of the road clips whose surfaces are half photographs (needs the bank)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.flying_fraction <= 1.0:
             raise ValueError(f"flying_fraction must be in [0, 1], got {self.flying_fraction}")
         if not 0.0 <= self.static_probability <= 1.0:
             raise ValueError(f"static_probability must be in [0, 1], got {self.static_probability}")
+        if not 0.0 <= self.road_photo_fraction <= 1.0:
+            raise ValueError(f"road_photo_fraction must be in [0, 1], got {self.road_photo_fraction}")
         if self.flying_fraction > 0 and not self.texture_bank:
             raise ValueError("the flying-objects generator needs a texture bank (--texture-bank DIR)")
+        if self.road_photo_fraction > 0 and not self.texture_bank:
+            raise ValueError("photographs on road clips need a texture bank (--texture-bank DIR)")
 
 
 @dataclass
@@ -49,6 +54,7 @@ class Sequence:
     disparity: torch.Tensor
     valid: torch.Tensor
     context: torch.Tensor | None = None  # [B,1,h,w] previous-frame disparity given by the data (KITTI's disp_pre)
+    still: torch.Tensor | None = None  # [B] bool: the sequence repeats one scene (only the sensor noise changes)
 
 
 def training_seeds(count: int, base_seed: int) -> list[int]:
@@ -71,11 +77,13 @@ def _bank(folder: str):
 
 def _generate_cached(args) -> Path:
     kind, seed, height, width, frames, cache_dir, bank_folder, bank_tag = args
-    prefix = "clip" if kind == "road" else f"flying{bank_tag}"
+    prefix = {"road": "clip", "road_photo": f"roadphoto{bank_tag}", "flying": f"flying{bank_tag}"}[kind]
     path = Path(cache_dir) / f"{prefix}_{seed}_{height}x{width}x{frames}.npz"
     if not path.exists():
         if kind == "road":
             clip = generate_clip(seed, height, width, frames)
+        elif kind == "road_photo":
+            clip = generate_clip(seed, height, width, frames, bank=_bank(bank_folder))
         else:
             from ..data.flying import generate_flying_clip
 
@@ -93,14 +101,17 @@ class SyntheticSource:
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self.mix = mix
         flying = round(clips * mix.flying_fraction)
+        road_photo = round((clips - flying) * mix.road_photo_fraction)
         bank_tag = ""
-        if flying:
+        if flying or road_photo:
             manifest = Path(mix.texture_bank) / "bank.json"
             if not manifest.is_file():
                 raise FileNotFoundError(f"{mix.texture_bank}: not a texture bank (no bank.json)")
             bank_tag = hashlib.sha256(manifest.read_bytes()).hexdigest()[:8]  # a rebuilt bank gets new clips
         # Flying clips draw from their own seed series, so road and flying pools never share a seed's scene.
-        jobs = [("road", s, height, width, frames, self.cache_dir, None, "") for s in training_seeds(clips - flying, base_seed)]
+        road_seeds = training_seeds(clips - flying, base_seed)
+        jobs = [("road_photo" if i < road_photo else "road", s, height, width, frames, self.cache_dir, mix.texture_bank, bank_tag)
+                for i, s in enumerate(road_seeds)]
         jobs += [("flying", s, height, width, frames, self.cache_dir, mix.texture_bank, bank_tag)
                  for s in training_seeds(flying, base_seed + 5000)]
         if workers > 1:
@@ -115,7 +126,7 @@ class SyntheticSource:
 
     def sample(self, rng: np.random.Generator, batch: int, crop: tuple[int, int], length: int) -> Sequence:
         ch, cw = crop
-        lefts, rights, disps, valids = [], [], [], []
+        lefts, rights, disps, valids, stills = [], [], [], [], []
         for _ in range(batch):
             clip = self.clips[rng.integers(len(self.clips))]
             n, h, w = clip.disparity.shape
@@ -124,6 +135,7 @@ class SyntheticSource:
             t0 = rng.integers(0, n - length + 1)
             y0, x0 = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
             still = self.mix.static_probability > 0 and rng.random() < self.mix.static_probability
+            stills.append(still)
             times = np.full(length, t0) if still else np.arange(t0, t0 + length)
             window = (times, slice(y0, y0 + ch), slice(x0, x0 + cw))
             if self.mix.camera_effects:
@@ -143,4 +155,5 @@ class SyntheticSource:
             t = torch.from_numpy(np.stack(arrays, axis=1).astype(np.float32 if channels_last or arrays[0].dtype != bool else bool))
             return t.permute(0, 1, 4, 2, 3).contiguous() if channels_last else t.unsqueeze(2)
 
-        return Sequence(stack(lefts, True), stack(rights, True), stack(disps, False), stack(valids, False))
+        return Sequence(stack(lefts, True), stack(rights, True), stack(disps, False), stack(valids, False),
+                        still=torch.tensor(stills, dtype=torch.bool))

@@ -63,6 +63,10 @@ class TrainConfig:
     texture_bank: str | None = None  # folder; built from the installed packages' photographs when it has no bank.json
     camera_effects: bool = False
     static_probability: float = 0.0
+    road_photo_fraction: float = 0.0  # share of road clips with photographs on half their surfaces
+    # Still sequences: weight of |step(c) - c| where c is the model's own previous output, so a repeated
+    # frame settles on a fixed point instead of flickering.
+    settle_weight: float = 0.0
     # Contraction: weight of |step(c + noise) - step(c)| on the last frame of each sequence, and the noise (px).
     consistency_weight: float = 0.0
     consistency_noise: float = 0.5
@@ -82,7 +86,7 @@ def build_source(cfg: TrainConfig):
         from .synthetic_source import DataMix, SyntheticSource
 
         cache = Path(cfg.out) / "clip_cache"
-        mix = DataMix(cfg.flying_fraction, cfg.texture_bank, cfg.camera_effects, cfg.static_probability)
+        mix = DataMix(cfg.flying_fraction, cfg.texture_bank, cfg.camera_effects, cfg.static_probability, cfg.road_photo_fraction)
         return SyntheticSource(cfg.pool_clips, *cfg.clip_size, cfg.clip_frames, cache, base_seed=cfg.seed, mix=mix)
     if cfg.data == "kitti":
         from ..data.kitti import KittiSource
@@ -104,12 +108,14 @@ def context_noise(context: torch.Tensor, amplitude: float) -> torch.Tensor:
 
 
 def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_output_probability: float,
-                  consistency_weight: float = 0.0, consistency_noise: float = 0.5) -> torch.Tensor:
+                  consistency_weight: float = 0.0, consistency_noise: float = 0.5, settle_weight: float = 0.0) -> torch.Tensor:
     """Unroll one batch of sequences and sum the per-frame losses (averaged over frames).
 
     With consistency_weight > 0 the last step also runs from its context plus noise, and the
     distance between the two outputs is penalised: the step learns to be contractive, so tiny
-    differences in the previous disparity die out over a stream instead of growing."""
+    differences in the previous disparity die out over a stream instead of growing. With
+    settle_weight > 0, on still sequences a step from the model's own output is pulled towards
+    that output: a scene that does not change should give a disparity that does not change."""
     cfg = model.cfg
     total, previous = 0.0, None
     frames = batch.left.shape[0]
@@ -118,13 +124,17 @@ def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_out
         if t == 0 and batch.context is None:
             previous, out = model.keyframe(left, right)
         else:
+            own_context = False
             if t == 0:
                 context = batch.context
             elif t == 1 and rng.random() >= own_output_probability:
                 context = degrade_disparity(batch.disparity[0])
             else:
-                context = previous.detach()
+                context, own_context = previous.detach(), True
             previous, out = model(left, right, context, k=k)
+            if settle_weight > 0 and own_context and batch.still is not None and bool(batch.still.any()):
+                settle = torch.nn.functional.smooth_l1_loss(previous[batch.still], context[batch.still], beta=0.1)
+                total = total + settle_weight * settle
             if consistency_weight > 0 and t == frames - 1:
                 perturbed, _ = model(left, right, context_noise(context, consistency_noise), k=k)
                 gap = torch.nn.functional.smooth_l1_loss(perturbed, previous.detach(), beta=0.1)
@@ -244,7 +254,7 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             raise FileNotFoundError(f"--resume: no training state at {state_path}")
         step, history = load_train_state(state_path, model, optimizer, rng)
         log(f"resumed at step {step}")
-    if cfg.flying_fraction > 0:
+    if cfg.flying_fraction > 0 or cfg.road_photo_fraction > 0:
         from ..data.texture_bank import ensure_texture_bank
 
         ensure_texture_bank(cfg.texture_bank, log)
@@ -264,7 +274,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         for group in optimizer.param_groups:
             group["lr"] = schedule.lr(step)
         batch = source.sample(rng, cfg.batch_size, cfg.crop, cfg.sequence_length)
-        loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability, cfg.consistency_weight, cfg.consistency_noise)
+        loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability, cfg.consistency_weight, cfg.consistency_noise,
+                             cfg.settle_weight)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at step {step}; lower the learning rate or check the data")
         optimizer.zero_grad(set_to_none=True)

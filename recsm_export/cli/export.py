@@ -66,7 +66,7 @@ def run(
     width: int = typer.Option(1248),
     dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
     out: Path = typer.Option(Path("bundle"), help="bundle directory (replaced only by a complete, validated bundle)"),
-    providers: Optional[str] = typer.Option(None, help="comma-separated providers to profile (default: all available)"),
+    providers: Optional[str] = typer.Option(None, help="comma-separated providers to validate and profile besides the CPU provider (default: every usable one)"),
     frames: int = typer.Option(10, help="closed-loop validation length"),
     atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),

@@ -14,6 +14,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from ..calibration import CalibrationError, load_calibration
+from ..rectify import Rectifier
 from ..runtime import BundleError, StreamRunner
 from ..stream_job import OutputExistsError, RunOptions, run_stream
 from ..streams import StreamError, open_source
@@ -44,28 +46,42 @@ def run(
     preview: bool = typer.Option(False, "--preview", help="preview.mp4: left frame beside its colourised disparity"),
     gt: Optional[Path] = typer.Option(None, "--gt", help="folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE"),
     k: Optional[int] = typer.Option(None, help="SCS count (default: the largest in the bundle)"),
-    providers: Optional[str] = typer.Option(None, help="comma-separated ONNX Runtime providers (default: best available)"),
+    providers: Optional[str] = typer.Option(None, help="comma-separated providers to choose from, e.g. openvino,cpu (default: the fastest one the bundle was validated on that is usable here)"),
     keyframe_every: Optional[int] = typer.Option(None, help="re-seed through the keyframe graph every N frames"),
     max_frames: Optional[int] = typer.Option(None, help="stop after N frames"),
     threads: int = typer.Option(0, help="ONNX Runtime intra-op threads (0: default)"),
+    calib: Optional[Path] = typer.Option(None, "--calib", help="rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal fx/baseline file; raw frames are rectified first"),
+    depth: bool = typer.Option(False, "--depth", help="depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs --calib)"),
+    depth_npy: bool = typer.Option(False, "--depth-npy", help="depth_npy/: float32 depth in metres, 0 = invalid (needs --calib)"),
+    ply_every: int = typer.Option(0, help="ply/: a coloured point cloud every N frames (needs --calib; 0: none)"),
+    depth_preview: bool = typer.Option(False, "--depth-preview", help="depth_preview.mp4: left frame beside its colourised depth (needs --calib)"),
 ) -> None:
-    from ..providers import canonical
-
     try:
         source = open_source(video, right)
     except StreamError as error:
         fail(str(error))
     if gt is not None and not gt.is_dir():
         fail(f"{gt}: --gt must be a folder of KITTI disparity PNGs")
+    calibration = None
+    if calib is not None:
+        try:
+            calibration = load_calibration(calib)
+            Rectifier(calibration).check_size(source.frame_size[1], source.frame_size[0])
+        except CalibrationError as error:
+            fail(str(error))
     try:
-        runner = StreamRunner.open(bundle, providers=[canonical(p.strip()) for p in providers.split(",")] if providers else None,
+        runner = StreamRunner.open(bundle, providers=[p.strip() for p in (providers or "").split(",") if p.strip()] or None,
                                    k=k, keyframe_every=keyframe_every, threads=threads)
     except BundleError as error:
         fail(f"bundle failed verification: {error}")
     except (ValueError, RuntimeError) as error:
         fail(str(error))
-    options = RunOptions(out=out or default_out(video), write_png=png, write_npy=npy, preview=preview, overwrite=overwrite,
-                         max_frames=max_frames, gt_dir=gt)
+    try:
+        options = RunOptions(out=out or default_out(video), write_png=png, write_npy=npy, preview=preview, overwrite=overwrite,
+                             max_frames=max_frames, gt_dir=gt, calibration=calibration, write_depth=depth,
+                             write_depth_npy=depth_npy, ply_every=ply_every, depth_preview=depth_preview)
+    except ValueError as error:
+        fail(str(error))
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
                TimeElapsedColumn())
     try:
@@ -76,7 +92,10 @@ def run(
         fail(str(error))
     except (OSError, ValueError) as error:
         fail(str(error))
-    console.print(f"{result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} fps) on {result.stats['provider']}, "
+    if result.stats.get("fallback"):
+        console.print(f"[yellow]fallback:[/yellow] {result.stats['fallback']}")
+    console.print(f"{result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} fps) on {result.stats['provider']} "
+                  f"({result.stats.get('precision', 'fp32')}), "
                   f"K={result.stats['k']}, {result.stats['keyframes']} keyframe(s): {result.stats['keyframe_reasons']}")
     if result.metrics:
         m = result.metrics["mean"]

@@ -1,0 +1,175 @@
+"""recsm-calibrate on a virtual rig with known intrinsics, distortion and pose; the calibration
+file formats recsm-run reads; bad input."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from recsm_export.calibration import CalibrationError, calibrate_folder, find_corners, load_calibration, save_calibration
+from recsm_export.cli.calibrate import app as calibrate_app
+from recsm_export.rectify import Rectifier
+
+BOARD = (9, 6)  # inner corners
+SQUARE = 0.03  # metres
+SIZE = (640, 480)
+K_LEFT = np.array([[600.0, 0, 322.0], [0, 600.0, 241.0], [0, 0, 1]])
+K_RIGHT = np.array([[606.0, 0, 317.0], [0, 606.0, 238.0], [0, 0, 1]])
+D_LEFT = np.array([-0.12, 0.05, 0.001, -0.0008, 0.0])
+D_RIGHT = np.array([-0.10, 0.03, -0.0005, 0.0006, 0.0])
+R_RIG, _ = cv2.Rodrigues(np.array([0.008, -0.015, 0.004]))
+T_RIG = np.array([-0.12, 0.0015, 0.001])  # the right camera 12 cm to the right
+PX_PER_SQUARE = 40
+
+
+def board_texture() -> np.ndarray:
+    """The board's face, one square of white margin around its 10x7 squares."""
+    cols, rows = BOARD[0] + 1, BOARD[1] + 1
+    h, w = (rows + 2) * PX_PER_SQUARE, (cols + 2) * PX_PER_SQUARE
+    ys, xs = np.mgrid[0:h, 0:w] // PX_PER_SQUARE - 1
+    inside = (xs >= 0) & (xs < cols) & (ys >= 0) & (ys < rows)
+    return np.where(inside & ((xs + ys) % 2 == 0), 20, 235).astype(np.uint8)
+
+
+def render(texture, k, d, rotation, translation) -> np.ndarray:
+    """The board seen by a distorted camera: each pixel's ray (cv2.undistortPoints) meets the board
+    plane, whose point is looked up in the texture. Board corner (i, j) sits at (i, j) * SQUARE."""
+    w, h = SIZE
+    pixels = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).reshape(-1, 1, 2).astype(np.float64)
+    rays = np.concatenate([cv2.undistortPoints(pixels, k, d).reshape(-1, 2), np.ones((w * h, 1))], axis=1)
+    normal = rotation[:, 2]
+    scale = (normal @ translation) / (rays @ normal)
+    on_board = (scale[:, None] * rays - translation) @ rotation  # R^T (X - t), row vectors
+    # Texture pixel centres: corner (0, 0) is two squares in from the texture's corner.
+    u = (on_board[:, 0] / SQUARE + 2) * PX_PER_SQUARE - 0.5
+    v = (on_board[:, 1] / SQUARE + 2) * PX_PER_SQUARE - 0.5
+    u, v = np.where(scale > 0, u, -1e4), np.where(scale > 0, v, -1e4)
+    grey = cv2.remap(texture, u.reshape(h, w).astype(np.float32), v.reshape(h, w).astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=128)
+    return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+
+
+@pytest.fixture(scope="module")
+def board_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rig")
+    (root / "left").mkdir()
+    (root / "right").mkdir()
+    texture = board_texture()
+    rng = np.random.default_rng(3)
+    centre = np.array([BOARD[0] - 1, BOARD[1] - 1, 0]) * SQUARE / 2
+    for index in range(12):
+        rotation, _ = cv2.Rodrigues(np.array([rng.uniform(-0.45, 0.45), rng.uniform(-0.45, 0.45), rng.uniform(-0.3, 0.3)]))
+        position = np.array([rng.uniform(-0.12, 0.06), rng.uniform(-0.08, 0.08), rng.uniform(0.55, 0.9)])
+        translation = position - rotation @ centre  # the board's centre lands at `position`
+        left = render(texture, K_LEFT, D_LEFT, rotation, translation)
+        right = render(texture, K_RIGHT, D_RIGHT, R_RIG @ rotation, R_RIG @ translation + T_RIG)
+        cv2.imwrite(str(root / "left" / f"{index:02d}.png"), left)
+        cv2.imwrite(str(root / "right" / f"{index:02d}.png"), right)
+    # A pair without a board is listed as skipped, not fatal.
+    blank = np.full((SIZE[1], SIZE[0], 3), 128, np.uint8)
+    cv2.imwrite(str(root / "left" / "99.png"), blank)
+    cv2.imwrite(str(root / "right" / "99.png"), blank)
+    return root
+
+
+def test_calibration_recovers_the_virtual_rig(board_folder):
+    run = calibrate_folder(board_folder, BOARD, SQUARE)
+    c = run.calibration
+    assert len(run.used) >= 10 and "99.png" in [name for name, _ in run.skipped]  # a pose may leave one view
+    assert c.rms < 0.5
+    for found, true in ((c.k1, K_LEFT), (c.k2, K_RIGHT)):
+        assert abs(found[0, 0] / true[0, 0] - 1) < 0.01 and abs(found[1, 1] / true[1, 1] - 1) < 0.01
+    assert abs(np.linalg.norm(c.t) / np.linalg.norm(T_RIG) - 1) < 0.01
+    assert abs(c.baseline / np.linalg.norm(T_RIG) - 1) < 0.01
+
+
+def test_the_cli_writes_a_file_that_reads_back_and_a_preview(board_folder, tmp_path):
+    out = tmp_path / "rig.yaml"
+    result = CliRunner().invoke(calibrate_app, [str(board_folder), "--board", "9x6", "--square", str(SQUARE), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "RMS reprojection error" in result.output and "99.png" in result.output
+    back = load_calibration(out)
+    assert back.image_size == SIZE and not back.rectified and back.rms < 0.5
+    assert abs(back.baseline / np.linalg.norm(T_RIG) - 1) < 0.01
+    preview = cv2.imread(str(tmp_path / "rig_preview.png"))
+    assert preview.shape == (SIZE[1], 2 * SIZE[0], 3)
+    # Rectified, a board corner sits on the same row in both views.
+    rectifier, checked = Rectifier(back), 0
+    for name in sorted(p.name for p in (board_folder / "left").iterdir()):
+        views = rectifier(cv2.imread(str(board_folder / "left" / name)), cv2.imread(str(board_folder / "right" / name)))
+        corners = [find_corners(v, BOARD) for v in views]
+        if all(c is not None for c in corners):
+            rows = [c.reshape(-1, 2)[:, 1] for c in corners]
+            gap = np.abs(rows[0] - rows[1])
+            assert gap.max() < 1.0 and gap.mean() < 0.5  # rendered, resampled corners: sub-pixel, not exact
+            checked += 1
+    assert checked >= 5
+
+
+def test_a_folder_without_boards_is_a_one_line_error_and_writes_nothing(tmp_path):
+    folder = tmp_path / "noboard"
+    folder.mkdir()
+    for side in ("left", "right"):
+        for i in range(6):
+            cv2.imwrite(str(folder / f"{side}{i:02d}.png"), np.random.default_rng(i).integers(0, 255, (120, 160, 3), dtype=np.uint8))
+    out = tmp_path / "rig.yaml"
+    result = CliRunner().invoke(calibrate_app, [str(folder), "--out", str(out)])
+    assert result.exit_code == 1
+    assert "found in 0 of 6 pairs" in result.output
+    assert not out.exists() and not (tmp_path / "rig_preview.png").exists()
+
+
+def test_an_existing_calibration_is_not_replaced_without_overwrite(board_folder, tmp_path):
+    out = tmp_path / "rig.yaml"
+    out.write_text("mine\n")
+    result = CliRunner().invoke(calibrate_app, [str(board_folder), "--out", str(out)])
+    assert result.exit_code == 1 and "--overwrite" in result.output
+    assert out.read_text() == "mine\n"
+
+
+def test_a_missing_key_is_named(board_folder, tmp_path):
+    path = tmp_path / "rig.yaml"
+    save_calibration(path, calibrate_folder(board_folder, BOARD, SQUARE).calibration)
+    text = path.read_text()
+    start = text.index("\nT: ")
+    end = text.index("\nR1: ")
+    broken = tmp_path / "broken.yaml"
+    broken.write_text(text[:start] + text[end:])
+    with pytest.raises(CalibrationError, match="missing key 'T'"):
+        load_calibration(broken)
+
+
+def test_kitti_and_minimal_files(tmp_path):
+    kitti = tmp_path / "calib_cam_to_cam.txt"
+    kitti.write_text("calib_time: 09-Jan-2012 13:57:47\n"
+                     "S_rect_02: 1.242000e+03 3.750000e+02\n"
+                     "P_rect_02: 7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01 0.000000e+00 7.215377e+02 1.728540e+02 2.163791e-01 0.000000e+00 0.000000e+00 1.000000e+00 2.745884e-03\n"
+                     "S_rect_03: 1.242000e+03 3.750000e+02\n"
+                     "P_rect_03: 7.215377e+02 0.000000e+00 6.095593e+02 -3.395242e+02 0.000000e+00 7.215377e+02 1.728540e+02 2.199936e+00 0.000000e+00 0.000000e+00 1.000000e+00 2.729905e-03\n")
+    c = load_calibration(kitti)
+    assert c.rectified and c.image_size == (1242, 375)
+    assert c.fx == pytest.approx(721.5377) and c.baseline == pytest.approx(0.5327, abs=1e-3)  # KITTI's 0.54 m rig
+    minimal = tmp_path / "rig.json"
+    minimal.write_text('{"fx": 500, "baseline": 0.2}')
+    m = load_calibration(minimal)
+    assert m.rectified and m.image_size is None and m.fx == 500 and m.baseline == pytest.approx(0.2)
+    (tmp_path / "bad.json").write_text('{"fx": 500}')
+    with pytest.raises(CalibrationError, match="missing key 'baseline'"):
+        load_calibration(tmp_path / "bad.json")
+
+
+def test_frames_of_another_size_are_refused(board_folder):
+    rectifier = Rectifier(calibrate_folder(board_folder, BOARD, SQUARE).calibration)
+    frame = np.zeros((240, 320, 3), np.uint8)
+    with pytest.raises(CalibrationError, match="calibration is for 640x480 frames, these are 320x240"):
+        rectifier(frame, frame)
+
+
+def test_opencv_sample_chessboards_if_installed():
+    folder = Path("/usr/share/doc/opencv-doc/examples/data")
+    if not (folder / "left01.jpg").is_file():
+        pytest.skip("OpenCV's sample chessboards are not installed (apt install opencv-doc)")
+    run = calibrate_folder(folder, (9, 6), 0.025)
+    assert len(run.used) >= 10 and run.calibration.rms < 1.0

@@ -1,0 +1,145 @@
+"""The provider table and the one session factory: what every session of the toolkit is made by."""
+
+import json
+import shutil
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from recsm_export import providers
+from recsm_export.providers import ProviderUnavailableError, SessionSettings, create_session
+from recsm_export.runtime import StreamRunner
+
+from .test_runtime import run_in_subprocess
+
+OPENVINO = "OpenVINOExecutionProvider"
+openvino_status = providers.status(OPENVINO)
+needs_openvino = pytest.mark.skipif(not openvino_status.available, reason=f"OpenVINO: {openvino_status.reason}")
+
+
+@pytest.fixture(scope="module")
+def conv_model(tmp_path_factory):
+    """A 3x3 convolution: enough to tell a provider's arithmetic from another's."""
+    weights = np.random.default_rng(0).standard_normal((4, 3, 3, 3)).astype(np.float32)
+    graph = helper.make_graph([helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1])], "conv",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 3, 32, 32])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 4, 32, 32])],
+                              [numpy_helper.from_array(weights, "w")])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path_factory.mktemp("providers") / "conv.onnx"
+    onnx.save(model, str(path))
+    return path
+
+
+def run(session, seed=1):
+    x = np.random.default_rng(seed).standard_normal((1, 3, 32, 32)).astype(np.float32) * 50
+    return session.run(None, {"x": x})[0]
+
+
+def test_the_table_knows_every_provider_by_name_and_alias():
+    names = [p.name for p in providers.PROVIDERS]
+    assert names[-1] == "CPUExecutionProvider" and {"CUDAExecutionProvider", "TensorrtExecutionProvider", OPENVINO} <= set(names)
+    assert providers.canonical("openvino") == OPENVINO and providers.canonical("TRT") == "TensorrtExecutionProvider"
+    with pytest.raises(ValueError, match="unknown execution provider 'npu'.*cpu \\(CPUExecutionProvider\\)"):
+        providers.canonical("npu")
+
+
+def test_the_cpu_provider_is_always_available_and_absent_ones_say_why():
+    rows = {row.name: row for row in providers.table()}
+    assert rows["CPUExecutionProvider"].available
+    for row in rows.values():
+        assert row.available or row.reason  # never absent without a reason
+    if not rows["CUDAExecutionProvider"].available:
+        assert "not offered by this onnxruntime" in rows["CUDAExecutionProvider"].reason
+
+
+def test_cpu_session_runs_and_settings_are_applied(conv_model, tmp_path):
+    plain = create_session(conv_model)
+    assert plain.get_providers()[0] == "CPUExecutionProvider"
+    prefix = tmp_path / "trace"
+    profiled = create_session(conv_model, SessionSettings(threads=1, stop_spinning=True, profile_prefix=str(prefix)))
+    np.testing.assert_array_equal(run(plain), run(profiled))
+    assert profiled.end_profiling().startswith(str(prefix))
+
+
+def test_a_precision_the_provider_cannot_give_is_refused(conv_model):
+    with pytest.raises(ValueError, match="CPUExecutionProvider cannot be asked for bf16"):
+        create_session(conv_model, SessionSettings("cpu", "bf16"))
+
+
+def test_an_unusable_provider_raises_with_its_reason(conv_model, monkeypatch):
+    monkeypatch.setattr(providers, "status", lambda name: providers.ProviderStatus(providers.canonical(name), False, "not here"))
+    with pytest.raises(ProviderUnavailableError, match="CUDAExecutionProvider: not here"):
+        create_session(conv_model, SessionSettings("cuda"))
+
+
+def test_a_missing_plugin_is_reported_with_the_extra_that_installs_it(monkeypatch):
+    monkeypatch.setattr(providers, "_plugin_errors", {})
+    real_import = providers.importlib.import_module
+
+    def no_plugin(name):
+        if name == "onnxruntime_ep_openvino":
+            raise ImportError(name)
+        return real_import(name)
+
+    monkeypatch.setattr(providers.importlib, "import_module", no_plugin)
+    row = providers.status("openvino")
+    assert not row.available and "pip install 'recsm-deploy[openvino]'" in row.reason
+
+
+@needs_openvino
+def test_openvino_fp32_matches_the_cpu_provider_and_bf16_is_coarser(conv_model):
+    reference = run(create_session(conv_model))
+    exact = create_session(conv_model, SessionSettings("openvino", "fp32", threads=2))
+    assert exact.get_providers()[0] == OPENVINO
+    assert np.abs(run(exact) - reference).max() < 1e-3 * np.abs(reference).max()
+    coarse = run(create_session(conv_model, SessionSettings("openvino", "bf16")))
+    assert np.abs(coarse - reference).max() > np.abs(run(exact) - reference).max()
+
+
+def _bundle_preferring_openvino(tiny_bundle, tmp_path):
+    copy = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle.bundle, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["sessions"] = [{"provider": OPENVINO, "precision": "fp32", "validated": True, "step_median_ms": 1.0},
+                            {"provider": "CPUExecutionProvider", "precision": "fp32", "validated": True, "step_median_ms": 2.0}]
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    return copy
+
+
+def test_a_bundle_with_an_openvino_session_opens_without_the_plugin(tiny_bundle, tmp_path):
+    copy = _bundle_preferring_openvino(tiny_bundle, tmp_path)
+    result = run_in_subprocess("""
+        import sys
+        for name in ("torch", "recsm", "recsm_export", "onnxruntime_ep_openvino"):
+            sys.modules[name] = None  # the plugin is not installed here, nor the toolkit
+        sys.path.insert(0, ".")
+        import json, numpy as np
+        from runner import StreamRunner
+        runner = StreamRunner.open(".")
+        frame = np.full((64, 128, 3), 90, np.uint8)
+        runner.step(frame, frame)
+        print(json.dumps(runner.stats.to_dict()))
+    """, cwd=copy)
+    assert result.returncode == 0, result.stderr
+    stats = json.loads(result.stdout.strip().splitlines()[-1])
+    assert stats["provider"] == "CPUExecutionProvider"
+    assert "OpenVINOExecutionProvider (fp32) absent" in stats["fallback"] and "recsm-deploy[openvino]" in stats["fallback"]
+
+
+@needs_openvino
+def test_the_runner_takes_the_bundles_first_usable_session(tiny_bundle, tmp_path):
+    copy = _bundle_preferring_openvino(tiny_bundle, tmp_path)
+    runner = StreamRunner.open(copy)
+    assert runner.stats.provider == OPENVINO and runner.stats.fallback == ""
+    frame = np.full((64, 128, 3), 90, np.uint8)
+    assert np.isfinite(runner.step(frame, frame)).all()
+    assert StreamRunner.open(copy, providers=["cpu"]).stats.provider == "CPUExecutionProvider"
+
+
+def test_asking_for_a_provider_the_bundle_was_not_validated_on_is_an_error(tiny_bundle):
+    with pytest.raises(ValueError, match="not validated on CUDAExecutionProvider"):
+        StreamRunner.open(tiny_bundle.bundle, providers=["cuda"])
