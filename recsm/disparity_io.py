@@ -9,6 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .staging import write_file_atomically
+
 KITTI_SCALE = 256.0
 KITTI_MAX = 65535 / KITTI_SCALE
 
@@ -26,10 +28,16 @@ def write_kitti_png(path: str | os.PathLike, disparity: np.ndarray, valid: np.nd
         ok &= np.asarray(valid, bool)
     with np.errstate(invalid="ignore"):  # non-finite pixels are zeroed below
         scaled = np.clip(np.rint(disparity * KITTI_SCALE), 1, 65535)
-    encoded = np.where(ok, scaled, 0).astype(np.uint16)
-    path = Path(path)
-    if not cv2.imwrite(str(path), encoded):
-        raise OSError(f"{path}: could not write PNG")
+    write_png(path, np.where(ok, scaled, 0).astype(np.uint16))
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
+    """A PNG written whole (encoded in memory, then staging.write_file_atomically): cv2.imwrite
+    reports success on a full disk and leaves a truncated file."""
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"{path}: could not encode the PNG")
+    write_file_atomically(path, data.tobytes())
 
 
 def read_kitti_png(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

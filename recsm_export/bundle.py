@@ -13,7 +13,8 @@ import os
 import shutil
 from pathlib import Path
 
-from recsm.staging import commit, staging_directory  # noqa: F401  (the export's staging and commit)
+from recsm import staging as _staging
+from recsm.staging import NotOursError, recover_leftovers, staging_directory  # noqa: F401  (the export's staging)
 
 from . import runtime
 from .runtime import (  # noqa: F401  (re-exported: the toolkit's view of the bundle errors)
@@ -21,6 +22,21 @@ from .runtime import (  # noqa: F401  (re-exported: the toolkit's view of the bu
 )
 
 RUNNER_FILE = "runner.py"
+WHAT = "a RecSM bundle (no manifest.json)"
+
+
+def is_bundle(folder: Path) -> bool:
+    """A previous export's bundle: the only kind of directory an export may replace."""
+    return (Path(folder) / runtime.MANIFEST).is_file()
+
+
+def check_destination(destination: Path) -> None:
+    """Refuse early (before minutes of export) a destination that is not ours to replace."""
+    _staging.check_replaceable(destination, is_bundle, WHAT)
+
+
+def commit(staging: Path, destination: Path) -> Path:
+    return _staging.commit(staging, destination, is_bundle, WHAT)
 
 
 def load(path: str | os.PathLike) -> dict:

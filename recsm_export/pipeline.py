@@ -28,6 +28,8 @@ from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
+# The graphs need opset 13 or newer (Pad, Slice, DepthToSpace as written); torch's exporter stops at 20.
+MIN_OPSET, MAX_OPSET = 13, 20
 DEFAULT_CHECKPOINT = PROJECT_ROOT / "artifacts" / "recsm-lite.safetensors"
 
 
@@ -87,6 +89,8 @@ def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
     m = cfg.size_multiple
     if options.height % m or options.width % m or options.height <= 0 or options.width <= 0:
         raise ValueError(f"--height/--width {options.height}x{options.width} must be positive multiples of {m} for preset {cfg.preset!r}")
+    if not MIN_OPSET <= options.opset <= MAX_OPSET:
+        raise ValueError(f"--opset {options.opset}: the exporter writes opsets {MIN_OPSET}..{MAX_OPSET}")
     if options.frames < 1:
         raise ValueError(f"--frames must be >= 1, got {options.frames}")
     if options.atol <= 0:
@@ -130,6 +134,8 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     cfg = model.cfg
     check_options(options, cfg)
     specs = [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]
+    bundle_io.recover_leftovers(Path(options.out), log)
+    bundle_io.check_destination(Path(options.out))
     providers: list[ProviderStatus] = resolve(options.providers)
     # The CPU provider validates every graph (a failure there refuses the bundle); every other usable
     # provider asked for is validated too, and a failure there only keeps it out of the bundle's sessions.

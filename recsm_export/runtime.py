@@ -28,8 +28,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import time
 from collections import Counter, deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -120,10 +122,51 @@ def load_manifest(bundle_dir: str | os.PathLike) -> dict:
             raise BundleChecksumError(f"{bundle}: {name} has {path.stat().st_size} bytes, manifest says {entry.get('bytes')}")
         if sha256_file(path) != entry.get("sha256"):
             raise BundleChecksumError(f"{bundle}: {name} does not match its sha256 in the manifest (altered or corrupt)")
-    for key, graph in manifest.get("graphs", {}).items():
-        if graph.get("file") not in files:
-            raise BundleSchemaError(f"{manifest_path}: graph {key!r} names {graph.get('file')!r}, which has no checksum entry")
+    _check_schema(manifest_path, manifest)
     return manifest
+
+
+def _check_schema(path: Path, manifest: dict) -> None:
+    """The manifest itself carries no checksum: every key the runner reads is checked here, so an
+    edited or truncated manifest is a BundleSchemaError naming the key, not a traceback later."""
+
+    def fail(what: str):
+        raise BundleSchemaError(f"{path}: {what}")
+
+    graphs = manifest.get("graphs")
+    if not isinstance(graphs, dict) or not graphs:
+        fail("no 'graphs' table")
+    for key, graph in graphs.items():
+        if not isinstance(graph, dict):
+            fail(f"graph {key!r} is not a table")
+        if graph.get("file") not in manifest["files"]:
+            fail(f"graph {key!r} names {graph.get('file')!r}, which has no checksum entry")
+        if graph.get("k") is not None and (not isinstance(graph["k"], int) or graph["k"] < 1):
+            fail(f"graph {key!r} has k = {graph.get('k')!r}, not a positive integer")
+        for side in ("inputs", "outputs"):
+            ports = graph.get(side)
+            if not isinstance(ports, list) or not ports or not all(
+                    isinstance(p, dict) and isinstance(p.get("name"), str) and isinstance(p.get("shape"), list) and len(p["shape"]) == 4
+                    for p in ports):
+                fail(f"graph {key!r}: '{side}' must list ports with a name and a 4-D shape")
+    if manifest.get("init_graph") not in graphs or graphs[manifest["init_graph"]].get("k") is not None:
+        fail(f"'init_graph' {manifest.get('init_graph')!r} is not a keyframe graph of the bundle")
+    geometry = manifest.get("input")
+    if not isinstance(geometry, dict) or not isinstance(geometry.get("padding_multiple"), int) or geometry["padding_multiple"] < 1:
+        fail("'input' must give a positive integer 'padding_multiple'")
+    sessions = manifest.get("sessions", [])
+    if not isinstance(sessions, list) or not all(isinstance(e, dict) and isinstance(e.get("provider"), str)
+                                                 and isinstance(e.get("precision"), str) for e in sessions):
+        fail("'sessions' must list tables with a provider and a precision")
+
+
+def check_graph_ports(path: Path, name: str, graph: dict, session) -> None:
+    """The ONNX file's inputs and outputs must be the ones the manifest declares (names and shapes)."""
+    for side, ports in (("inputs", session.get_inputs()), ("outputs", session.get_outputs())):
+        declared = [(p["name"], [d if isinstance(d, int) else None for d in p["shape"]]) for p in graph[side]]
+        actual = [(p.name, [d if isinstance(d, int) else None for d in p.shape]) for p in ports]
+        if declared != actual:
+            raise BundleSchemaError(f"{path}: graph {name!r} declares {side} {declared}, its ONNX file has {actual}")
 
 
 # --- the runner ---------------------------------------------------------------------------------
@@ -184,7 +227,10 @@ def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_p
 
 
 class StreamRunner:
-    """Runs a bundle frame after frame, owning the recursion's state."""
+    """Runs a bundle frame after frame, owning the recursion's state.
+
+    One runner serves one stream from one thread at a time: a second `step` while one is running
+    raises RuntimeError instead of corrupting the state. Many runners in many threads are fine."""
 
     def __init__(self, bundle_dir, manifest: dict, providers=None, k: int | None = None, keyframe_every: int | None = None,
                  consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0):
@@ -207,6 +253,8 @@ class StreamRunner:
         load = lambda name: _providers.create_session(self.bundle_dir / manifest["graphs"][name]["file"], self.session_settings)
         self._step_session = load(steps[self.k])
         self._init_session = load(manifest["init_graph"])
+        for name, session in ((steps[self.k], self._step_session), (manifest["init_graph"], self._init_session)):
+            check_graph_ports(self.bundle_dir / MANIFEST, name, manifest["graphs"][name], session)
         self.provider = self.session_settings.provider
         shape = manifest["graphs"][steps[self.k]]["inputs"][0]["shape"]
         self.dynamic = not all(isinstance(v, int) for v in shape[2:])
@@ -220,6 +268,7 @@ class StreamRunner:
         self._pending_reason = "first frame"
         self._since_keyframe = 0
         self._baseline_error = None
+        self._busy = threading.Lock()
 
     @classmethod
     def open(cls, bundle_dir, providers=None, k: int | None = None, **options) -> "StreamRunner":
@@ -230,6 +279,10 @@ class StreamRunner:
     def reset(self, initial_disparity: np.ndarray | None = None) -> None:
         """Forget the state. The next step runs the keyframe graph, or starts from initial_disparity
         (HxW px at the size of the frames you will pass) if given."""
+        with self._exclusive("reset"):
+            self._reset(initial_disparity)
+
+    def _reset(self, initial_disparity: np.ndarray | None) -> None:
         if initial_disparity is not None:
             seed = np.asarray(initial_disparity, dtype=np.float32)
             if seed.ndim != 2 or seed.size == 0:
@@ -243,9 +296,54 @@ class StreamRunner:
         self._baseline_error = None
         self._pending_reason = "reset"
 
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The recursion's state and the keyframe policy's, as plain arrays (np.savez-able, no pickle):
+        `restore` continues from here exactly, as if the stream had never stopped."""
+        with self._exclusive("snapshot"):
+            state = self._state.numpy() if isinstance(self._state, ort.OrtValue) else self._state
+            counters = {"frames": self.stats.frames, "keyframes": self.stats.keyframes, "external_seeds": self.stats.external_seeds,
+                        "keyframe_reasons": dict(self.stats.keyframe_reasons), "keyframe_frames": list(self.stats.keyframe_frames),
+                        "frame_size": self._frame_size, "since_keyframe": self._since_keyframe,
+                        "baseline_error": self._baseline_error, "pending_reason": self._pending_reason, "k": self.k}
+            return {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
+                    "counters": np.array(json.dumps(counters))}
+
+    def restore(self, snapshot: dict) -> None:
+        """Continue from a `snapshot` of a runner of the same bundle and K."""
+        with self._exclusive("restore"):
+            counters = json.loads(str(snapshot["counters"]))
+            if counters["k"] != self.k:
+                raise ValueError(f"the snapshot was taken at K={counters['k']}, this runner runs K={self.k}")
+            state = np.asarray(snapshot["state"], np.float32)
+            self._state = None if state.size == 0 else np.ascontiguousarray(state)
+            if self._use_device_state and self._state is not None:
+                self._state = ort.OrtValue.ortvalue_from_numpy(self._state, "cuda", 0)
+            self._frame_size = tuple(counters["frame_size"]) if counters["frame_size"] else None
+            self._since_keyframe, self._baseline_error = counters["since_keyframe"], counters["baseline_error"]
+            self._pending_reason, self._seed = counters["pending_reason"], None
+            self.stats.frames, self.stats.keyframes = counters["frames"], counters["keyframes"]
+            self.stats.external_seeds = counters["external_seeds"]
+            self.stats.keyframe_reasons = Counter(counters["keyframe_reasons"])
+            self.stats.keyframe_frames.clear()
+            self.stats.keyframe_frames.extend(tuple(item) for item in counters["keyframe_frames"])
+
     # --- one frame -------------------------------------------------------------------------
     def step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """One stereo frame -> HxW float32 disparity in pixels (left view)."""
+        with self._exclusive("step"):
+            return self._step(left, right)
+
+    @contextmanager
+    def _exclusive(self, what: str):
+        if not self._busy.acquire(blocking=False):
+            raise RuntimeError(f"StreamRunner.{what} called while another thread is in the runner: one runner serves one "
+                               "stream from one thread at a time (open one runner per stream)")
+        try:
+            yield
+        finally:
+            self._busy.release()
+
+    def _step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         left_f, right_f = self._check_frame(left, "left"), self._check_frame(right, "right")
         if left_f.shape != right_f.shape:
             raise ValueError(f"left {left_f.shape[:2]} and right {right_f.shape[:2]} frames differ in size")

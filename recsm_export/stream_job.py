@@ -1,29 +1,32 @@
 """recsm-run's work: stream a stereo source through a bundle with a reader and a writer thread.
 
-Decoding (reader thread) and writing PNG/npy/preview (writer thread) overlap inference on the main
-thread, so the pipeline runs at the model's speed. Results go to a fresh output folder; frames are
-written as they come, so a problem mid-stream loses nothing already written.
+Decoding and rectifying (reader thread) and writing the outputs (writer thread, `sinks.py`) overlap
+inference on the main thread, so the pipeline runs at the model's speed. Results go to a fresh
+output folder; frames are written as they come, each file whole, so a problem mid-stream loses
+nothing already written and leaves no truncated file.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import queue
 import shutil
+import signal
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import cv2
 import numpy as np
 
 from recsm import metrics
-from recsm.disparity_io import read_kitti_png, write_kitti_png
+from recsm.disparity_io import read_kitti_png
+from recsm.staging import write_file_atomically
 
+from . import sinks
 from .calibration import StereoCalibration
-from .depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
 from .rectify import Rectifier
 from .runtime import StreamRunner
 from .streams import StereoSource
@@ -33,6 +36,12 @@ _END = object()
 
 class OutputExistsError(FileExistsError):
     pass
+
+
+RUN_MARKER = ".recsm-run"  # written first into every output folder: what --overwrite may replace
+# After each frame's files: the runner's snapshot and the next frame's index, what --resume continues from.
+RESUME_FILE = ".recsm-resume.npz"
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + the signal, as a shell reports it
 
 
 @dataclass
@@ -51,6 +60,8 @@ class RunOptions:
     write_depth_npy: bool = False  # depth_npy/NNNNNN.npy: float32 metres, 0 = invalid
     ply_every: int = 0  # ply/NNNNNN.ply every Nth frame (coloured by the left image); 0: none
     depth_preview: bool = False  # depth_preview.mp4: left frame beside its colourised depth
+    protected: tuple[Path, ...] = ()  # inputs (video, bundle, ground truth, ...): never inside what --overwrite replaces
+    resume: bool = False  # continue an interrupted run in `out` after its last complete frame
 
     def __post_init__(self) -> None:
         wants_depth = self.write_depth or self.write_depth_npy or self.ply_every or self.depth_preview
@@ -58,6 +69,12 @@ class RunOptions:
             raise ValueError("depth, point clouds and the depth preview need the rig's calibration (--calib FILE)")
         if self.ply_every < 0:
             raise ValueError(f"ply_every must be >= 0, got {self.ply_every}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
+        if self.resume and (self.preview or self.depth_preview):
+            raise ValueError("a video cannot be continued: --resume works with the per-frame outputs only (no --preview, --depth-preview)")
+        if self.resume and self.overwrite:
+            raise ValueError("--resume continues the results in --out, --overwrite replaces them: choose one")
 
 
 @dataclass
@@ -69,193 +86,238 @@ class RunResult:
     stats: dict
     problems: list[str] = field(default_factory=list)
     metrics: dict | None = None
+    resumed_at: int | None = None  # the first frame this run computed, when it continued an earlier one
+    interrupted: int | None = None  # the signal that stopped the run after its frame in flight
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_CODES.get(self.interrupted, 1) if self.interrupted else (3 if self.problems else 0)
 
 
-def prepare_output(options: RunOptions) -> None:
+def is_run_output(folder: Path) -> bool:
+    """An earlier recsm-run's results (its marker; stats.json for results from before the marker)."""
+    return (folder / RUN_MARKER).is_file() or ((folder / "stats.json").is_file() and (folder / "disp").is_dir())
+
+
+def resume_point(out: Path) -> tuple[int, dict]:
+    """(next frame, runner snapshot) of the interrupted run in `out`; leftovers of its last write removed."""
+    path = out / RESUME_FILE
+    if not out.is_dir() or not is_run_output(out):
+        raise OutputExistsError(f"--resume: {out} is not a recsm-run result")
+    if not path.is_file():
+        raise OutputExistsError(f"--resume: {out} has no {RESUME_FILE} (it finished, or predates --resume); nothing to continue")
+    with np.load(path, allow_pickle=False) as data:
+        snapshot = {key: data[key] for key in data.files}
+    for partial in out.rglob(".*.partial*"):  # a write that a kill interrupted; its frame is redone
+        partial.unlink()
+    return int(snapshot.pop("next_frame")), snapshot
+
+
+def prepare_output(options: RunOptions, protected: tuple[Path, ...] = ()) -> None:
+    """A fresh, empty output folder. --overwrite replaces an earlier recsm-run result only: never a
+    folder that holds (or is) one of the inputs, never anything else."""
     out = Path(options.out)
+    resolved = out.resolve()
+    for path in protected or options.protected:
+        inside = Path(path).resolve()
+        if inside == resolved or resolved in inside.parents:
+            raise OutputExistsError(f"--out {out} would replace the input {path}; choose another folder")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         if not options.overwrite:
-            raise OutputExistsError(f"{out} already holds results; pass --overwrite to replace them")
-        if out.is_dir():
-            shutil.rmtree(out)
-        else:
-            out.unlink()
+            hint = " or --resume to continue them" if (out / RESUME_FILE).is_file() else ""
+            raise OutputExistsError(f"{out} already holds results; pass --overwrite to replace them{hint}")
+        if not out.is_dir() or not is_run_output(out):
+            raise OutputExistsError(f"{out} is not an earlier recsm-run result (no {RUN_MARKER}); --overwrite replaces only those")
+        shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / RUN_MARKER).write_text("results of recsm-run; recsm-run --overwrite may replace this folder\n")
 
 
-def colorize(disparity: np.ndarray, scale_max: float) -> np.ndarray:
-    """Perceptually uniform colour map (inferno) over a fixed 0..scale_max range -> BGR uint8."""
-    normalized = np.clip(disparity / max(scale_max, 1e-6), 0, 1)
-    return cv2.applyColorMap((normalized * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
-
-
-def ground_truth_files(gt_dir: Path) -> list[Path]:
-    files = sorted(p for p in Path(gt_dir).iterdir() if p.suffix.lower() == ".png")
+def ground_truth_files(gt_dir: Path, source: StereoSource) -> dict[str, Path]:
+    """Ground truth by frame name (file stem), never by position: an extra or missing file must not
+    shift every frame's truth. A folder none of whose names is a frame's is an error."""
+    files = {p.stem: p for p in sorted(Path(gt_dir).iterdir()) if p.suffix.lower() == ".png"}
     if not files:
         raise FileNotFoundError(f"{gt_dir}: no KITTI disparity PNGs for --gt")
+    names = source.known_names()
+    expected = names if names is not None else [source.frame_name(i) for i in range(len(files) + 1)]
+    if not set(files) & set(expected):
+        raise ValueError(f"{gt_dir}: no ground-truth file is named after a frame (frames are named like "
+                         f"{expected[0]!r}, ground truth like {next(iter(files))!r}): --gt pairs them by file name")
     return files
 
 
+def build_sinks(options: RunOptions, out: Path, fps: float) -> list[sinks.Sink]:
+    """The outputs the options ask for, one sink each."""
+    chosen: list[sinks.Sink] = []
+    if options.write_png:
+        chosen.append(sinks.KittiPngSink(out))
+    if options.write_npy:
+        chosen.append(sinks.NpySink(out))
+    if options.preview:
+        chosen.append(sinks.PreviewSink(out, fps))
+    calibration = options.calibration
+    if options.write_depth:
+        chosen.append(sinks.DepthPngSink(out, calibration))
+    if options.write_depth_npy:
+        chosen.append(sinks.DepthNpySink(out, calibration))
+    if options.ply_every:
+        chosen.append(sinks.PointCloudSink(out, calibration, options.ply_every))
+    if options.depth_preview:
+        chosen.append(sinks.DepthPreviewSink(out, fps, calibration))
+    return chosen
+
+
 class _Writer(threading.Thread):
-    def __init__(self, options: RunOptions, fps: float):
+    def __init__(self, options: RunOptions, outputs: list[sinks.Sink], out: Path):
         super().__init__(daemon=True)
-        self.options, self.fps = options, fps
+        self.outputs, self.out = outputs, out
         self.jobs: queue.Queue = queue.Queue(maxsize=options.queue_size)
         self.error: BaseException | None = None
-        self.preview = None
-        self.scale_max = None
-        self.depth_preview = None
-        self.depth_max = None
 
     def run(self) -> None:
         try:
-            out = Path(self.options.out)
             while True:
                 job = self.jobs.get()
                 if job is _END:
                     break
-                index, left, disparity = job
-                if self.options.write_png:
-                    write_kitti_png(out / "disp" / f"{index:06d}.png", disparity)
-                if self.options.write_npy:
-                    np.save(out / "npy" / f"{index:06d}.npy", disparity)
-                if self.options.preview:
-                    self._preview(out, left, disparity)
-                if self.options.calibration is not None:
-                    self._depth(out, index, left, disparity)
+                index, left, disparity, snapshot = job
+                for output in self.outputs:
+                    output.write(index, left, disparity)
+                # Only once every file of the frame is complete: a resumed run starts after it.
+                buffer = io.BytesIO()
+                np.savez(buffer, next_frame=np.int64(index + 1), **snapshot)
+                write_file_atomically(self.out / RESUME_FILE, buffer.getvalue())
         except BaseException as error:  # reported by the main thread
             self.error = error
             while self.jobs.get() is not _END:  # keep draining so the producer never blocks
                 pass
         finally:
-            for video in (self.preview, self.depth_preview):
-                if video is not None:
-                    video.release()
-
-    def _depth(self, out: Path, index: int, left: np.ndarray, disparity: np.ndarray) -> None:
-        calibration, options = self.options.calibration, self.options
-        depth = depth_from_disparity(disparity, calibration.fx, calibration.baseline)
-        if options.write_depth:
-            _write_png(out / "depth" / f"{index:06d}.png", depth_png_millimetres(depth))
-        if options.write_depth_npy:
-            np.save(out / "depth_npy" / f"{index:06d}.npy", depth)
-        if options.ply_every and index % options.ply_every == 0:
-            points, colours = point_cloud(disparity, calibration.q, colours=left)
-            write_ply(out / "ply" / f"{index:06d}.ply", points, colours)
-        if options.depth_preview:
-            if self.depth_max is None:
-                valid = depth[depth > 0]
-                self.depth_max = float(np.percentile(valid, 95)) if valid.size else 1.0
-            # Near is bright: the inverse of the depth colourised, as for disparity.
-            nearness = np.where(depth > 0, self.depth_max / np.maximum(depth, 1e-6), 0.0)
-            frame = np.concatenate([cv2.cvtColor(left, cv2.COLOR_RGB2BGR), colorize(nearness, 4.0)], axis=1)
-            if self.depth_preview is None:
-                self.depth_preview = _video_writer(out / "depth_preview.mp4", self.fps, frame)
-            self.depth_preview.write(frame)
-
-    def _preview(self, out: Path, left: np.ndarray, disparity: np.ndarray) -> None:
-        if self.scale_max is None:
-            # Fixed across frames: the first frame's 99th percentile with headroom.
-            finite = disparity[np.isfinite(disparity)]
-            self.scale_max = float(np.percentile(finite, 99) * 1.25) if finite.size else 1.0
-        frame = np.concatenate([cv2.cvtColor(left, cv2.COLOR_RGB2BGR), colorize(disparity, self.scale_max)], axis=1)
-        if self.preview is None:
-            self.preview = _video_writer(out / "preview.mp4", self.fps, frame)
-        self.preview.write(frame)
-
-
-def _video_writer(path: Path, fps: float, frame: np.ndarray):
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (frame.shape[1], frame.shape[0]))
-    if not writer.isOpened():
-        raise OSError(f"{path}: cannot open an mp4v video writer")
-    return writer
-
-
-def _write_png(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"{path}: cannot write the PNG")
+            for output in self.outputs:
+                try:
+                    output.close()
+                except BaseException as error:
+                    self.error = self.error or error
 
 
 def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                progress: Callable[[int, float], None] | None = None) -> RunResult:
-    prepare_output(options)
+    gt_files = ground_truth_files(options.gt_dir, source) if options.gt_dir else None  # bad input fails before any output changes
     out = Path(options.out)
-    if options.write_png:
-        (out / "disp").mkdir()
-    if options.write_npy:
-        (out / "npy").mkdir()
-    for wanted, folder in ((options.write_depth, "depth"), (options.write_depth_npy, "depth_npy"), (options.ply_every, "ply")):
-        if wanted:
-            (out / folder).mkdir()
-    gt_files = ground_truth_files(options.gt_dir) if options.gt_dir else None
+    first_frame = 0
+    if options.resume:
+        first_frame, snapshot = resume_point(out)
+        runner.restore(snapshot)
+    else:
+        prepare_output(options, (*options.protected, runner.bundle_dir))
     rectify = Rectifier(options.calibration) if options.calibration is not None else None
 
     frames_in: queue.Queue = queue.Queue(maxsize=options.queue_size)
     reader_error: list[BaseException] = []
+    stop_reading = threading.Event()
+
+    def hand_over(item) -> bool:
+        while not stop_reading.is_set():  # never blocks for ever on a consumer that has stopped
+            try:
+                frames_in.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
 
     def read() -> None:
         try:
             for item in source:
                 if options.max_frames is not None and item[0] >= options.max_frames:
                     break
+                if item[0] < first_frame:  # decoded to reach the resume point, computed before
+                    continue
                 if rectify is not None:  # here, so that remapping overlaps inference
                     index, left, right = item
                     item = (index, *rectify(left, right))
-                frames_in.put(item)
+                if not hand_over(item):
+                    return
         except BaseException as error:
             reader_error.append(error)
         finally:
-            frames_in.put(_END)
+            hand_over(_END)
 
     reader = threading.Thread(target=read, daemon=True)
-    writer = _Writer(options, source.fps)
+    writer = _Writer(options, build_sinks(options, out, source.fps), out)
+    stop = _StopOnSignal()
     reader.start()
     writer.start()
     started = time.perf_counter()
     count, per_frame, previous = 0, [], None
     try:
-        while True:
-            item = frames_in.get()
-            if item is _END:
-                break
-            index, left, right = item
-            disparity = runner.step(left, right)
-            if writer.error is not None:
-                raise writer.error
-            writer.jobs.put((index, left, disparity))
-            if gt_files is not None:
-                per_frame.append(_frame_metrics(index, disparity, gt_files, previous))
-                previous = (disparity, per_frame[-1].pop("_gt", None))
-            count += 1
-            if progress:
-                progress(count, count / max(time.perf_counter() - started, 1e-9))
+        with stop:
+            while stop.signal is None:
+                item = frames_in.get()
+                if item is _END:
+                    break
+                index, left, right = item
+                disparity = runner.step(left, right)
+                if writer.error is not None:
+                    raise writer.error
+                writer.jobs.put((index, left, disparity, runner.snapshot()))
+                if gt_files is not None:
+                    per_frame.append(_frame_metrics(index, source.frame_name(index), disparity, gt_files, previous))
+                    previous = (disparity, per_frame[-1].pop("_gt", None))
+                count += 1
+                if progress:
+                    progress(first_frame + count, count / max(time.perf_counter() - started, 1e-9))
     finally:
+        stop_reading.set()
         writer.jobs.put(_END)
         writer.join()
-        reader.join(timeout=5)
+        reader.join()
     seconds = time.perf_counter() - started
     if writer.error is not None:
         raise writer.error
     if reader_error:
         raise reader_error[0]
-    problems = _describe_problems(source, count)
-    result = RunResult(out, count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems)
+    problems = _describe_problems(source, first_frame + count)
+    result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems,
+                       resumed_at=first_frame if options.resume else None, interrupted=stop.signal)
     if gt_files is not None:
         result.metrics = _summarise(per_frame, len(gt_files))
-    (out / "stats.json").write_text(json.dumps({
-        "frames": count, "seconds": seconds, "fps": result.fps, "source": source.kind,
+    write_file_atomically(out / "stats.json", json.dumps({
+        "frames": result.frames, "seconds": seconds, "fps": result.fps, "source": source.kind,
         "frame_size": list(source.frame_size), "runner": result.stats, "problems": problems, "metrics": result.metrics,
-    }, indent=1, default=float))
+        "resumed_at": result.resumed_at, "interrupted": signal.Signals(stop.signal).name if stop.signal else None,
+    }, indent=1, default=float).encode())
+    if stop.signal is None and not problems:
+        (out / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing left to continue
     return result
 
 
-def _frame_metrics(index: int, disparity: np.ndarray, gt_files: list[Path], previous) -> dict:
-    if index >= len(gt_files):
-        return {"frame": index, "gt": None}
-    gt, valid = read_kitti_png(gt_files[index])
+class _StopOnSignal:
+    """SIGINT / SIGTERM while the stream runs: finish the frame in flight, then stop (main thread only)."""
+
+    def __init__(self):
+        self.signal, self._previous = None, {}
+
+    def _handle(self, number, frame) -> None:
+        self.signal = number
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for number in EXIT_CODES:
+                self._previous[number] = signal.signal(number, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+
+def _frame_metrics(index: int, name: str, disparity: np.ndarray, gt_files: dict[str, Path], previous) -> dict:
+    if name not in gt_files:
+        return {"frame": index, "name": name, "gt": None}
+    gt, valid = read_kitti_png(gt_files[name])
     if gt.shape != disparity.shape:
-        raise ValueError(f"{gt_files[index]}: ground truth is {gt.shape}, frames are {disparity.shape}")
-    row = {"frame": index, **metrics.frame_metrics(disparity, gt, valid)}
+        raise ValueError(f"{gt_files[name]}: ground truth is {gt.shape}, frames are {disparity.shape}")
+    row = {"frame": index, "name": name, **metrics.frame_metrics(disparity, gt, valid)}
     if previous is not None and previous[1] is not None:
         prev_disp, (prev_gt, prev_valid) = previous
         row["tepe"] = metrics.tepe(prev_disp, disparity, prev_gt, gt, prev_valid, valid)

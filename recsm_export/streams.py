@@ -80,6 +80,14 @@ class StereoSource:
     def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
         raise NotImplementedError
 
+    def frame_name(self, index: int) -> str:
+        """What ground truth for this frame is called (its file stem): the frame number for videos."""
+        return f"{index:06d}"
+
+    def known_names(self) -> list[str] | None:
+        """Every frame's name when the source knows them up front (None for a video)."""
+        return None
+
 
 class SideBySideVideo(StereoSource):
     kind = "side-by-side video"
@@ -143,6 +151,12 @@ class ImageFolders(StereoSource):
             raise StreamError(f"{self.left_files[0].name}: left is {first_l.shape[1]}x{first_l.shape[0]}, "
                               f"right is {first_r.shape[1]}x{first_r.shape[0]}: sizes must match")
         self.frame_size = first_l.shape[:2]
+
+    def frame_name(self, index: int) -> str:
+        return self.left_files[index].stem
+
+    def known_names(self) -> list[str]:
+        return [p.stem for p in self.left_files[: len(self.right_files)]]
 
     def __iter__(self):
         for index, (lf, rf) in enumerate(zip(self.left_files, self.right_files)):

@@ -105,3 +105,25 @@ def test_presets_are_data_and_unknown_preset_is_refused():
     assert RecSMConfig.from_json(RecSMConfig.preset("lite").to_json()) == RecSMConfig.preset("lite")
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         RecSMConfig.preset("huge")
+
+
+@pytest.mark.parametrize("state", ["coarse", "full"])
+def test_a_coarse_state_forgets_context_detail_finer_than_the_dom_scale(tiny_cfg, small_clip, state):
+    """Detail of the previous disparity below 1/4 (zero-mean inside every 4x4 block) cannot reach the
+    output with the coarse state, so a recursion cannot accumulate it; the full state carries it."""
+    torch.manual_seed(0)
+    model = RecSM(dataclasses.replace(tiny_cfg, recursion_state=state)).eval()
+    left, right, disp = stereo_batch(small_clip, 1)
+    checker = torch.tensor([[1.0, -1.0], [-1.0, 1.0]]).repeat(32, 64).view(1, 1, 64, 128) * 0.5
+    with torch.no_grad():
+        plain, detailed = model(left, right, disp), model(left, right, disp + checker)
+    gap = (plain - detailed).abs().max().item()
+    if state == "coarse":
+        assert gap < 1e-4
+    else:
+        assert gap > 0.1
+
+
+def test_an_unknown_recursion_state_is_refused():
+    with pytest.raises(ValueError, match="recursion_state must be 'full' or 'coarse'"):
+        RecSMConfig.preset("tiny", recursion_state="half")

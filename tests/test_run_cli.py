@@ -66,7 +66,46 @@ def test_existing_results_are_never_silently_replaced(tiny_bundle, inputs, tmp_p
     assert result.exit_code == 1 and "--overwrite" in result.output
     assert (out / "mine.txt").read_text() == "keep me"
     result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--overwrite", "--max-frames", "2")
-    assert result.exit_code == 0 and not (out / "mine.txt").exists() and len(list((out / "disp").iterdir())) == 2
+    assert result.exit_code == 1 and "not an earlier recsm-run result" in result.output  # --overwrite replaces results only
+    assert (out / "mine.txt").read_text() == "keep me"
+
+
+def test_overwrite_replaces_an_earlier_result(tiny_bundle, inputs, tmp_path):
+    out = tmp_path / "out"
+    assert run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--max-frames", "3").exit_code == 0
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--overwrite", "--max-frames", "2")
+    assert result.exit_code == 0 and len(list((out / "disp").iterdir())) == 2
+
+
+@pytest.mark.parametrize("victim", ["input folder", "input video", "bundle"])
+def test_overwrite_never_replaces_an_input(tiny_bundle, inputs, tmp_path, victim):
+    bundle = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle.bundle, bundle)
+    folder = tmp_path / "frames"
+    shutil.copytree(inputs / "folders", folder)
+    video = inputs / "sbs.mkv"
+    source, out = {"input folder": (folder, folder), "input video": (video, video), "bundle": (video, bundle)}[victim]
+    before = sorted(p.name for p in out.iterdir()) if out.is_dir() else out.stat().st_size
+    result = run(bundle, "--video", source, "--out", out, "--overwrite", "--max-frames", "1")
+    assert result.exit_code == 1 and "would replace the input" in result.output
+    assert (sorted(p.name for p in out.iterdir()) if out.is_dir() else out.stat().st_size) == before
+
+
+def test_bad_ground_truth_fails_before_earlier_results_are_replaced(tiny_bundle, inputs, tmp_path):
+    out = tmp_path / "out"
+    assert run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--max-frames", "2").exit_code == 0
+    empty = tmp_path / "gt"
+    empty.mkdir()
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--overwrite", "--gt", empty)
+    assert result.exit_code == 1 and "no KITTI disparity PNGs" in result.output
+    assert len(list((out / "disp").iterdir())) == 2
+
+
+@pytest.mark.parametrize("count", ["0", "-3"])
+def test_max_frames_below_one_is_an_error(tiny_bundle, inputs, tmp_path, count):
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", "--max-frames", count)
+    assert result.exit_code == 1 and "max_frames must be at least 1" in result.output
+    assert not (tmp_path / "out").exists()
 
 
 def _video(path, frames, size=(128, 64), fourcc="FFV1"):
@@ -143,3 +182,137 @@ def test_odd_side_by_side_width_is_refused(tiny_bundle, tmp_path, monkeypatch):
     monkeypatch.setattr(streams, "_Video", OddVideo)
     result = run(tiny_bundle.bundle, "--video", tmp_path / "odd.mkv", "--out", tmp_path / "o")
     assert result.exit_code == 1 and "side-by-side width 255 is odd" in result.output
+
+
+def test_ground_truth_is_paired_by_name_not_position(tiny_bundle, inputs, tmp_path):
+    reference = run(tiny_bundle.bundle, "--video", inputs / "folders", "--out", tmp_path / "a", "--gt", inputs / "folders" / "disp")
+    assert reference.exit_code == 0, reference.output
+    gt = tmp_path / "gt"
+    shutil.copytree(inputs / "folders" / "disp", gt)
+    shutil.copy(gt / "000000.png", gt / "0000-extra.png")  # sorts first: by position it would shift every frame
+    shifted = run(tiny_bundle.bundle, "--video", inputs / "folders", "--out", tmp_path / "b", "--gt", gt)
+    assert shifted.exit_code == 0, shifted.output
+    a = json.loads((tmp_path / "a" / "stats.json").read_text())["metrics"]
+    b = json.loads((tmp_path / "b" / "stats.json").read_text())["metrics"]
+    assert a["mean"] == b["mean"] and b["frames_scored"] == 4
+
+
+def test_ground_truth_named_unlike_every_frame_is_an_error(tiny_bundle, inputs, tmp_path):
+    gt = tmp_path / "gt"
+    gt.mkdir()
+    for i, png in enumerate(sorted((inputs / "folders" / "disp").iterdir())):
+        shutil.copy(png, gt / f"frame_{i}.png")
+    result = run(tiny_bundle.bundle, "--video", inputs / "folders", "--out", tmp_path / "out", "--gt", gt)
+    assert result.exit_code == 1 and "pairs them by file name" in result.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_full_disk_stops_the_run_with_one_line_and_no_truncated_file(tiny_bundle, inputs, tmp_path, monkeypatch):
+    import errno
+    import os
+
+    from recsm import staging
+
+    real_fsync, real_write = os.fsync, staging.write_file_atomically
+    disk_full, pngs = [False], []
+
+    def fsync(fd):  # the data is in the file, the disk refuses to keep it
+        if disk_full[0]:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_fsync(fd)
+
+    def write_png_file(path, data):  # the disk fills up at the third PNG
+        pngs.append(path)
+        disk_full[0] = len(pngs) == 3
+        try:
+            return real_write(path, data)
+        finally:
+            disk_full[0] = False
+
+    monkeypatch.setattr(staging.os, "fsync", fsync)
+    monkeypatch.setattr("recsm.disparity_io.write_file_atomically", write_png_file)
+    out = tmp_path / "out"
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out)
+    assert result.exit_code == 1
+    message = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(message) == 1 and "000002.png" in message[0] and "No space left on device" in message[0]
+    files = sorted(p.name for p in (out / "disp").iterdir())
+    assert files == ["000000.png", "000001.png"]  # complete files only, no partial one under any name
+    for name in files:
+        assert read_kitti_png(out / "disp" / name)[0].shape == (64, 128)
+
+
+@pytest.fixture(scope="module")
+def long_video(tmp_path_factory):
+    clip = generate_clip(900_005, 64, 128, 24)
+    path = tmp_path_factory.mktemp("long") / "sbs.mkv"
+    write_side_by_side_video(clip, path)
+    return path
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.startswith(".") and p.name != "stats.json"}
+
+
+def test_a_killed_run_leaves_complete_files_and_resume_finishes_it_identically(tiny_bundle, long_video, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    reference = tmp_path / "reference"
+    assert run(tiny_bundle.bundle, "--video", long_video, "--out", reference, "--npy", "--threads", "1").exit_code == 0
+    expected = _files(reference)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    rng = np.random.default_rng(5)
+    for attempt in range(3):
+        out = tmp_path / f"killed{attempt}"
+        args = [str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--npy", "--threads", "1"]
+        child = subprocess.Popen([sys.executable, "-c", "import sys; from recsm_export.cli.run import main; sys.argv[1:] = "
+                                  f"{args!r}; main()"], cwd=root, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+        target = int(rng.integers(2, 18))
+        deadline = time.time() + 120
+        while not (out / "npy").is_dir() or len([p for p in (out / "npy").iterdir() if not p.name.startswith(".")]) < target:
+            assert child.poll() is None and time.time() < deadline, "the run ended before the kill"
+            time.sleep(0.01)
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+        for path in out.rglob("*"):  # every file under a real name is complete and readable
+            if path.is_file() and not path.name.startswith("."):
+                if path.suffix == ".png":
+                    assert read_kitti_png(path)[0].shape == (64, 128)
+                elif path.suffix == ".npy":
+                    assert np.load(path).shape == (64, 128)
+        result = run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--npy", "--threads", "1", "--resume")
+        assert result.exit_code == 0, result.output
+        assert "resumed at frame" in result.output
+        assert _files(out) == expected
+        assert not list(out.rglob(".*.partial*")) and not (out / ".recsm-resume.npz").exists()
+
+
+def test_sigterm_finishes_the_frame_in_flight_and_exits_143(tiny_bundle, long_video, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    args = [str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--threads", "1"]
+    child = subprocess.Popen([sys.executable, "-c", f"import sys; from recsm_export.cli.run import main; sys.argv[1:] = {args!r}; main()"],
+                             cwd=root, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 120
+    while not (out / "disp").is_dir() or len(list((out / "disp").iterdir())) < 3:
+        assert child.poll() is None and time.time() < deadline
+        time.sleep(0.01)
+    started = time.time()
+    child.send_signal(signal.SIGTERM)
+    _, stderr = child.communicate(timeout=60)
+    assert child.returncode == 143 and time.time() - started < 10, stderr
+    stats = json.loads((out / "stats.json").read_text())
+    assert stats["interrupted"] == "SIGTERM" and stats["frames"] == len(list((out / "disp").iterdir())) < 24
+    resumed = run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--resume", "--threads", "1")
+    assert resumed.exit_code == 0 and len(list((out / "disp").iterdir())) == 24

@@ -1,3 +1,4 @@
+import json
 import shutil
 import subprocess
 import sys
@@ -182,3 +183,79 @@ def test_external_seed_is_used_and_validated(tiny_bundle, clip):
     runner.step(clip.left[0], clip.right[0])
     assert runner.stats.keyframes == 0 and runner.stats.external_seeds == 1
     assert runner.stats.to_dict()["external_seeds"] == 1
+
+
+def _edited_manifest(tiny_bundle, tmp_path, edit):
+    copy = tmp_path / "edited"
+    shutil.copytree(tiny_bundle.bundle, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    edit(manifest)
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    return copy
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: m.pop("init_graph"), "'init_graph' None is not a keyframe graph"),
+    (lambda m: m["input"].pop("padding_multiple"), "'input' must give a positive integer 'padding_multiple'"),
+    (lambda m: m["graphs"]["recsm_k1"].pop("inputs"), "graph 'recsm_k1': 'inputs' must list ports"),
+    (lambda m: m["graphs"]["recsm_k1"].update(k="one"), "has k = 'one'"),
+])
+def test_a_manifest_missing_a_key_is_a_bundle_error(tiny_bundle, tmp_path, edit, message):
+    from recsm_export.runtime import BundleSchemaError
+
+    with pytest.raises(BundleSchemaError, match=message):
+        StreamRunner.open(_edited_manifest(tiny_bundle, tmp_path, edit))
+
+
+def test_input_shapes_edited_in_the_manifest_are_caught_at_open(tiny_bundle, tmp_path):
+    from recsm_export.runtime import BundleSchemaError
+
+    def edit(manifest):
+        for graph in manifest["graphs"].values():
+            for port in graph["inputs"]:
+                port["shape"] = [1, port["shape"][1], 128, 256]
+
+    with pytest.raises(BundleSchemaError, match="declares inputs .* its ONNX file has"):
+        StreamRunner.open(_edited_manifest(tiny_bundle, tmp_path, edit))
+
+
+def test_one_runner_shared_by_two_threads_raises_and_separate_runners_work(tiny_bundle, clip):
+    import threading
+
+    shared = StreamRunner.open(tiny_bundle.bundle, k=1)
+    entered, release = threading.Event(), threading.Event()
+    original = shared._step
+
+    def slow_step(left, right):  # holds the runner while the other thread tries it
+        entered.set()
+        release.wait(30)
+        return original(left, right)
+
+    shared._step = slow_step
+    worker = threading.Thread(target=lambda: shared.step(clip.left[0], clip.right[0]))
+    worker.start()
+    assert entered.wait(30)
+    with pytest.raises(RuntimeError, match="one runner serves one stream from one thread at a time"):
+        shared.step(clip.left[1], clip.right[1])
+    release.set()
+    worker.join()
+    assert shared.stats.frames == 1 and shared.stats.keyframes == 1  # the state is the first thread's, intact
+
+    results, errors = {}, []
+
+    def own_stream(name):
+        try:
+            runner = StreamRunner.open(tiny_bundle.bundle, k=1)
+            results[name] = [runner.step(l, r) for l, r in zip(clip.left, clip.right)]
+        except Exception as error:  # reported below
+            errors.append(error)
+
+    threads = [threading.Thread(target=own_stream, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    for frames in results.values():
+        for got, expected in zip(frames, results[0]):
+            np.testing.assert_array_equal(got, expected)

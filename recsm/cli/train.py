@@ -14,7 +14,7 @@ from ..config import RecSMConfig
 from ..training.trainer import TrainConfig, train
 
 app = typer.Typer(add_completion=False, help=__doc__)
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
 
 
 @app.command()

@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..staging import commit, staging_directory
+from ..staging import check_replaceable, commit, staging_directory
 
 BANK_FORMAT = "recsm-texture-bank/1"
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff"}
@@ -161,11 +161,11 @@ def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] 
     missing = [str(r) for r in roots if not r.exists()]
     if missing:
         raise FileNotFoundError(f"texture source not found: {', '.join(missing)}")
-    if out.exists() and not (out / "bank.json").is_file():
-        raise FileExistsError(f"{out} exists and is not a texture bank; choose another folder")
+    is_bank = lambda folder: (folder / "bank.json").is_file()
+    check_replaceable(out, is_bank, "a texture bank (no bank.json)")
     with staging_directory(out) as staging:
         report = _collect(roots, staging, out, max_side, min_side, min_detail)
-        commit(staging, out)
+        commit(staging, out, is_bank, "a texture bank (no bank.json)")
     return report
 
 

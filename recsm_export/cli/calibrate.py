@@ -18,7 +18,7 @@ from ..calibration import CalibrationError, calibrate_folder, find_pairs, save_c
 from ..rectify import Rectifier
 
 app = typer.Typer(add_completion=False, help=__doc__)
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
 
 
 def parse_board(text: str) -> tuple[int, int]:

@@ -17,7 +17,7 @@ from ..pipeline import ExportOptions, ExportReport, export_bundle
 from ..validate import ValidationError
 
 app = typer.Typer(add_completion=False, help=__doc__)
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
 
 
 def parse_k(text: str) -> list[int]:
@@ -87,7 +87,7 @@ def run(
         raise typer.BadParameter("--random-init and --checkpoint exclude each other")
     try:
         report = export_bundle(options, log=lambda m: console.print(f"[dim]{m}[/dim]"))
-    except (ValidationError, ExportError, CheckpointError, FileNotFoundError, FileExistsError, ValueError) as error:
+    except (ValidationError, ExportError, CheckpointError, OSError, ValueError) as error:  # OSError: a full or read-only disk too
         console.print(f"[red]error:[/red] {error}")
         raise typer.Exit(1)
     for table in summary_tables(report):

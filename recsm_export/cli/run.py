@@ -2,11 +2,13 @@
 
 Exit codes: 0 done; 1 bad input or bundle (nothing processed, nothing existing lost);
 3 finished with input problems (a frame failed to decode, or left/right lengths differ):
-every good frame before the problem is written and reported.
+every good frame before the problem is written and reported; 130 / 143 stopped by SIGINT /
+SIGTERM after the frame in flight (--resume continues).
 """
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 from typing import Optional
 
@@ -21,7 +23,7 @@ from ..stream_job import OutputExistsError, RunOptions, run_stream
 from ..streams import StreamError, open_source
 
 app = typer.Typer(add_completion=False, help=__doc__)
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
 
 
 def default_out(video: Path) -> Path:
@@ -40,7 +42,8 @@ def run(
     video: Path = typer.Option(..., "--video", help="side-by-side video, left video (with --right), or a folder of left/right images"),
     right: Optional[Path] = typer.Option(None, "--right", help="right-view video when --video is the left view"),
     out: Optional[Path] = typer.Option(None, help="output folder (default: next to the input, <name>_recsm)"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing result folder"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier recsm-run result folder"),
+    resume: bool = typer.Option(False, "--resume", help="continue an interrupted run in --out after its last complete frame, exactly as if it had not stopped"),
     png: bool = typer.Option(True, "--png/--no-png", help="KITTI 16-bit disparity PNGs"),
     npy: bool = typer.Option(False, "--npy", help="also .npy float32 disparities"),
     preview: bool = typer.Option(False, "--preview", help="preview.mp4: left frame beside its colourised disparity"),
@@ -79,7 +82,8 @@ def run(
     try:
         options = RunOptions(out=out or default_out(video), write_png=png, write_npy=npy, preview=preview, overwrite=overwrite,
                              max_frames=max_frames, gt_dir=gt, calibration=calibration, write_depth=depth,
-                             write_depth_npy=depth_npy, ply_every=ply_every, depth_preview=depth_preview)
+                             write_depth_npy=depth_npy, ply_every=ply_every, depth_preview=depth_preview,
+                             protected=tuple(p for p in (video, right, bundle, gt, calib) if p is not None), resume=resume)
     except ValueError as error:
         fail(str(error))
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
@@ -104,8 +108,13 @@ def run(
     console.print(f"results in {result.out}")
     for problem in result.problems:
         console.print(f"[yellow]problem:[/yellow] {problem}")
-    if result.problems:
-        raise typer.Exit(3)
+    if result.resumed_at is not None:
+        console.print(f"resumed at frame {result.resumed_at}")
+    if result.interrupted:
+        console.print(f"[yellow]stopped[/yellow] by {signal.Signals(result.interrupted).name} after {result.frames} frames; "
+                      "rerun with --resume to continue")
+    if result.exit_code:
+        raise typer.Exit(result.exit_code)
 
 
 def main() -> None:
