@@ -23,6 +23,7 @@ from .export import ExportResult, export_graph
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .profile import ProfileReport, profile_graphs
 from .providers import CPU, ProviderStatus, SessionSettings, resolve
+from .providers import spec as provider_spec
 from .runtime import sha256_file
 from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
@@ -43,6 +44,9 @@ class ExportOptions:
     dynamic: bool = False
     out: Path = Path("bundle")
     providers: list[str] | None = None  # None: every available one
+    # Compute precisions to validate and time each provider at, where it offers them (providers.PROVIDERS):
+    # the graphs stay fp32; OpenVINO computes in bf16 or fp16 when asked. A session that fails validation is not listed.
+    precisions: list[str] = field(default_factory=lambda: ["fp32"])
     frames: int = 10
     atol: float = 0.05  # px: max abs difference open loop; closed loop bounds derive from it (see validate.py)
     simplify: bool = True
@@ -139,7 +143,9 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     providers: list[ProviderStatus] = resolve(options.providers)
     # The CPU provider validates every graph (a failure there refuses the bundle); every other usable
     # provider asked for is validated too, and a failure there only keeps it out of the bundle's sessions.
-    session_settings = [SessionSettings(CPU)] + [SessionSettings(p.name) for p in providers if p.available and p.name != CPU]
+    session_settings = [SessionSettings(CPU)] + [SessionSettings(p.name, precision) for p in providers if p.available
+                                                 for precision in options.precisions
+                                                 if precision in provider_spec(p.name).precisions and (p.name, precision) != (CPU, "fp32")]
     with bundle_io.staging_directory(Path(options.out)) as staging:
         exports, simplifications, layouts, validations = [], [], [], []
         for spec in specs:
@@ -177,8 +183,11 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         profile = None
         if options.profile:
             log("profile " + ", ".join(p.name for p in providers if p.available))
+            per_provider: dict[str, list[str]] = {}
+            for settings in session_settings:
+                per_provider.setdefault(settings.provider, []).append(settings.precision)
             profile = profile_graphs(model, [(s, staging / s.file) for s in specs], providers, options.height, options.width,
-                                     runs=options.profile_runs, threads=options.threads)
+                                     runs=options.profile_runs, threads=options.threads, precisions=per_provider)
         manifest = build_manifest(options, cfg, provenance, specs, exports, simplifications, layouts, validations, profile)
         manifest["sessions"] = validated_sessions(session_settings, validations, profile, f"recsm_k{max(options.k)}.onnx")
         bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
@@ -204,7 +213,8 @@ def validated_sessions(candidates: list[SessionSettings], validations: list[Grap
         own = [v for v in validations if v.provider == settings.provider and v.precision == settings.precision]
         if not own or not all(v.passed for v in own):
             continue
-        timings = [g.onnxruntime.median_ms for g in (profile.graphs if profile else []) if g.provider == settings.provider and g.file == timed_file]
+        timings = [g.onnxruntime.median_ms for g in (profile.graphs if profile else [])
+                   if (g.provider, g.precision, g.file) == (settings.provider, settings.precision, timed_file)]
         rows.append({"provider": settings.provider, "precision": settings.precision, "validated": True,
                      "step_median_ms": round(timings[0], 2) if timings else None})
     return sorted(rows, key=lambda r: (r["step_median_ms"] is None, r["step_median_ms"] or 0.0))
@@ -240,7 +250,7 @@ def build_manifest(options, cfg, provenance, specs, exports, simplifications, la
     if profile is not None:
         profile_summary = {
             "providers": {p.name: ("available" if p.available else f"absent: {p.reason}") for p in profile.providers},
-            "graphs": [{"file": g.file, "provider": g.provider, "median_ms": round(g.onnxruntime.median_ms, 2),
+            "graphs": [{"file": g.file, "provider": g.provider, "precision": g.precision, "median_ms": round(g.onnxruntime.median_ms, 2),
                         "fps": round(g.onnxruntime.fps, 2), "torch_eager_median_ms": round(g.torch_eager.median_ms, 2),
                         "torch_over_onnxruntime": round(g.torch_over_onnxruntime, 3)} for g in profile.graphs],
         }

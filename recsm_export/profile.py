@@ -45,6 +45,7 @@ class GraphProfile:
     onnxruntime: Timing
     torch_eager: Timing
     torch_over_onnxruntime: float  # > 1: ONNX Runtime is faster
+    precision: str = "fp32"
 
 
 @dataclass
@@ -68,8 +69,9 @@ def _time(fn, runs: int) -> list[float]:
 @torch.no_grad()
 def profile_graphs(
     model: RecSM, graphs: list[tuple[GraphSpec, Path]], providers: list[ProviderStatus], height: int, width: int,
-    runs: int = 10, warmup: int = 2, threads: int = 0,
+    runs: int = 10, warmup: int = 2, threads: int = 0, precisions: dict[str, list[str]] | None = None,
 ) -> ProfileReport:
+    """precisions: per provider name, the precisions to time it at (default fp32 only)."""
     report = ProfileReport(providers=list(providers))
     torch_threads = threads or torch.get_num_threads()
     previous_threads = torch.get_num_threads()
@@ -82,12 +84,12 @@ def profile_graphs(
             for _ in range(warmup):
                 module(*inputs)
             eager = Timing.of(_time(lambda: module(*inputs), runs))
-            for status in providers:
+            for status, precision in ((s, p) for s in providers for p in (precisions or {}).get(s.name, ["fp32"])):
                 if not status.available:
                     continue
                 started = time.perf_counter()
                 try:
-                    session = create_session(path, SessionSettings(status.name, threads=threads))
+                    session = create_session(path, SessionSettings(status.name, precision, threads=threads))
                 except (ProviderFallbackError, ProviderUnavailableError) as error:
                     status.available, status.reason = False, str(error)
                     continue
@@ -99,7 +101,7 @@ def profile_graphs(
                 timing = Timing.of(_time(lambda: session.run(None, feeds), runs))
                 report.graphs.append(GraphProfile(
                     path.name, status.name, threads or (os.cpu_count() or 1) if status.name == "CPUExecutionProvider" else threads,
-                    created, warm, timing, eager, eager.median_ms / timing.median_ms))
+                    created, warm, timing, eager, eager.median_ms / timing.median_ms, precision))
     finally:
         torch.set_num_threads(previous_threads)
     return report

@@ -47,13 +47,26 @@ def summary_tables(report: ExportReport) -> list[Table]:
         for column in ("graph", "provider", "threads", "ms", "p90 ms", "fps", "torch eager ms", "torch / ORT"):
             timing.add_column(column, justify="right")
         for g in report.profile.graphs:
-            timing.add_row(g.file, g.provider.replace("ExecutionProvider", ""), str(g.threads), f"{g.onnxruntime.median_ms:.1f}",
+            timing.add_row(g.file, f"{g.provider.replace('ExecutionProvider', '')} {g.precision}", str(g.threads), f"{g.onnxruntime.median_ms:.1f}",
                            f"{g.onnxruntime.p90_ms:.1f}", f"{g.onnxruntime.fps:.2f}", f"{g.torch_eager.median_ms:.1f}",
                            f"{g.torch_over_onnxruntime:.2f}")
         tables.append(timing)
         for p in report.profile.providers:
             if not p.available:
                 console.print(f"provider {p.name}: absent ({p.reason})")
+    sessions = Table(title="sessions the runner may use (fastest first) and those refused")
+    for column in ("provider", "precision", "validated", "step ms", "why refused"):
+        sessions.add_column(column)
+    for entry in report.manifest["sessions"]:
+        ms = entry["step_median_ms"]
+        sessions.add_row(entry["provider"], entry["precision"], "yes", "-" if ms is None else f"{ms:.1f}", "")
+    refused = {}
+    for v in report.validations:
+        if not v.passed:
+            refused.setdefault((v.provider, v.precision), v.first_failure())
+    for (provider, precision), why in refused.items():
+        sessions.add_row(provider, precision, "NO", "-", why)
+    tables.append(sessions)
     return tables
 
 
@@ -67,6 +80,7 @@ def run(
     dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
     out: Path = typer.Option(Path("bundle"), help="bundle directory (replaced only by a complete, validated bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to validate and profile besides the CPU provider (default: every usable one)"),
+    precisions: str = typer.Option("fp32", help="compute precisions to validate and time each provider at where it offers them, e.g. fp32,bf16,fp16 (OpenVINO); a failing one is left out of the bundle with its figures"),
     frames: int = typer.Option(10, help="closed-loop validation length"),
     atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
@@ -80,6 +94,7 @@ def run(
     options = ExportOptions(
         k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
         providers=[p.strip() for p in providers.split(",") if p.strip()] if providers else None, frames=frames, atol=atol,
+        precisions=[p.strip() for p in precisions.split(",") if p.strip()],
         simplify=not no_simplify, cpu_layout=not no_cpu_layout, profile=not skip_profile, random_init=random_init, preset=preset,
         profile_runs=profile_runs, threads=threads,
     )
