@@ -57,25 +57,26 @@ class RecSM(nn.Module):
         for name, stride in zip(BRANCH_NAMES, BRANCH_STRIDES):
             radius = max(radii[name])
             self.correlation_bands[name] = CorrelationBand(lowest=-radius, highest=cfg.max_disparity // stride + radius, radius=radius)
-        # Tiles are sliced at sizes fixed when a graph is traced; an export with symbolic H, W turns this off.
-        self.tiled_correlation = True
         self.register_buffer("mean", 255.0 * torch.tensor(IMAGE_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", 255.0 * torch.tensor(IMAGE_STD).view(1, 3, 1, 1), persistent=False)
 
     # --- public API ---------------------------------------------------------------------------
-    def forward(self, left: torch.Tensor, right: torch.Tensor, prev_disp: torch.Tensor, k: int | None = None):
+    def forward(self, left: torch.Tensor, right: torch.Tensor, prev_disp: torch.Tensor, k: int | None = None,
+                tiled_correlation: bool = True):
         """left/right [B,3,H,W] RGB 0..255, prev_disp [B,1,H,W] px -> [B,1,H,W] px.
 
-        In training mode returns (disparity, Intermediates) for the loss.
+        In training mode returns (disparity, Intermediates) for the loss. tiled_correlation=False
+        for a graph traced with symbolic H, W: the correlation's tiles are sliced at sizes fixed
+        when a graph is traced.
         """
         self._check_inputs(left, right, prev_disp)
-        disparity, stages = self._run(left, right, prev_disp, self._check_k(k), keep_branches=self.training)
+        disparity, stages = self._run(left, right, prev_disp, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
         return (disparity, stages) if self.training else disparity
 
-    def keyframe(self, left: torch.Tensor, right: torch.Tensor, k: int | None = None):
+    def keyframe(self, left: torch.Tensor, right: torch.Tensor, k: int | None = None, tiled_correlation: bool = True):
         """Full-range path for the first frame: needs only the images. Same return convention."""
         self._check_inputs(left, right, None)
-        disparity, stages = self._run(left, right, None, self._check_k(k), keep_branches=self.training)
+        disparity, stages = self._run(left, right, None, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
         return (disparity, stages) if self.training else disparity
 
     def forward_with_intermediates(self, left, right, prev_disp=None, k: int | None = None):
@@ -84,7 +85,7 @@ class RecSM(nn.Module):
         return self._run(left, right, prev_disp, self._check_k(k), keep_branches=True)
 
     # --- internals ----------------------------------------------------------------------------
-    def _run(self, left, right, context, k: int, keep_branches: bool):
+    def _run(self, left, right, context, k: int, keep_branches: bool, tiled: bool = True):
         left_n = (left - self.mean) / self.std
         right_n = (right - self.mean) / self.std
         # One pass through the shared backbone for both views.
@@ -92,7 +93,7 @@ class RecSM(nn.Module):
         batch = left.shape[0]
         left_f = {name: f[:batch] for name, f in both.items()}
         # Every correlation any SCS looks up, computed once per frame.
-        volumes = {name: row_correlation(f[:batch], f[batch:], self.correlation_bands[name], self.tiled_correlation)
+        volumes = {name: row_correlation(f[:batch], f[batch:], self.correlation_bands[name], tiled)
                    for name, f in both.items()}
         stages = Intermediates(scs=[])
         if context is None:

@@ -60,23 +60,18 @@ def export_graph(
     dynamic: bool = False, metadata: dict[str, str] | None = None,
 ) -> ExportResult:
     started = time.perf_counter()
-    module = graph_module(model, spec)
+    module = graph_module(model, spec, tiled_correlation=not dynamic)  # correlation tiles are sized at trace time
     dynamic_axes = None
     if dynamic:
         axes = {2: "height", 3: "width"}
         dynamic_axes = {name: axes for name in spec.input_names + spec.output_names}
-    tiled = model.tiled_correlation
-    model.tiled_correlation = not dynamic  # correlation tiles are sized at trace time
-    try:
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # tracer warnings about shape arithmetic are expected here
-            torch.onnx.export(
-                module, example_inputs(spec, height, width), str(path), input_names=list(spec.input_names),
-                output_names=list(spec.output_names), opset_version=opset, dynamic_axes=dynamic_axes,
-                do_constant_folding=True, dynamo=False,
-            )
-    finally:
-        model.tiled_correlation = tiled
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tracer warnings about shape arithmetic are expected here
+        torch.onnx.export(
+            module, example_inputs(spec, height, width), str(path), input_names=list(spec.input_names),
+            output_names=list(spec.output_names), opset_version=opset, dynamic_axes=dynamic_axes,
+            do_constant_folding=True, dynamo=False,
+        )
     proto = onnx.load(str(path))
     got = read_opset(proto)
     if got != opset:

@@ -52,22 +52,24 @@ KEYFRAME_SPEC = GraphSpec(name="init", k=None)
 
 
 class StepGraph(nn.Module):
-    def __init__(self, model: RecSM, k: int):
+    def __init__(self, model: RecSM, k: int, tiled_correlation: bool = True):
         super().__init__()
-        self.model, self.k = model, k
+        self.model, self.k, self.tiled = model, k, tiled_correlation
 
     def forward(self, left, right, prev_disp):
-        return self.model(left, right, prev_disp, k=self.k)
+        return self.model(left, right, prev_disp, k=self.k, tiled_correlation=self.tiled)
 
 
 class KeyframeGraph(nn.Module):
-    def __init__(self, model: RecSM):
+    def __init__(self, model: RecSM, tiled_correlation: bool = True):
         super().__init__()
-        self.model = model
+        self.model, self.tiled = model, tiled_correlation
 
     def forward(self, left, right):
-        return self.model.keyframe(left, right)
+        return self.model.keyframe(left, right, tiled_correlation=self.tiled)
 
 
-def graph_module(model: RecSM, spec: GraphSpec) -> nn.Module:
-    return (KeyframeGraph(model) if spec.is_keyframe else StepGraph(model, spec.k)).eval()
+def graph_module(model: RecSM, spec: GraphSpec, tiled_correlation: bool = True) -> nn.Module:
+    """tiled_correlation=False for symbolic H, W (tiles are sliced at sizes fixed when traced)."""
+    graph = KeyframeGraph(model, tiled_correlation) if spec.is_keyframe else StepGraph(model, spec.k, tiled_correlation)
+    return graph.eval()

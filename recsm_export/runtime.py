@@ -424,11 +424,14 @@ class StreamRunner:
         if self.dynamic:
             m = self.size_multiple
             return h, w, -(-h // m) * m, -(-w // m) * m
-        # Scaled to fill the graph as far as the aspect ratio allows, up or down, then padded: a small
-        # frame padded into a large graph leaves the network mostly padding to look at.
+        # Larger frames are scaled down to fit; smaller ones are padded, not scaled up: scaling up
+        # multiplies every disparity and pushes near objects past the model's range (the 256x512
+        # sample scaled by 1.5 into 384x1248: D1 31.5 -> 45.0 %).
         gh, gw = self.graph_size
+        if h <= gh and w <= gw:
+            return h, w, gh, gw
         scale = min(gh / h, gw / w)
-        return min(gh, max(1, int(round(h * scale)))), min(gw, max(1, int(round(w * scale)))), gh, gw
+        return max(1, int(round(h * scale))), max(1, int(round(w * scale))), gh, gw
 
     @staticmethod
     def _to_graph(frame: np.ndarray, geometry) -> np.ndarray:
