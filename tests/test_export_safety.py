@@ -79,3 +79,10 @@ def test_an_export_killed_mid_run_leaves_the_old_bundle_and_the_next_one_cleans_
     export_bundle(tiny_options(out, k=[1]), log=messages.append)
     assert any(m.startswith("removed .bundle.partial-") for m in messages)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
+
+
+@pytest.mark.parametrize("opset", [99, 9])
+def test_an_opset_the_exporter_cannot_write_is_a_clear_error_before_any_work(tmp_path, opset):
+    with pytest.raises(ValueError, match=f"--opset {opset}: the exporter writes opsets 13..20"):
+        export_bundle(tiny_options(tmp_path / "b", k=[1], opset=opset), log=lambda m: None)
+    assert not any(tmp_path.iterdir())
