@@ -81,7 +81,15 @@ def load_model(options: ExportOptions) -> tuple[RecSM, dict]:
         raise FileNotFoundError(f"checkpoint {path} not found; pass --checkpoint PATH (or --random-init to profile an untrained preset)")
     model = load_checkpoint(path)
     return model, {"weights": f"trained checkpoint {path.name}", "trained": True,
-                   "checkpoint": {"file": str(path), "sha256": sha256_file(path), "bytes": path.stat().st_size}}
+                   "checkpoint": {"file": _portable(path), "sha256": sha256_file(path), "bytes": path.stat().st_size}}
+
+
+def _portable(path: Path) -> str:
+    """A path inside the project as relative to it: a report committed from one machine names no other's folders."""
+    try:
+        return Path(path).resolve().relative_to(PROJECT_ROOT).as_posix()
+    except ValueError:
+        return str(path)
 
 
 def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
