@@ -52,6 +52,12 @@ class StereoCalibration:
     def output_size(self) -> tuple[int, int] | None:
         return self.rectified_size or self.image_size
 
+    def check_frame_size(self, width: int, height: int) -> None:
+        """A frame size other than the calibrated one means the file belongs to another camera or mode."""
+        if self.image_size is not None and tuple(self.image_size) != (width, height):
+            raise CalibrationError(f"{self.source}: the calibration is for {self.image_size[0]}x{self.image_size[1]} frames, "
+                                   f"these are {width}x{height}")
+
     @property
     def fx(self) -> float:
         return float(self.p1[0, 0])

@@ -83,10 +83,8 @@ def point_cloud(disparity: np.ndarray, q: np.ndarray | None = None, *, fx: float
     return points, np.clip(rgb, 0, 255).astype(np.uint8)
 
 
-def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray | None = None) -> Path:
-    """Binary little-endian PLY (x, y, z float32; red, green, blue uint8), written whole: a
-    temporary name, then a rename."""
-    path = Path(path)
+def ply_bytes(points: np.ndarray, colours: np.ndarray | None = None) -> bytes:
+    """Binary little-endian PLY (x, y, z float32; red, green, blue uint8) of the points."""
     points = np.ascontiguousarray(points, dtype="<f4")
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must be Nx3, got {points.shape}")
@@ -102,9 +100,16 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray |
     kinds = {"<f4": "float", "u1": "uchar"}
     header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(points)}"]
     header += [f"property {kinds[kind]} {name}" for name, kind in fields] + ["end_header"]
+    return ("\n".join(header) + "\n").encode("ascii") + rows.tobytes()
+
+
+def write_ply(path: str | os.PathLike, points: np.ndarray, colours: np.ndarray | None = None) -> Path:
+    """ply_bytes written whole: a temporary name, flushed and fsynced, then a rename."""
+    path = Path(path)
     temporary = path.with_name(f".{path.name}.partial")
     with open(temporary, "wb") as f:
-        f.write(("\n".join(header) + "\n").encode("ascii"))
-        f.write(rows.tobytes())
+        f.write(ply_bytes(points, colours))
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(temporary, path)
     return path

@@ -26,15 +26,8 @@ class Rectifier:
         self._maps = [cv2.initUndistortRectifyMap(k, d, r, p[:, :3], size, cv2.CV_32FC2)[0]
                       for k, d, r, p in ((c.k1, c.d1, c.r1, c.p1), (c.k2, c.d2, c.r2, c.p2))]
 
-    def check_size(self, width: int, height: int) -> None:
-        """A frame size other than the calibrated one means the file belongs to another camera or mode."""
-        expected = self.calibration.image_size
-        if expected is not None and tuple(expected) != (width, height):
-            raise CalibrationError(f"{self.calibration.source}: the calibration is for {expected[0]}x{expected[1]} frames, "
-                                   f"these are {width}x{height}")
-
     def __call__(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self.check_size(left.shape[1], left.shape[0])
+        self.calibration.check_frame_size(left.shape[1], left.shape[0])
         if self._maps is None:
             return left, right
         return tuple(cv2.remap(image, mapping, None, cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)

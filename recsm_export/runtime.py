@@ -207,6 +207,7 @@ def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_p
     The manifest's "sessions" lists the validated (provider, precision) pairs, fastest first; the
     first whose provider is usable here wins. `requested` (provider names or aliases) restricts the
     choice to those, in the user's order, and raises ValueError when none of them is usable."""
+    listed_by_bundle = bool(manifest.get("sessions"))  # an old bundle's guesses are not fallbacks
     listed = manifest.get("sessions") or [{"provider": p, "precision": "fp32"} for p in _UNLISTED_PREFERENCE]
     skipped = []
     if requested:
@@ -219,7 +220,6 @@ def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_p
     for entry in candidates:
         state = _providers.status(entry["provider"])
         if state.available:
-            listed_by_bundle = bool(manifest.get("sessions"))  # an old bundle's guesses are not fallbacks
             note = "" if not (skipped and listed_by_bundle) else "; ".join(skipped) + f"; running on {entry['provider']} ({entry['precision']})"
             return _providers.SessionSettings(entry["provider"], entry["precision"], threads, stop_spinning=True), note
         skipped.append(f"{entry['provider']} ({entry['precision']}) absent: {state.reason}")

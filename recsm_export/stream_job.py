@@ -113,12 +113,12 @@ def resume_point(out: Path) -> tuple[int, dict]:
     return int(snapshot.pop("next_frame")), snapshot
 
 
-def prepare_output(options: RunOptions, protected: tuple[Path, ...] = ()) -> None:
+def prepare_output(options: RunOptions, protected: tuple[Path, ...]) -> None:
     """A fresh, empty output folder. --overwrite replaces an earlier recsm-run result only: never a
     folder that holds (or is) one of the inputs, never anything else."""
     out = Path(options.out)
     resolved = out.resolve()
-    for path in protected or options.protected:
+    for path in protected:
         inside = Path(path).resolve()
         if inside == resolved or resolved in inside.parents:
             raise OutputExistsError(f"--out {out} would replace the input {path}; choose another folder")

@@ -250,28 +250,35 @@ def long_video(tmp_path_factory):
     return path
 
 
+def _cli_process(args, **popen):
+    """recsm-run in a process of its own (to be killed), from the project root."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = f"import sys; from recsm_export.cli.run import main; sys.argv[1:] = {args!r}; main()"
+    return subprocess.Popen([sys.executable, "-c", code], cwd=root, stdout=subprocess.DEVNULL, **popen)
+
+
 def _files(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
             if p.is_file() and not p.name.startswith(".") and p.name != "stats.json"}
 
 
 def test_a_killed_run_leaves_complete_files_and_resume_finishes_it_identically(tiny_bundle, long_video, tmp_path):
-    import os
     import signal
     import subprocess
-    import sys
     import time
 
     reference = tmp_path / "reference"
     assert run(tiny_bundle.bundle, "--video", long_video, "--out", reference, "--npy", "--threads", "1").exit_code == 0
     expected = _files(reference)
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     rng = np.random.default_rng(5)
     for attempt in range(3):
         out = tmp_path / f"killed{attempt}"
         args = [str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--npy", "--threads", "1"]
-        child = subprocess.Popen([sys.executable, "-c", "import sys; from recsm_export.cli.run import main; sys.argv[1:] = "
-                                  f"{args!r}; main()"], cwd=root, stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+        child = _cli_process(args, stderr=subprocess.DEVNULL)
         target = int(rng.integers(2, 18))
         deadline = time.time() + 120
         while not (out / "npy").is_dir() or len([p for p in (out / "npy").iterdir() if not p.name.startswith(".")]) < target:
@@ -293,17 +300,13 @@ def test_a_killed_run_leaves_complete_files_and_resume_finishes_it_identically(t
 
 
 def test_sigterm_finishes_the_frame_in_flight_and_exits_143(tiny_bundle, long_video, tmp_path):
-    import os
     import signal
     import subprocess
-    import sys
     import time
 
     out = tmp_path / "out"
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     args = [str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--threads", "1"]
-    child = subprocess.Popen([sys.executable, "-c", f"import sys; from recsm_export.cli.run import main; sys.argv[1:] = {args!r}; main()"],
-                             cwd=root, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    child = _cli_process(args, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not (out / "disp").is_dir() or len(list((out / "disp").iterdir())) < 3:
         assert child.poll() is None and time.time() < deadline

@@ -17,7 +17,6 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..calibration import CalibrationError, load_calibration
-from ..rectify import Rectifier
 from ..runtime import BundleError, StreamRunner
 from ..stream_job import OutputExistsError, RunOptions, run_stream
 from ..streams import StreamError, open_source
@@ -69,7 +68,7 @@ def run(
     if calib is not None:
         try:
             calibration = load_calibration(calib)
-            Rectifier(calibration).check_size(source.frame_size[1], source.frame_size[0])
+            calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
         except CalibrationError as error:
             fail(str(error))
     try:
