@@ -1,4 +1,4 @@
-"""One side-by-side benchmark run: every ratio the performance issue asks for, measured together.
+"""One side-by-side benchmark run: every speed ratio the toolkit reports, measured together.
 
     python benchmarks/run.py [--checkpoint artifacts/recsm-lite.safetensors] [--out artifacts]
                              [--stream-bundle BUNDLE] [--runs 5] [--threads 2]

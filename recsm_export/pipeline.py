@@ -18,7 +18,7 @@ import torch
 from recsm import RecSM, RecSMConfig, load_checkpoint
 
 from . import bundle as bundle_io
-from .cpu_layout import align_for_blocked_layout
+from .cpu_layout import LayoutResult, align_for_blocked_layout
 from .export import ExportResult, export_graph
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .profile import ProfileReport, profile_graphs
@@ -59,10 +59,18 @@ class ExportOptions:
 
 
 @dataclass
+class BuiltGraph:
+    """One graph of the bundle as built: exported, simplified, rewritten for the CPU layout."""
+    spec: GraphSpec
+    exported: ExportResult
+    simplified: SimplifyResult
+    layout: LayoutResult | None  # None: --no-cpu-layout
+
+
+@dataclass
 class ExportReport:
     bundle: Path
-    exports: list[ExportResult]
-    simplifications: list[SimplifyResult]
+    graphs: list[BuiltGraph]
     validations: list[GraphValidation]
     profile: ProfileReport | None
     seconds: float
@@ -155,26 +163,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
                                                  for precision in options.precisions
                                                  if precision in provider_spec(p.name).precisions and (p.name, precision) != (CPU, "fp32")]
     with bundle_io.staging_directory(Path(options.out)) as staging:
-        exports, simplifications, layouts, validations = [], [], [], []
-        for spec in specs:
-            log(f"export {spec.file} (opset {options.opset}{', dynamic H, W' if options.dynamic else ''})")
-            exports.append(export_graph(model, spec, staging / spec.file, options.opset, options.height, options.width,
-                                        options.dynamic, graph_metadata(cfg, spec, provenance, options)))
-            if options.simplify:
-                result = simplify_graph(staging / spec.file)
-                if not result.simplified:
-                    log(f"  onnxsim failed on {spec.file}; keeping the unsimplified graph ({result.error})")
-            else:
-                nodes = exports[-1].nodes
-                result = SimplifyResult(spec.file, False, nodes, nodes, 0.0, "skipped (--no-simplify)")
-            simplifications.append(result)
-            if options.cpu_layout:
-                layout = align_for_blocked_layout(staging / spec.file)
-                if layout.error:
-                    log(f"  CPU layout rewrite failed on {spec.file}; keeping the graph as it was ({layout.error})")
-                layouts.append(layout)
-            else:
-                layouts.append(None)
+        built, validations = [build_graph(model, spec, staging, options, provenance, log) for spec in specs], []
         for height, width in validation_sizes(options, cfg.size_multiple):
             clip = validation_clip(height, width, options.frames + 1)
             for settings in session_settings:
@@ -196,7 +185,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
                 per_provider.setdefault(settings.provider, []).append(settings.precision)
             profile = profile_graphs(model, [(s, staging / s.file) for s in specs], providers, options.height, options.width,
                                      runs=options.profile_runs, threads=options.threads, precisions=per_provider)
-        manifest = build_manifest(options, cfg, provenance, specs, exports, simplifications, layouts, validations, profile)
+        manifest = build_manifest(options, cfg, provenance, built, validations, profile)
         manifest["sessions"] = validated_sessions(session_settings, validations, profile, f"recsm_k{max(options.k)}.onnx")
         bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
                                                            "graphs": [v.to_dict() for v in validations]})
@@ -208,7 +197,26 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         bundle_io.write_json(staging / "manifest.json", manifest)
         destination = bundle_io.commit(staging, Path(options.out))
     bundle_io.load(destination)  # what we wrote must verify
-    return ExportReport(destination, exports, simplifications, validations, profile, time.perf_counter() - started, manifest)
+    return ExportReport(destination, built, validations, profile, time.perf_counter() - started, manifest)
+
+
+def build_graph(model: RecSM, spec: GraphSpec, staging: Path, options: ExportOptions, provenance: dict, log) -> BuiltGraph:
+    """Export one graph into `staging`, simplify it and rewrite it for the CPU layout, as the options say."""
+    log(f"export {spec.file} (opset {options.opset}{', dynamic H, W' if options.dynamic else ''})")
+    exported = export_graph(model, spec, staging / spec.file, options.opset, options.height, options.width,
+                            options.dynamic, graph_metadata(model.cfg, spec, provenance, options))
+    if options.simplify:
+        simplified = simplify_graph(staging / spec.file)
+        if not simplified.simplified:
+            log(f"  onnxsim failed on {spec.file}; keeping the unsimplified graph ({simplified.error})")
+    else:
+        simplified = SimplifyResult(spec.file, False, exported.nodes, exported.nodes, 0.0, "skipped (--no-simplify)")
+    layout = None
+    if options.cpu_layout:
+        layout = align_for_blocked_layout(staging / spec.file)
+        if layout.error:
+            log(f"  CPU layout rewrite failed on {spec.file}; keeping the graph as it was ({layout.error})")
+    return BuiltGraph(spec, exported, simplified, layout)
 
 
 def validated_sessions(candidates: list[SessionSettings], validations: list[GraphValidation], profile: ProfileReport | None,
@@ -235,14 +243,16 @@ def _version(package: str) -> str:
         return "not installed"
 
 
-def build_manifest(options, cfg, provenance, specs, exports, simplifications, layouts, validations, profile) -> dict:
+def build_manifest(options: ExportOptions, cfg: RecSMConfig, provenance: dict, built: list[BuiltGraph],
+                   validations: list[GraphValidation], profile: ProfileReport | None) -> dict:
     graphs = {}
-    for spec, exported, simplified, layout in zip(specs, exports, simplifications, layouts):
+    for graph in built:
+        spec, simplified = graph.spec, graph.simplified
         io = spec.io_description("height" if options.dynamic else options.height, "width" if options.dynamic else options.width)
         graphs[spec.name] = {"file": spec.file, "k": spec.k, **io, "nodes_before": simplified.nodes_before,
                              "nodes_after": simplified.nodes_after, "simplified": simplified.simplified,
-                             "simplify_error": simplified.error, "export_seconds": round(exported.seconds, 2),
-                             "cpu_layout": layout.to_dict() if layout else "skipped (--no-cpu-layout)"}
+                             "simplify_error": simplified.error, "export_seconds": round(graph.exported.seconds, 2),
+                             "cpu_layout": graph.layout.to_dict() if graph.layout else "skipped (--no-cpu-layout)"}
     per_graph, per_session = {}, {}
     for v in validations:
         key = f"{v.provider} ({v.precision})"
@@ -286,6 +296,6 @@ def build_manifest(options, cfg, provenance, specs, exports, simplifications, la
             "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
             "versions": {"recsm-deploy": _version("recsm-deploy"), "torch": torch.__version__, "onnx": _version("onnx"),
                          "onnxruntime": _version("onnxruntime"), "onnxsim": _version("onnxsim"), "python": platform.python_version()},
-            "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+            "options": {k: (_portable(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
         },
     }

@@ -186,6 +186,7 @@ class RunnerStats:
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=1000))  # most recent frames
     total_ms: float = 0.0
     last_photometric_error: float = float("nan")
+    warnings: list = field(default_factory=list)  # input that works but costs accuracy (grayscale frames), each said once
 
     @property
     def mean_latency_ms(self) -> float:
@@ -198,6 +199,7 @@ class RunnerStats:
             "external_seeds": self.external_seeds, "keyframe_reasons": dict(self.keyframe_reasons), "keyframe_frames": list(self.keyframe_frames),
             "mean_latency_ms": self.mean_latency_ms, "median_latency_ms_recent": float(np.median(recent)),
             "p90_latency_ms_recent": float(np.percentile(recent, 90)), "last_photometric_error": self.last_photometric_error,
+            "warnings": list(self.warnings),
         }
 
 
@@ -226,11 +228,154 @@ def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_p
     raise ValueError("no provider this bundle was validated on is usable here: " + "; ".join(skipped))
 
 
+class FrameGeometry:
+    """How frames of any size map into the graphs' input and back: larger frames are scaled down
+    to fit, smaller ones are padded (replicated edges, like RAFT's InputPadder), never scaled up:
+    scaling up multiplies every disparity and pushes near objects past the model's range."""
+
+    def __init__(self, graph_shape: list, multiple: int):
+        self.dynamic = not all(isinstance(v, int) for v in graph_shape[2:])
+        self.graph_size = None if self.dynamic else (int(graph_shape[2]), int(graph_shape[3]))
+        self.multiple = multiple
+
+    def place(self, h: int, w: int) -> tuple[int, int, int, int]:
+        """(scaled h, scaled w, graph h, graph w) for a frame of h x w."""
+        if self.dynamic:
+            m = self.multiple
+            return h, w, -(-h // m) * m, -(-w // m) * m
+        gh, gw = self.graph_size
+        if h <= gh and w <= gw:
+            return h, w, gh, gw
+        scale = min(gh / h, gw / w)
+        return max(1, int(round(h * scale))), max(1, int(round(w * scale))), gh, gw
+
+    @staticmethod
+    def image_to_graph(frame: np.ndarray, placement) -> np.ndarray:
+        sh, sw, gh, gw = placement
+        image = frame.astype(np.float32)
+        if image.shape[:2] != (sh, sw):
+            image = _resize(image, sh, sw)
+        image = np.pad(image, ((0, gh - sh), (0, gw - sw), (0, 0)), mode="edge")
+        return np.ascontiguousarray(image.transpose(2, 0, 1)[None])
+
+    @staticmethod
+    def disparity_to_graph(disparity: np.ndarray, placement) -> np.ndarray:
+        sh, sw, gh, gw = placement
+        d = disparity.astype(np.float32)
+        if d.shape != (sh, sw):
+            d = _resize(d[..., None], sh, sw)[..., 0] * (sw / d.shape[1])
+        return np.ascontiguousarray(np.pad(d, ((0, gh - sh), (0, gw - sw)), mode="edge")[None, None])
+
+    @staticmethod
+    def disparity_from_graph(disparity: np.ndarray, placement, h: int, w: int) -> np.ndarray:
+        sh, sw, _, _ = placement
+        d = disparity[0, 0, :sh, :sw]
+        if (sh, sw) != (h, w):  # the frame was shrunk to fit: back to its size, disparity rescaled
+            d = _resize(d[..., None], h, w)[..., 0] * (w / sw)
+        return np.ascontiguousarray(d, dtype=np.float32)
+
+
+class KeyframePolicy:
+    """When the next frame goes through the keyframe graph instead of the step: the first frame,
+    after a reset, a change of frame size, every `every` frames if set, a non-finite output, and
+    when the photometric error says the recursion lost track (see the module docstring)."""
+
+    FIELDS = ("pending_reason", "frame_size", "since_keyframe", "baseline_error")
+
+    def __init__(self, every: int | None, ratio: float, floor: float):
+        if every is not None and every < 1:
+            raise ValueError(f"keyframe_every must be >= 1, got {every}")
+        self.every, self.ratio, self.floor = every, ratio, floor
+        self.start("first frame")
+
+    def start(self, reason: str) -> None:
+        """Forget the stream: the next frame is a keyframe for `reason`."""
+        self.pending_reason, self.frame_size, self.since_keyframe, self.baseline_error = reason, None, 0, None
+
+    def reason_for(self, size: tuple[int, int]) -> str | None:
+        if self.pending_reason:
+            return self.pending_reason
+        if self.frame_size != size:
+            return "frame size changed"
+        if self.every and self.since_keyframe >= self.every:
+            return f"every {self.every} frames"
+        return None
+
+    def lost_track(self, error: float) -> bool:
+        if self.baseline_error is None:
+            return False
+        return error > self.floor and error > self.ratio * self.baseline_error
+
+    def stepped(self, error: float) -> None:
+        """A step was kept: its error joins the running baseline."""
+        self.baseline_error = error if self.baseline_error is None else 0.9 * self.baseline_error + 0.1 * error
+
+    def restarted(self, error: float | None) -> None:
+        """A keyframe (or a user's seed, error None) starts the count and the baseline afresh."""
+        self.since_keyframe, self.baseline_error = 0, error
+
+    def done(self, size: tuple[int, int]) -> None:
+        self.frame_size, self.since_keyframe, self.pending_reason = size, self.since_keyframe + 1, None
+
+    def to_dict(self) -> dict:
+        return {name: getattr(self, name) for name in self.FIELDS}
+
+    def load(self, values: dict) -> None:
+        for name in self.FIELDS:
+            setattr(self, name, values[name])
+        self.frame_size = tuple(self.frame_size) if self.frame_size else None
+
+
+class GraphSessions:
+    """The step graph of one K and the keyframe graph, on one provider, with their input and output
+    names read from the manifest. On a GPU provider the state stays on the device between steps."""
+
+    def __init__(self, bundle_dir: Path, manifest: dict, step_graph: str, settings: _providers.SessionSettings):
+        graphs = manifest["graphs"]
+        self.settings = settings
+        self.on_device = _providers.spec(settings.provider).device == "gpu"
+        self.step = _providers.create_session(bundle_dir / graphs[step_graph]["file"], settings)
+        self.keyframe = _providers.create_session(bundle_dir / graphs[manifest["init_graph"]]["file"], settings)
+        for name, session in ((step_graph, self.step), (manifest["init_graph"], self.keyframe)):
+            check_graph_ports(bundle_dir / MANIFEST, name, graphs[name], session)
+        step_ports, key_ports = graphs[step_graph], graphs[manifest["init_graph"]]
+        if len(step_ports["inputs"]) != 3 or len(key_ports["inputs"]) != 2:
+            raise BundleSchemaError(f"{bundle_dir / MANIFEST}: a step graph takes (left, right, previous disparity) and the "
+                                    "keyframe graph (left, right)")
+        self.step_inputs = [p["name"] for p in step_ports["inputs"]]  # left, right, previous disparity
+        self.step_output = step_ports["outputs"][0]["name"]
+        self.keyframe_inputs = [p["name"] for p in key_ports["inputs"]]
+
+    def to_state(self, disparity: np.ndarray):
+        """The recursion's state as the step graph takes it (an OrtValue on the device for GPU providers)."""
+        return ort.OrtValue.ortvalue_from_numpy(disparity, "cuda", 0) if self.on_device else disparity
+
+    def run_keyframe(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        return self.keyframe.run(None, dict(zip(self.keyframe_inputs, (left, right))))[0]
+
+    def run_step(self, left: np.ndarray, right: np.ndarray, state) -> tuple[np.ndarray, object]:
+        """(disparity on the host, the new state)."""
+        if not self.on_device:
+            out = self.step.run(None, dict(zip(self.step_inputs, (left, right, state))))[0]
+            return out, out
+        state = state if isinstance(state, ort.OrtValue) else self.to_state(state)
+        binding = self.step.io_binding()
+        binding.bind_cpu_input(self.step_inputs[0], left)
+        binding.bind_cpu_input(self.step_inputs[1], right)
+        binding.bind_ortvalue_input(self.step_inputs[2], state)
+        binding.bind_output(self.step_output, "cuda", 0)
+        self.step.run_with_iobinding(binding)
+        new_state = binding.get_outputs()[0]
+        return new_state.numpy(), new_state
+
+
 class StreamRunner:
     """Runs a bundle frame after frame, owning the recursion's state.
 
-    One runner serves one stream from one thread at a time: a second `step` while one is running
-    raises RuntimeError instead of corrupting the state. Many runners in many threads are fine."""
+    Made of a `GraphSessions` (the ONNX Runtime sessions), a `FrameGeometry` (frames in and out of
+    the graphs' size) and a `KeyframePolicy` (when to re-seed); the runner holds the state and the
+    stats. One runner serves one stream from one thread at a time: a second `step` while one is
+    running raises RuntimeError instead of corrupting the state. Many runners in many threads are fine."""
 
     def __init__(self, bundle_dir, manifest: dict, providers=None, k: int | None = None, keyframe_every: int | None = None,
                  consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0):
@@ -242,32 +387,17 @@ class StreamRunner:
         self.k = max(steps) if k is None else int(k)
         if self.k not in steps:
             raise ValueError(f"K={self.k} is not in this bundle (it has K = {', '.join(map(str, sorted(steps)))})")
-        if keyframe_every is not None and keyframe_every < 1:
-            raise ValueError(f"keyframe_every must be >= 1, got {keyframe_every}")
-        self.keyframe_every = keyframe_every
-        self.consistency_ratio = consistency_ratio
-        self.consistency_floor = consistency_floor
+        self.policy = KeyframePolicy(keyframe_every, consistency_ratio, consistency_floor)
         # ONNX Runtime's workers spin after each run by default, on the cores where the video reader
         # and writer threads then want to run: the settings stop them when a run returns.
         self.session_settings, fallback = choose_session(manifest, providers, threads)
-        load = lambda name: _providers.create_session(self.bundle_dir / manifest["graphs"][name]["file"], self.session_settings)
-        self._step_session = load(steps[self.k])
-        self._init_session = load(manifest["init_graph"])
-        for name, session in ((steps[self.k], self._step_session), (manifest["init_graph"], self._init_session)):
-            check_graph_ports(self.bundle_dir / MANIFEST, name, manifest["graphs"][name], session)
+        self.sessions = GraphSessions(self.bundle_dir, manifest, steps[self.k], self.session_settings)
+        self.geometry = FrameGeometry(manifest["graphs"][steps[self.k]]["inputs"][0]["shape"],
+                                      int(manifest["input"]["padding_multiple"]))
         self.provider = self.session_settings.provider
-        shape = manifest["graphs"][steps[self.k]]["inputs"][0]["shape"]
-        self.dynamic = not all(isinstance(v, int) for v in shape[2:])
-        self.graph_size = None if self.dynamic else (int(shape[2]), int(shape[3]))
-        self.size_multiple = int(manifest["input"]["padding_multiple"])
-        self._use_device_state = _providers.spec(self.provider).device == "gpu"
         self.stats = RunnerStats(provider=self.provider, precision=self.session_settings.precision, fallback=fallback, k=self.k)
         self._state = None  # previous disparity at graph resolution ([1,1,h,w] numpy, or an OrtValue on device)
-        self._frame_size = None
         self._seed = None  # a user's initial disparity waiting for the next step
-        self._pending_reason = "first frame"
-        self._since_keyframe = 0
-        self._baseline_error = None
         self._busy = threading.Lock()
 
     @classmethod
@@ -275,12 +405,24 @@ class StreamRunner:
         """Verify the bundle and create the sessions (best available provider; largest K unless asked)."""
         return cls(bundle_dir, load_manifest(bundle_dir), providers=providers, k=k, **options)
 
+    @property
+    def keyframe_every(self) -> int | None:
+        return self.policy.every
+
     # --- state -----------------------------------------------------------------------------
     def reset(self, initial_disparity: np.ndarray | None = None) -> None:
         """Forget the state. The next step runs the keyframe graph, or starts from initial_disparity
         (HxW px at the size of the frames you will pass) if given."""
         with self._exclusive("reset"):
             self._reset(initial_disparity)
+
+    def new_stream(self) -> None:
+        """Start another stream with the same sessions: state, keyframe policy and stats as a freshly
+        opened runner's, so the stream's results are exactly those a new runner would give."""
+        with self._exclusive("new_stream"):
+            self._reset(None)
+            self.policy.start("first frame")
+            self.stats = RunnerStats(provider=self.provider, precision=self.stats.precision, fallback=self.stats.fallback, k=self.k)
 
     def _reset(self, initial_disparity: np.ndarray | None) -> None:
         if initial_disparity is not None:
@@ -293,8 +435,7 @@ class StreamRunner:
         else:
             self._seed = None
         self._state = None
-        self._baseline_error = None
-        self._pending_reason = "reset"
+        self.policy.pending_reason, self.policy.baseline_error = "reset", None
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The recursion's state and the keyframe policy's, as plain arrays (np.savez-able, no pickle):
@@ -303,8 +444,7 @@ class StreamRunner:
             state = self._state.numpy() if isinstance(self._state, ort.OrtValue) else self._state
             counters = {"frames": self.stats.frames, "keyframes": self.stats.keyframes, "external_seeds": self.stats.external_seeds,
                         "keyframe_reasons": dict(self.stats.keyframe_reasons), "keyframe_frames": list(self.stats.keyframe_frames),
-                        "frame_size": self._frame_size, "since_keyframe": self._since_keyframe,
-                        "baseline_error": self._baseline_error, "pending_reason": self._pending_reason, "k": self.k}
+                        **self.policy.to_dict(), "k": self.k, "warnings": list(self.stats.warnings)}
             return {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
                     "counters": np.array(json.dumps(counters))}
 
@@ -315,14 +455,12 @@ class StreamRunner:
             if counters["k"] != self.k:
                 raise ValueError(f"the snapshot was taken at K={counters['k']}, this runner runs K={self.k}")
             state = np.asarray(snapshot["state"], np.float32)
-            self._state = None if state.size == 0 else np.ascontiguousarray(state)
-            if self._use_device_state and self._state is not None:
-                self._state = ort.OrtValue.ortvalue_from_numpy(self._state, "cuda", 0)
-            self._frame_size = tuple(counters["frame_size"]) if counters["frame_size"] else None
-            self._since_keyframe, self._baseline_error = counters["since_keyframe"], counters["baseline_error"]
-            self._pending_reason, self._seed = counters["pending_reason"], None
+            self._state = None if state.size == 0 else self.sessions.to_state(np.ascontiguousarray(state))
+            self.policy.load(counters)
+            self._seed = None
             self.stats.frames, self.stats.keyframes = counters["frames"], counters["keyframes"]
             self.stats.external_seeds = counters["external_seeds"]
+            self.stats.warnings = list(counters.get("warnings", []))
             self.stats.keyframe_reasons = Counter(counters["keyframe_reasons"])
             self.stats.keyframe_frames.clear()
             self.stats.keyframe_frames.extend(tuple(item) for item in counters["keyframe_frames"])
@@ -344,139 +482,70 @@ class StreamRunner:
             self._busy.release()
 
     def _step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        left_f, right_f = self._check_frame(left, "left"), self._check_frame(right, "right")
+        left_f, right_f = _check_frame(left, "left"), _check_frame(right, "right")
         if left_f.shape != right_f.shape:
             raise ValueError(f"left {left_f.shape[:2]} and right {right_f.shape[:2]} frames differ in size")
+        if self.stats.frames == 0 and _is_grayscale(left_f) and GRAYSCALE_WARNING not in self.stats.warnings:
+            self.stats.warnings.append(GRAYSCALE_WARNING)
         started = time.perf_counter()
         h, w = left_f.shape[:2]
-        geometry = self._geometry(h, w)
+        placement = self.geometry.place(h, w)
         if self._seed is not None and self._seed.shape != (h, w):
             raise ValueError(f"initial_disparity is {self._seed.shape}, frames are {(h, w)}")
-        left_g, right_g = self._to_graph(left_f, geometry), self._to_graph(right_f, geometry)
-        reason = self._keyframe_reason((h, w))
+        left_g, right_g = self.geometry.image_to_graph(left_f, placement), self.geometry.image_to_graph(right_f, placement)
+        reason = self.policy.reason_for((h, w))
         if self._seed is not None:
-            self._state = self._disparity_to_graph(self._seed, geometry)
+            self._state = self.sessions.to_state(self.geometry.disparity_to_graph(self._seed, placement))
             self._seed, reason = None, None
-            self._since_keyframe = 0
+            self.policy.restarted(None)
             self.stats.external_seeds += 1
         if reason is None:
-            disparity = self._run_step(left_g, right_g)
+            disparity, state = self.sessions.run_step(left_g, right_g, self._state)
             if not np.all(np.isfinite(disparity)):
                 reason = "non-finite output"
             else:
                 error = _photometric_error(left_g, right_g, disparity)
                 self.stats.last_photometric_error = error
-                if self._lost_track(error):
+                if self.policy.lost_track(error):
                     reason = "lost track"
                 else:
-                    self._baseline_error = error if self._baseline_error is None else 0.9 * self._baseline_error + 0.1 * error
+                    self.policy.stepped(error)
+                    self._state = state
         if reason is not None:
-            disparity = self._run_keyframe(left_g, right_g)
+            disparity = self.sessions.run_keyframe(left_g, right_g)
+            self._state = self.sessions.to_state(disparity)
             self.stats.keyframes += 1
             self.stats.keyframe_reasons[reason] += 1
             self.stats.keyframe_frames.append((self.stats.frames, reason))
-            self._since_keyframe = 0
-            self._baseline_error = _photometric_error(left_g, right_g, disparity)
-            self.stats.last_photometric_error = self._baseline_error
-        self._frame_size = (h, w)
-        self._since_keyframe += 1
-        self._pending_reason = None
-        out = self._from_graph(disparity, geometry, h, w)
+            self.policy.restarted(_photometric_error(left_g, right_g, disparity))
+            self.stats.last_photometric_error = self.policy.baseline_error
+        self.policy.done((h, w))
+        out = self.geometry.disparity_from_graph(disparity, placement, h, w)
         elapsed = (time.perf_counter() - started) * 1000
         self.stats.frames += 1
         self.stats.latency_ms.append(elapsed)
         self.stats.total_ms += elapsed
         return out
 
-    # --- internals -------------------------------------------------------------------------
-    def _keyframe_reason(self, size) -> str | None:
-        if self._pending_reason:
-            return self._pending_reason if self._seed is None else None
-        if self._frame_size != size:
-            return "frame size changed"
-        if self.keyframe_every and self._since_keyframe >= self.keyframe_every:
-            return f"every {self.keyframe_every} frames"
-        return None
 
-    def _lost_track(self, error: float) -> bool:
-        if self._baseline_error is None:
-            return False
-        return error > self.consistency_floor and error > self.consistency_ratio * self._baseline_error
-
-    @staticmethod
-    def _check_frame(frame, name: str) -> np.ndarray:
-        if not isinstance(frame, np.ndarray):
-            raise ValueError(f"{name} frame must be a numpy array, got {type(frame).__name__}")
-        if frame.size == 0:
-            raise ValueError(f"{name} frame is empty (shape {frame.shape})")
-        if frame.ndim != 3 or frame.shape[2] != 3:
-            raise ValueError(f"{name} frame must be HxWx3 RGB, got shape {frame.shape}")
-        if frame.dtype == np.uint8:
-            return frame
-        if frame.dtype == np.float32:
-            if not np.all(np.isfinite(frame)):
-                raise ValueError(f"{name} frame contains non-finite values")
-            return frame
-        raise ValueError(f"{name} frame must be uint8 or float32 (0..255), got {frame.dtype}")
-
-    def _geometry(self, h: int, w: int):
-        """(scaled h, scaled w, graph h, graph w): how a frame maps into the graph input."""
-        if self.dynamic:
-            m = self.size_multiple
-            return h, w, -(-h // m) * m, -(-w // m) * m
-        # Larger frames are scaled down to fit; smaller ones are padded, not scaled up: scaling up
-        # multiplies every disparity and pushes near objects past the model's range (the 256x512
-        # sample scaled by 1.5 into 384x1248: D1 31.5 -> 45.0 %).
-        gh, gw = self.graph_size
-        if h <= gh and w <= gw:
-            return h, w, gh, gw
-        scale = min(gh / h, gw / w)
-        return max(1, int(round(h * scale))), max(1, int(round(w * scale))), gh, gw
-
-    @staticmethod
-    def _to_graph(frame: np.ndarray, geometry) -> np.ndarray:
-        sh, sw, gh, gw = geometry
-        image = frame.astype(np.float32)
-        if image.shape[:2] != (sh, sw):
-            image = _resize(image, sh, sw)
-        image = np.pad(image, ((0, gh - sh), (0, gw - sw), (0, 0)), mode="edge")  # replicate, like RAFT's InputPadder
-        return np.ascontiguousarray(image.transpose(2, 0, 1)[None])
-
-    def _disparity_to_graph(self, disparity: np.ndarray, geometry) -> np.ndarray:
-        sh, sw, gh, gw = geometry
-        d = disparity.astype(np.float32)
-        if d.shape != (sh, sw):
-            d = _resize(d[..., None], sh, sw)[..., 0] * (sw / d.shape[1])
-        return np.ascontiguousarray(np.pad(d, ((0, gh - sh), (0, gw - sw)), mode="edge")[None, None])
-
-    @staticmethod
-    def _from_graph(disparity: np.ndarray, geometry, h: int, w: int) -> np.ndarray:
-        sh, sw, _, _ = geometry
-        d = disparity[0, 0, :sh, :sw]
-        if (sh, sw) != (h, w):  # the frame was shrunk to fit: back to its size, disparity rescaled
-            d = _resize(d[..., None], h, w)[..., 0] * (w / sw)
-        return np.ascontiguousarray(d, dtype=np.float32)
-
-    def _run_keyframe(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        out = self._init_session.run(None, {"left": left, "right": right})[0]
-        self._state = ort.OrtValue.ortvalue_from_numpy(out, "cuda", 0) if self._use_device_state else out
-        return out
-
-    def _run_step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        if not self._use_device_state:
-            out = self._step_session.run(None, {"left": left, "right": right, "prev_disp": self._state})[0]
-            self._state = out
-            return out
-        # CUDA/TensorRT: the state stays on the device between frames (IOBinding).
-        state = self._state if isinstance(self._state, ort.OrtValue) else ort.OrtValue.ortvalue_from_numpy(self._state, "cuda", 0)
-        binding = self._step_session.io_binding()
-        binding.bind_cpu_input("left", left)
-        binding.bind_cpu_input("right", right)
-        binding.bind_ortvalue_input("prev_disp", state)
-        binding.bind_output("disp", "cuda", 0)
-        self._step_session.run_with_iobinding(binding)
-        self._state = binding.get_outputs()[0]
-        return self._state.numpy()
+def _check_frame(frame, name: str) -> np.ndarray:
+    if not isinstance(frame, np.ndarray):
+        raise ValueError(f"{name} frame must be a numpy array, got {type(frame).__name__}")
+    if frame.size == 0:
+        raise ValueError(f"{name} frame is empty (shape {frame.shape})")
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"{name} frame must be HxWx3 RGB, got shape {frame.shape}")
+    if frame.dtype == np.uint8:
+        return frame
+    if frame.dtype == np.float32:
+        if not np.all(np.isfinite(frame)):
+            raise ValueError(f"{name} frame contains non-finite values")
+        brightest = float(frame.max())
+        if 0 < brightest <= 1.0:  # a 0..1 image read as 0..255 is a black frame to the model
+            raise ValueError(f"{name} frame is float32 with values up to {brightest:.3g}: frames are 0..255; "
+                             "scale a 0..1 image by 255 first")
+        return frame
+    raise ValueError(f"{name} frame must be uint8 or float32 (0..255), got {frame.dtype}")
 
 
 def _resize(image: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -490,6 +559,15 @@ def _resize(image: np.ndarray, h: int, w: int) -> np.ndarray:
     top = image[y0][:, x0] * (1 - wx) + image[y0][:, x1] * wx
     bottom = image[y1][:, x0] * (1 - wx) + image[y1][:, x1] * wx
     return (top * (1 - wy) + bottom * wy).astype(np.float32)
+
+
+GRAYSCALE_WARNING = ("grayscale frames (the three colour channels are equal): the model was trained on colour "
+                     "and is less accurate on grey images")
+
+
+def _is_grayscale(frame: np.ndarray) -> bool:
+    sample = frame[::4, ::4]
+    return bool(np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 1], sample[..., 2]))
 
 
 def _photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> float:

@@ -201,7 +201,9 @@ class _Writer(threading.Thread):
 
 
 def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
-               progress: Callable[[int, float], None] | None = None) -> RunResult:
+               progress: Callable[[int, float], None] | None = None, decoder_log=None) -> RunResult:
+    """Stream `source` through `runner` into `options.out`. `decoder_log` (a `decoder_log.DecoderLog`
+    listening while this runs) makes the errors FFmpeg printed a problem of the run."""
     gt_files = ground_truth_files(options.gt_dir, source) if options.gt_dir else None  # bad input fails before any output changes
     out = Path(options.out)
     first_frame = 0
@@ -244,7 +246,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
 
     reader = threading.Thread(target=read, daemon=True)
     writer = _Writer(options, build_sinks(options, out, source.fps), out)
-    stop = _StopOnSignal()
+    stop = StopOnSignal()
     reader.start()
     writer.start()
     started = time.perf_counter()
@@ -277,6 +279,11 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     if reader_error:
         raise reader_error[0]
     problems = _describe_problems(source, first_frame + count)
+    if decoder_log is not None:
+        decoder_log.sync()
+        if decoder_log.count:
+            problems.append(f"the video decoder reported {decoder_log.count} error(s), so some frames may be damaged "
+                            f"(first: {decoder_log.errors[0]})")
     result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems,
                        resumed_at=first_frame if options.resume else None, interrupted=stop.signal)
     if gt_files is not None:
@@ -291,7 +298,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     return result
 
 
-class _StopOnSignal:
+class StopOnSignal:
     """SIGINT / SIGTERM while the stream runs: finish the frame in flight, then stop (main thread only)."""
 
     def __init__(self):

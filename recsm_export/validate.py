@@ -7,11 +7,10 @@ that compound through the recursion show.
 
 Open loop, every pixel of every frame must be within atol. Closed loop the bounds are on the
 error's distribution, and they widen to what the model itself does with an error of the export's
-size. The trained recursion amplifies float rounding at a few unstable pixels (where a soft-argmin
-is split between two candidates) frame after frame: torch against torch, a K=3 closed loop started
-from a context perturbed by +-1e-4 px differs after 10 frames by p99 0.03 px and max 0.29 px at
-384x1248, about what ONNX Runtime's graph does; ORT's own kernels at another optimisation level
-moved 2 of 479,232 pixels past 0.5 px. So each closed-loop frame must have its 99th percentile
+size: a recursion amplifies float rounding at a few unstable pixels (where a soft-argmin is split
+between two candidates) frame after frame, so torch against torch differs from a seed perturbed by
+rounding-sized noise about as much as a correct ONNX graph does (measurements in
+docs/design-notes.md). So each closed-loop frame must have its 99th percentile
 within atol, its 99.9th within CLOSED_LOOP_TAIL_FACTOR x atol and every pixel within
 CLOSED_LOOP_MAX_FACTOR x atol, or within SENSITIVITY_FACTOR x the same statistic of a reference:
 torch's closed loop from the shared seed perturbed by uniform noise as large as this graph's worst

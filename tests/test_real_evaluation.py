@@ -115,4 +115,4 @@ def test_recsm_eval_with_a_real_clip_writes_report_and_pictures(tmp_path, tiny_c
     assert set(report["stability"]) == {"aloe", "synthetic 900001"}
     assert (out.parent / "eval-aloe.png").is_file() and (out.parent / "eval-synthetic-900001.png").is_file()
     missing = CliRunner().invoke(eval_app, ["--checkpoint", str(tmp_path / "tiny.safetensors"), "--aloe", str(tmp_path / "none")])
-    assert missing.exit_code == 2 and "aloeL.jpg" in missing.output
+    assert missing.exit_code == 1 and "aloeL.jpg" in missing.output

@@ -1,5 +1,6 @@
 import json
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -10,6 +11,8 @@ from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
 from recsm.data.synthetic import generate_clip
 from recsm.disparity_io import read_kitti_png
 from recsm_export.cli.run import app
+
+from .processes import cli_process
 
 cli = CliRunner()
 
@@ -162,6 +165,29 @@ def test_frame_that_fails_to_decode_mid_video_is_reported(tiny_bundle, tmp_path)
     assert json.loads((tmp_path / "o" / "stats.json").read_text())["frames"] == written
 
 
+def test_a_damaged_ffv1_stream_that_still_decodes_is_a_problem(tiny_bundle, tmp_path):
+    video = write_side_by_side_video(generate_clip(5, 64, 128, 12), tmp_path / "clip.mkv")
+    data = bytearray(video.read_bytes())
+    at = int(len(data) * 0.3)
+    data[at:at + 4096] = bytes(4096)  # inside frame data: FFmpeg still hands back all 12 frames, with slice CRC errors
+    video.write_bytes(bytes(data))
+    result = run(tiny_bundle.bundle, "--video", video, "--out", tmp_path / "o")
+    assert result.exit_code == 3, result.output
+    assert "the video decoder reported" in result.output and "CRC mismatch" in result.output
+    stats = json.loads((tmp_path / "o" / "stats.json").read_text())
+    assert stats["frames"] == 12 and any("decoder reported" in p for p in stats["problems"])
+
+
+def test_grayscale_frames_get_a_warning(tiny_bundle, clip, tmp_path):
+    grey = replace(clip, left=np.repeat(clip.left.mean(-1, keepdims=True).astype(np.uint8), 3, -1),
+                   right=np.repeat(clip.right.mean(-1, keepdims=True).astype(np.uint8), 3, -1))
+    video = write_side_by_side_video(grey, tmp_path / "grey.mkv")
+    result = run(tiny_bundle.bundle, "--video", video, "--out", tmp_path / "o")
+    assert result.exit_code == 0, result.output
+    assert "warning: grayscale frames" in result.output
+    assert json.loads((tmp_path / "o" / "stats.json").read_text())["runner"]["warnings"]
+
+
 def test_bundle_that_fails_verification_is_refused(tiny_bundle, inputs, tmp_path):
     copy = tmp_path / "bundle"
     shutil.copytree(tiny_bundle.bundle, copy)
@@ -250,17 +276,6 @@ def long_video(tmp_path_factory):
     return path
 
 
-def _cli_process(args, **popen):
-    """recsm-run in a process of its own (to be killed), from the project root."""
-    import os
-    import subprocess
-    import sys
-
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    code = f"import sys; from recsm_export.cli.run import main; sys.argv[1:] = {args!r}; main()"
-    return subprocess.Popen([sys.executable, "-c", code], cwd=root, stdout=subprocess.DEVNULL, **popen)
-
-
 def _files(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
             if p.is_file() and not p.name.startswith(".") and p.name != "stats.json"}
@@ -278,7 +293,7 @@ def test_a_killed_run_leaves_complete_files_and_resume_finishes_it_identically(t
     for attempt in range(3):
         out = tmp_path / f"killed{attempt}"
         args = [str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--npy", "--threads", "1"]
-        child = _cli_process(args, stderr=subprocess.DEVNULL)
+        child = cli_process(args, stderr=subprocess.DEVNULL)
         target = int(rng.integers(2, 18))
         deadline = time.time() + 120
         while not (out / "npy").is_dir() or len([p for p in (out / "npy").iterdir() if not p.name.startswith(".")]) < target:
@@ -306,7 +321,7 @@ def test_sigterm_finishes_the_frame_in_flight_and_exits_143(tiny_bundle, long_vi
 
     out = tmp_path / "out"
     args = [str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--threads", "1"]
-    child = _cli_process(args, stderr=subprocess.PIPE, text=True)
+    child = cli_process(args, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not (out / "disp").is_dir() or len(list((out / "disp").iterdir())) < 3:
         assert child.poll() is None and time.time() < deadline

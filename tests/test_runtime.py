@@ -99,13 +99,13 @@ def test_reseed_triggers(tiny_bundle, clip):
 def test_non_finite_output_reseeds(tiny_bundle, clip):
     runner = StreamRunner.open(tiny_bundle.bundle)
     runner.step(clip.left[0], clip.right[0])
-    real = runner._step_session
+    real = runner.sessions.step
 
     class NaNSession:
         def run(self, outputs, feeds):
             return [np.full_like(real.run(outputs, feeds)[0], np.nan)]
 
-    runner._step_session = NaNSession()
+    runner.sessions.step = NaNSession()
     out = runner.step(clip.left[1], clip.right[1])
     assert np.all(np.isfinite(out))
     assert runner.stats.keyframe_reasons["non-finite output"] == 1
@@ -137,6 +137,7 @@ def test_scene_cut_is_detected_as_lost_track(tiny_bundle):
         (np.zeros((0, 128, 3), np.uint8), None, "is empty"),
         (np.zeros((64, 128, 3), np.uint8), np.zeros((64, 96, 3), np.uint8), r"differ in size"),
         ([[1, 2, 3]], None, "must be a numpy array"),
+        (np.full((64, 128, 3), 0.8, np.float32), None, r"values up to 0.8: frames are 0..255"),
     ],
 )
 def test_bad_input_raises_and_keeps_state(tiny_bundle, clip, left, right, message):
@@ -150,6 +151,17 @@ def test_bad_input_raises_and_keeps_state(tiny_bundle, clip, left, right, messag
     assert runner.stats.keyframes == 1  # the next good frame continues the recursion
     runner.step(clip.left[1], clip.right[1])
     assert runner.stats.keyframes == 1
+
+
+def test_a_new_stream_gives_what_a_freshly_opened_runner_gives(tiny_bundle, clip):
+    used = StreamRunner.open(tiny_bundle.bundle, keyframe_every=3)
+    for index in range(len(clip)):
+        used.step(clip.left[index], clip.right[index])
+    used.new_stream()
+    fresh = StreamRunner.open(tiny_bundle.bundle, keyframe_every=3)
+    for index in reversed(range(len(clip))):
+        np.testing.assert_array_equal(used.step(clip.left[index], clip.right[index]), fresh.step(clip.left[index], clip.right[index]))
+    assert used.stats.keyframe_frames == fresh.stats.keyframe_frames and used.stats.frames == len(clip)
 
 
 def test_smaller_frames_are_padded_and_larger_ones_resized(tiny_bundle, clip):

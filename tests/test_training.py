@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -126,3 +128,16 @@ def test_train_only_changes_the_named_modules_and_leaves_the_rest_exact(tmp_path
         train(tiny_train_config(tmp_path / "third", 1, init_from=str(first.checkpoint), train_only=("mrem.1",)), log=lambda m: None)
     with pytest.raises(ValueError, match="needs --init-from"):
         train(tiny_train_config(tmp_path / "fourth", 1, reinitialise=("mrems.1",)), log=lambda m: None)
+
+
+def test_each_validated_step_keeps_its_weights_and_peak_lr_sets_the_plateau(tmp_path):
+    result = train(tiny_train_config(tmp_path / "run", 4, eval_every=2, peak_lr=1e-4), log=lambda m: None)
+    kept = sorted(p.name for p in (tmp_path / "run").glob("model_step*.safetensors"))
+    assert kept == ["model_step2.safetensors", "model_step4.safetensors"]
+    final, last = load_checkpoint(result.checkpoint).state_dict(), load_checkpoint(tmp_path / "run" / kept[-1]).state_dict()
+    for name in final:
+        torch.testing.assert_close(final[name], last[name], rtol=0, atol=0, msg=name)
+    log = [json.loads(line) for line in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
+    assert max(row["lr"] for row in log) == pytest.approx(1e-4)
+    with pytest.raises(ValueError, match="--peak-lr must be positive"):
+        train(tiny_train_config(tmp_path / "bad", 1, peak_lr=0.0), log=lambda m: None)

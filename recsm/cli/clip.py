@@ -36,7 +36,7 @@ def run(
             bank = TextureBank.load(ensure_texture_bank(texture_bank, log=typer.echo))
         except (ValueError, FileNotFoundError, FileExistsError) as error:
             typer.echo(f"error: {error}", err=True)
-            raise typer.Exit(2)
+            raise typer.Exit(1)
         clip = generate_flying_clip(seed, height, width, frames, bank)
     else:
         raise typer.BadParameter(f"unknown generator {generator!r}; use 'flying' or 'road'")

@@ -85,7 +85,7 @@ def run(
         model = load_checkpoint(checkpoint)
     except CheckpointError as error:
         console.print(f"[red]error:[/red] {error}")
-        raise typer.Exit(2)
+        raise typer.Exit(1)
     ks = _parse_ints(k) if k else list(range(1, model.cfg.num_scs + 1))
     bad = [v for v in ks if not 1 <= v <= model.cfg.num_scs]
     if bad:
@@ -97,7 +97,7 @@ def run(
         except (FileNotFoundError, ValueError) as error:
             if aloe is not None:
                 console.print(f"[red]error:[/red] {error}")
-                raise typer.Exit(2)
+                raise typer.Exit(1)
             console.print(f"note: real clip skipped: {error}")
     clips = [generate_clip(s, height, width, frames) for s in _parse_ints(seeds)]
     report = evaluate_clips(model, clips, ks)

@@ -45,6 +45,7 @@ def run(
     settle_weight: float = typer.Option(0.0, help="weight of |step(c) - c| on still sequences, c the model's own output"),
     consistency_weight: float = typer.Option(0.0, help="weight of the contraction term |step(c + noise) - step(c)|"),
     consistency_noise: float = typer.Option(0.5, help="amplitude (px) of the noise added to the context for that term"),
+    peak_lr: float = typer.Option(4e-4, help="the learning rate's plateau (the paper's 4e-4); lower for a gentle fine-tune"),
 ) -> None:
     if preset not in RecSMConfig.preset_names():
         raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}")
@@ -57,7 +58,7 @@ def run(
         checkpoint_every=checkpoint_every, threads=threads, flying_fraction=flying_fraction,
         texture_bank=str(texture_bank) if texture_bank else None, camera_effects=camera_effects,
         static_probability=static_probability, road_photo_fraction=road_photo_fraction, settle_weight=settle_weight,
-        consistency_weight=consistency_weight, consistency_noise=consistency_noise,
+        consistency_weight=consistency_weight, consistency_noise=consistency_noise, peak_lr=peak_lr,
     )
     columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.3f}"),
                TextColumn("{task.fields[speed]:.2f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn())
@@ -77,7 +78,7 @@ def run(
             result = train(cfg, progress=on_step, log=lambda m: bar.console.print(m))
         except (ValueError, FileNotFoundError, CheckpointError) as error:
             console.print(f"[red]error:[/red] {error}")
-            raise typer.Exit(2)
+            raise typer.Exit(1)
     console.print(f"done: {result.steps_done} steps in {result.seconds:.0f} s, final loss {result.final_loss:.3f}; weights at {result.checkpoint}")
 
 

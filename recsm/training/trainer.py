@@ -7,7 +7,8 @@ is trained on every first frame.
 
 Checkpoints: `model.safetensors` (weights + config, what load_checkpoint reads) and
 `train_state.safetensors` (weights, Adam state, step, RNG state) for --resume; both written
-atomically, so a killed run leaves the previous complete pair.
+atomically, so a killed run leaves the previous complete pair. At every validation the weights are
+also kept as `model_stepN.safetensors`, so the best validated step can be chosen after the run.
 """
 
 from __future__ import annotations
@@ -57,7 +58,7 @@ class TrainConfig:
     checkpoint_every: int = 250
     eval_frames: int = 10
     threads: int = 0  # 0: torch's default
-    # Real image statistics (issue 13): share of the pool from the flying-objects generator, its photographs,
+    # Real image statistics: share of the pool from the flying-objects generator, its photographs,
     # per-view camera realism, and still sequences.
     flying_fraction: float = 0.0
     texture_bank: str | None = None  # folder; built from the installed packages' photographs when it has no bank.json
@@ -70,6 +71,7 @@ class TrainConfig:
     # Contraction: weight of |step(c + noise) - step(c)| on the last frame of each sequence, and the noise (px).
     consistency_weight: float = 0.0
     consistency_noise: float = 0.5
+    peak_lr: float = PaperSchedule.peak_lr  # the schedule's plateau; lower keeps a fine-tune near the weights it starts from
 
 
 @dataclass
@@ -228,6 +230,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     rng = np.random.default_rng(cfg.seed)
     model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k)
     model = RecSM(model_cfg)
+    if not cfg.peak_lr > 0:
+        raise ValueError(f"--peak-lr must be positive, got {cfg.peak_lr}")
     if cfg.init_from and cfg.resume:
         raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
     if cfg.reinitialise and not cfg.init_from:
@@ -245,8 +249,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         log(message)
     parameters = freeze_all_but(model, tuple(cfg.train_only)) if cfg.train_only else list(model.parameters())
     training_mode(model)
-    optimizer = torch.optim.Adam(parameters, lr=PaperSchedule(cfg.steps).start_lr, betas=(0.9, 0.999))
-    schedule = PaperSchedule(cfg.steps)
+    schedule = PaperSchedule(cfg.steps, start_lr=min(PaperSchedule.start_lr, cfg.peak_lr), peak_lr=cfg.peak_lr)
+    optimizer = torch.optim.Adam(parameters, lr=schedule.start_lr, betas=(0.9, 0.999))
     state_path = out / "train_state.safetensors"
     step, history = 0, []
     if cfg.resume:
@@ -292,6 +296,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             if flying_validation:
                 record["validation_flying"] = validate(model, flying_validation, cfg.k)
                 log(f"step {step}: validation (flying) {record['validation_flying']}")
+            # The weights behind each validation figure stay: the best one can be picked afterwards.
+            save_checkpoint(model, out / f"model_step{step}.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
         with open(log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
         history.append({"step": step, "loss": float(np.mean(recent[-50:]))})

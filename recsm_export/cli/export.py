@@ -18,6 +18,7 @@ from ..validate import ValidationError
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
+DEFAULTS = ExportOptions()  # the options' defaults live in ExportOptions only
 
 
 def parse_k(text: str) -> list[int]:
@@ -72,24 +73,24 @@ def summary_tables(report: ExportReport) -> list[Table]:
 
 @app.command()
 def run(
-    k: str = typer.Option("3", help="K per step graph: one value or a list such as 1,2,3"),
-    opset: int = typer.Option(17, help="ONNX opset; the export fails if the file has another"),
+    k: str = typer.Option(",".join(map(str, DEFAULTS.k)), help="K per step graph: one value or a list such as 1,2,3"),
+    opset: int = typer.Option(DEFAULTS.opset, help="ONNX opset; the export fails if the file has another"),
     checkpoint: Optional[Path] = typer.Option(None, help="weights (default: the shipped artifacts/recsm-lite.safetensors)"),
-    height: int = typer.Option(384),
-    width: int = typer.Option(1248),
+    height: int = typer.Option(DEFAULTS.height),
+    width: int = typer.Option(DEFAULTS.width),
     dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
-    out: Path = typer.Option(Path("bundle"), help="bundle directory (replaced only by a complete, validated bundle)"),
+    out: Path = typer.Option(DEFAULTS.out, help="bundle directory (replaced only by a complete, validated bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to validate and profile besides the CPU provider (default: every usable one)"),
-    precisions: str = typer.Option("fp32", help="compute precisions to validate and time each provider at where it offers them, e.g. fp32,bf16,fp16 (OpenVINO); a failing one is left out of the bundle with its figures"),
-    frames: int = typer.Option(10, help="closed-loop validation length"),
-    atol: float = typer.Option(0.05, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
+    precisions: str = typer.Option(",".join(DEFAULTS.precisions), help="compute precisions to validate and time each provider at where it offers them, e.g. fp32,bf16,fp16 (OpenVINO); a failing one is left out of the bundle with its figures"),
+    frames: int = typer.Option(DEFAULTS.frames, help="closed-loop validation length"),
+    atol: float = typer.Option(DEFAULTS.atol, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
     no_cpu_layout: bool = typer.Option(False, "--no-cpu-layout", help="skip the exact rewrites for ONNX Runtime's blocked CPU layout"),
     skip_profile: bool = typer.Option(False, "--skip-profile"),
     random_init: bool = typer.Option(False, "--random-init", help="untrained weights of --preset (profiling only)"),
-    preset: str = typer.Option("lite", help="preset for --random-init"),
-    profile_runs: int = typer.Option(10, help="timed runs per graph and provider"),
-    threads: int = typer.Option(0, help="intra-op threads for ONNX Runtime and torch (0: their defaults)"),
+    preset: str = typer.Option(DEFAULTS.preset, help="preset for --random-init"),
+    profile_runs: int = typer.Option(DEFAULTS.profile_runs, help="timed runs per graph and provider"),
+    threads: int = typer.Option(DEFAULTS.threads, help="intra-op threads for ONNX Runtime and torch (0: their defaults)"),
 ) -> None:
     options = ExportOptions(
         k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,

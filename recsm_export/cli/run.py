@@ -1,14 +1,19 @@
 """recsm-run: stream stereo video through a RecSM bundle.
 
+One stream: --video (and --right). Many streams: --videos LIST_OR_DIR --out DIR, spread over
+Ray workers (pip install 'recsm-deploy[ray]'); rerunning the same command resumes the job.
+
 Exit codes: 0 done; 1 bad input or bundle (nothing processed, nothing existing lost);
 3 finished with input problems (a frame failed to decode, or left/right lengths differ):
-every good frame before the problem is written and reported; 130 / 143 stopped by SIGINT /
-SIGTERM after the frame in flight (--resume continues).
+every good frame before the problem is written and reported; with --videos, 3 also when some
+sources failed (the others are done, job.json names the reasons); 130 / 143 stopped by SIGINT /
+SIGTERM after the frame in flight (--resume continues; with --videos, rerun the command).
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 from pathlib import Path
 from typing import Optional
 
@@ -17,12 +22,15 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..calibration import CalibrationError, load_calibration
+from ..decoder_log import DecoderLog
 from ..runtime import BundleError, StreamRunner
 from ..stream_job import OutputExistsError, RunOptions, run_stream
 from ..streams import StreamError, open_source
 
 app = typer.Typer(add_completion=False, help=__doc__)
-console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
+# soft_wrap: an error stays on one line, whatever the terminal width. The terminal is decided now:
+# while a stream runs, stderr goes through DecoderLog's pipe and would no longer look like one.
+console = Console(stderr=True, soft_wrap=True, force_terminal=sys.stderr.isatty() or None)
 
 
 def default_out(video: Path) -> Path:
@@ -38,7 +46,10 @@ def fail(message: str, code: int = 1):
 @app.command()
 def run(
     bundle: Path = typer.Argument(..., help="bundle directory written by recsm-export"),
-    video: Path = typer.Option(..., "--video", help="side-by-side video, left video (with --right), or a folder of left/right images"),
+    video: Optional[Path] = typer.Option(None, "--video", help="side-by-side video, left video (with --right), or a folder of left/right images"),
+    videos: Optional[Path] = typer.Option(None, "--videos", help="many streams: a folder of sources, or a list file of 'VIDEO [--right VIDEO] [--gt DIR]' lines (needs --out)"),
+    workers: int = typer.Option(2, "--workers", help="with --videos: Ray workers, one stream at a time each"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)"),
     right: Optional[Path] = typer.Option(None, "--right", help="right-view video when --video is the left view"),
     out: Optional[Path] = typer.Option(None, help="output folder (default: next to the input, <name>_recsm)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier recsm-run result folder"),
@@ -58,6 +69,18 @@ def run(
     ply_every: int = typer.Option(0, help="ply/: a coloured point cloud every N frames (needs --calib; 0: none)"),
     depth_preview: bool = typer.Option(False, "--depth-preview", help="depth_preview.mp4: left frame beside its colourised depth (needs --calib)"),
 ) -> None:
+    if videos is not None:
+        if video is not None or right is not None or gt is not None:
+            fail("--videos names every source (and its --right, --gt in a list file): drop --video, --right and --gt")
+        if calib or depth or depth_npy or ply_every or depth_preview or resume or overwrite:
+            fail("--videos does not take --calib, depth outputs, --resume or --overwrite: rerunning the command resumes the job")
+        if out is None:
+            fail("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
+        raise typer.Exit(_run_many(bundle, videos, out, workers, ray_address, k=k, providers=providers,
+                                   keyframe_every=keyframe_every, threads=threads, png=png, npy=npy, preview=preview,
+                                   max_frames=max_frames))
+    if video is None:
+        fail("name the input: --video PATH (one stream) or --videos LIST_OR_DIR (many)")
     try:
         source = open_source(video, right)
     except StreamError as error:
@@ -90,11 +113,15 @@ def run(
     try:
         with Progress(*columns, console=console) as bar:
             task = bar.add_task("run", total=max_frames, fps=0.0)
-            result = run_stream(runner, source, options, progress=lambda n, fps: bar.update(task, completed=n, fps=fps))
+            with DecoderLog() as decoder_log:
+                result = run_stream(runner, source, options, progress=lambda n, fps: bar.update(task, completed=n, fps=fps),
+                                    decoder_log=decoder_log)
     except OutputExistsError as error:
         fail(str(error))
     except (OSError, ValueError) as error:
         fail(str(error))
+    for warning in result.stats.get("warnings", []):
+        console.print(f"[yellow]warning:[/yellow] {warning}")
     if result.stats.get("fallback"):
         console.print(f"[yellow]fallback:[/yellow] {result.stats['fallback']}")
     console.print(f"{result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} fps) on {result.stats['provider']} "
@@ -114,6 +141,43 @@ def run(
                       "rerun with --resume to continue")
     if result.exit_code:
         raise typer.Exit(result.exit_code)
+
+
+def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: str | None, *, k, providers, keyframe_every,
+              threads, png, npy, preview, max_frames) -> int:
+    from ..job_manifest import JobError
+    from ..many_streams import ManyStreamsRequest, run_many
+    from ..source_list import SourceListError, read_sources
+
+    try:
+        request = ManyStreamsRequest(bundle, read_sources(videos), out, workers=workers, ray_address=ray_address, k=k,
+                                     providers=[p.strip() for p in (providers or "").split(",") if p.strip()] or None,
+                                     keyframe_every=keyframe_every, threads=threads, write_png=png, write_npy=npy,
+                                     preview=preview, max_frames=max_frames)
+    except (SourceListError, ValueError) as error:
+        fail(str(error))
+    columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
+               TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn())
+    try:
+        with Progress(*columns, console=console) as bar:
+            task = bar.add_task("streams", total=len(request.sources), frames=0)
+            result = run_many(request, progress=lambda p: bar.update(task, completed=p.sources_finished, frames=p.frames),
+                              log=lambda m: bar.console.print(m))
+    except BundleError as error:
+        fail(f"bundle failed verification: {error}")
+    except (OutputExistsError, JobError, RuntimeError, OSError) as error:
+        fail(str(error))
+    job = result.manifest
+    console.print(f"{job.count('done')} of {len(job.sources)} sources done ({len(result.skipped)} already done before), "
+                  f"{result.frames_computed} frames in {result.seconds:.1f} s; job record {job.path}")
+    for record in job.sources:
+        if record.state == "failed":
+            console.print(f"[red]failed:[/red] {record.name}: {record.reason}")
+        for problem in record.problems:
+            console.print(f"[yellow]problem:[/yellow] {record.name}: {problem}")
+    if result.interrupted:
+        console.print(f"[yellow]stopped[/yellow] by {signal.Signals(result.interrupted).name}; rerun the same command to resume")
+    return result.exit_code
 
 
 def main() -> None:

@@ -1,0 +1,241 @@
+"""Many stereo streams through one bundle, spread over Ray actors (`recsm-run BUNDLE --videos ...`).
+
+Each stream is a sequence (every step needs the previous disparity), so it goes through one
+worker (`stream_worker.StreamWorker`, a Ray actor with its own sessions) from its first frame to
+its last, never split. The driver (this module) is the only writer of the job folder:
+
+- every source is computed into a staging folder of its own and moved to `OUT/NAME` only when
+  complete, so a visible result is always whole;
+- `job.json` (`job_manifest.py`) records each source's state; a rerun of the same command skips
+  the done ones after verifying their checksum and redoes the rest from their first frame;
+- a worker that dies (its process killed, its machine lost) has its stream rescheduled on a
+  fresh worker and redone from the keyframe, up to `max_attempts` times; a source that is bad
+  input fails alone, with its reason;
+- SIGINT / SIGTERM stop the job: the workers are stopped, the unfinished sources go back to
+  pending, and the manifest says so.
+
+Locally, Ray is started in this process on this machine's cores, bound to 127.0.0.1; with
+`ray_address` the job joins that cluster (every node must see the bundle, the sources and --out
+under the same paths).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from recsm.staging import commit, recover_leftovers
+
+from .job_manifest import JOB_FILE, JobManifest, folder_checksum
+from .runtime import load_manifest
+from .source_list import SourceSpec
+from .ray_workers import RayWorkers
+from .stream_job import EXIT_CODES, OutputExistsError, StopOnSignal, is_run_output
+
+
+@dataclass
+class ManyStreamsRequest:
+    bundle: Path
+    sources: list[SourceSpec]
+    out: Path
+    workers: int = 2
+    ray_address: str | None = None  # None: a local Ray on this machine, bound to 127.0.0.1
+    k: int | None = None
+    providers: list[str] | None = None
+    keyframe_every: int | None = None
+    threads: int = 0  # per worker; 0: this machine's cores shared evenly between the local workers
+    write_png: bool = True
+    write_npy: bool = False
+    preview: bool = False
+    max_frames: int | None = None
+    max_attempts: int = 3  # a source whose worker died this many times fails
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {self.workers}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
+        if not self.sources:
+            raise ValueError("no sources to run")
+
+    def settings(self) -> dict:
+        """What the outputs depend on: a rerun must ask for the same to resume."""
+        return {"bundle": str(Path(self.bundle).absolute()), "k": self.k, "providers": self.providers,
+                "keyframe_every": self.keyframe_every, "png": self.write_png, "npy": self.write_npy,
+                "preview": self.preview, "max_frames": self.max_frames}
+
+
+@dataclass
+class Progress:
+    sources_total: int
+    sources_finished: int  # done or failed
+    frames: int  # frames written, the streams in flight included
+
+
+@dataclass
+class ManyStreamsResult:
+    out: Path
+    manifest: JobManifest
+    seconds: float
+    frames_computed: int  # by this invocation (skipped sources not counted)
+    skipped: list[str] = field(default_factory=list)  # done sources verified and left as they were
+    redone: list[str] = field(default_factory=list)  # sources rescheduled after their worker died
+    interrupted: int | None = None
+    ray_address: str = ""
+
+    @property
+    def failed(self) -> list[str]:
+        return [r.name for r in self.manifest.sources if r.state == "failed"]
+
+    @property
+    def exit_code(self) -> int:
+        """0 all done; 3 some source failed or had input problems (the others are done); 130/143 interrupted."""
+        if self.interrupted:
+            return EXIT_CODES.get(self.interrupted, 1)
+        troubled = self.failed or any(r.problems for r in self.manifest.sources)
+        return 3 if troubled else 0
+
+
+def prepare_job_folder(request: ManyStreamsRequest, log) -> JobManifest:
+    out = Path(request.out)
+    resolved = out.resolve()
+    for path in (request.bundle, *[p for s in request.sources for p in s.inputs()]):
+        inside = Path(path).resolve()
+        if inside == resolved or resolved in inside.parents:
+            raise OutputExistsError(f"--out {out} would hold or replace the input {path}; choose another folder")
+        if resolved == inside or inside in resolved.parents:
+            raise OutputExistsError(f"--out {out} is inside the input {path}; choose a folder outside the inputs")
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"--out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / JOB_FILE).is_file():
+        raise OutputExistsError(f"{out} is not empty and holds no {JOB_FILE}: not a recsm-run job; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = JobManifest.open(out, request.settings(), request.sources)
+    for record in manifest.sources:
+        recover_leftovers(out / record.name, log)
+    return manifest
+
+
+def verify_done(manifest: JobManifest, log) -> list[str]:
+    """Done sources whose folder still has its checksum are skipped; the others go back to pending."""
+    skipped = []
+    for record in manifest.sources:
+        folder = manifest.path.parent / record.name
+        if record.state == "done":
+            if folder.is_dir() and folder_checksum(folder) == record.checksum:
+                skipped.append(record.name)
+                continue
+            record.notes.append(f"{folder} changed or went missing after it was done; redone")
+            log(f"{record.name}: {record.notes[-1]}")
+        if record.state in ("running", "done"):
+            record.state = "pending"
+        record.worker_pid = None
+    return skipped
+
+
+def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] | None = None, log=print) -> ManyStreamsResult:
+    load_manifest(request.bundle)  # a bad bundle fails here, before any worker starts or any folder changes
+    manifest = prepare_job_folder(request, log)
+    out = manifest.path.parent
+    skipped = verify_done(manifest, log)
+    manifest.save()
+    started = time.perf_counter()
+    result = ManyStreamsResult(out, manifest, 0.0, 0, skipped=skipped)
+    pending = [r for r in manifest.sources if r.state == "pending"]
+    if not pending:
+        result.seconds = time.perf_counter() - started
+        return result
+    workers = RayWorkers(request)
+    result.ray_address = workers.address
+    try:
+        with StopOnSignal() as stop:  # after ray.init, which sets handlers of its own
+            _schedule(request, manifest, pending, workers, stop, result, progress, log)
+    finally:
+        workers.shutdown()
+    result.interrupted = stop.signal
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+def _schedule(request, manifest, pending, workers, stop, result, progress, log) -> None:
+    ray = workers.ray
+    out = manifest.path.parent
+    idle = [workers.start() for _ in range(min(request.workers, len(pending)))]
+    in_flight = {}  # task ref -> (actor, pid, record, staging)
+    frames_of_finished = 0
+
+    def report() -> None:
+        if progress is None:
+            return
+        live = 0
+        for actor, _, _, _ in in_flight.values():
+            try:
+                live += ray.get(actor.progress.remote(), timeout=1)
+            except Exception:  # a worker that died is handled by the scheduling loop
+                pass
+        finished = manifest.count("done") + manifest.count("failed")
+        progress(Progress(len(manifest.sources), finished, frames_of_finished + live))
+
+    while (pending or in_flight) and stop.signal is None:
+        while pending and idle:
+            (actor, pid), record = idle.pop(), pending.pop(0)
+            staging = tempfile.mkdtemp(prefix=f".{record.name}.partial-{os.getpid()}-", dir=out)
+            record.state, record.worker_pid, record.attempts = "running", pid, record.attempts + 1
+            manifest.save()
+            in_flight[actor.process.remote(record.spec.to_dict(), staging)] = (actor, pid, record, Path(staging))
+        ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
+        if stop.signal is not None:
+            break
+        for ref in ready:
+            actor, pid, record, staging = in_flight.pop(ref)
+            try:
+                outcome = ray.get(ref)
+            except ray.exceptions.RayActorError as error:
+                shutil.rmtree(staging, ignore_errors=True)
+                record.worker_pid = None
+                record.notes.append(f"worker {pid} died mid-stream")
+                if record.attempts < request.max_attempts:
+                    record.state = "pending"
+                    pending.insert(0, record)
+                    result.redone.append(record.name)
+                    log(f"{record.name}: worker {pid} died mid-stream; redone on another worker")
+                else:
+                    record.state, record.reason = "failed", f"its worker died {record.attempts} times (last: {error})"
+                    log(f"{record.name}: {record.reason}")
+                manifest.save()
+                idle.append(workers.start())
+                continue
+            except ray.exceptions.RayTaskError as error:
+                outcome = {"ok": False, "reason": f"{type(error.cause).__name__}: {error.cause}"}
+            idle.append((actor, pid))
+            _finish(record, outcome, staging, out / record.name)
+            if outcome["ok"]:
+                result.frames_computed += outcome["frames"]
+                frames_of_finished += outcome["frames"]
+            manifest.save()
+        report()
+    if stop.signal is not None:
+        for actor, _, _, _ in in_flight.values():
+            ray.kill(actor)
+        ray.wait(list(in_flight), num_returns=len(in_flight), timeout=30)  # dead, so nothing writes into staging any more
+        for _, _, record, staging in in_flight.values():
+            shutil.rmtree(staging, ignore_errors=True)
+            record.state, record.worker_pid = "pending", None
+        manifest.save()
+
+
+def _finish(record, outcome: dict, staging: Path, destination: Path) -> None:
+    record.worker_pid = None
+    if not outcome["ok"]:
+        shutil.rmtree(staging, ignore_errors=True)
+        record.state, record.reason = "failed", outcome["reason"]
+        return
+    commit(staging, destination, is_run_output, "a recsm-run result")
+    record.state, record.reason = "done", None
+    record.frames, record.problems, record.metrics = outcome["frames"], outcome["problems"], outcome["metrics"]
+    record.checksum = folder_checksum(destination)

@@ -1,0 +1,256 @@
+"""Many streams on Ray (recsm-run --videos): outputs identical to single-stream runs, bad sources
+failing alone, a killed worker's stream redone, an interrupted job resumed. Ray runs locally,
+bound to 127.0.0.1, and is stopped by each job."""
+
+import json
+import os
+import signal
+import subprocess
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("ray")
+
+from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
+from recsm.data.synthetic import generate_clip
+from recsm_export.job_manifest import JOB_FILE
+from recsm_export.many_streams import ManyStreamsRequest, run_many
+from recsm_export.runtime import StreamRunner
+from recsm_export.source_list import SourceListError, read_sources
+from recsm_export.stream_job import RunOptions, run_stream
+from recsm_export.streams import open_source
+
+from .processes import cli_process
+
+TIMING = ("seconds", "fps", "mean_latency_ms", "median_latency_ms_recent", "p90_latency_ms_recent")
+
+
+def _long_clip(seed: int, frames: int):
+    """A clip of `frames` frames made cheaply: a short generated clip, repeated."""
+    short = generate_clip(seed, 64, 128, 4)
+    reps = -(-frames // 4)
+    tile = lambda a: np.concatenate([a] * reps)[:frames]
+    return replace(short, left=tile(short.left), right=tile(short.right), disparity=tile(short.disparity), valid=tile(short.valid))
+
+
+def _video_pair(clip, root, name, right_size=None):
+    for view in ("left", "right"):
+        size = right_size if (view == "right" and right_size) else (128, 64)
+        writer = cv2.VideoWriter(str(root / f"{name}_{view}.mkv"), cv2.VideoWriter_fourcc(*"FFV1"), 10, size)
+        for frame in getattr(clip, view):
+            writer.write(cv2.resize(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR), size))
+        writer.release()
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory):
+    """A list file of 4 good sources (side-by-side video with ground truth, image folders, a video
+    pair, a KITTI-style folder) and 2 broken ones (not a video; left and right of different sizes)."""
+    root = tmp_path_factory.mktemp("many")
+    clips = [generate_clip(910_000 + i, 64, 128, 3 + i) for i in range(4)]
+    write_side_by_side_video(clips[0], root / "drive.mkv")
+    write_clip_folders(clips[0], root / "drive_gt", images=False)
+    write_clip_folders(clips[1], root / "robot")
+    _video_pair(clips[2], root, "pair")
+    kitti = root / "kitti"
+    write_clip_folders(clips[3], root / "kitti_views")
+    kitti.mkdir()
+    (root / "kitti_views" / "left").rename(kitti / "image_2")
+    (root / "kitti_views" / "right").rename(kitti / "image_3")
+    (root / "broken.mkv").write_bytes(b"this is no video" * 100)
+    _video_pair(clips[2], root, "mismatch", right_size=(96, 48))
+    (root / "list.txt").write_text(
+        "# source [--right VIDEO] [--gt DIR]\n"
+        "drive.mkv --gt drive_gt/disp\n"
+        "robot\n"
+        "broken.mkv\n"
+        "pair_left.mkv --right pair_right.mkv\n"
+        "mismatch_left.mkv --right mismatch_right.mkv\n"
+        "kitti\n")
+    return root
+
+
+def _single_stream(bundle, spec, out):
+    runner = StreamRunner.open(bundle, threads=1)
+    source = open_source(spec.video, spec.right)
+    return run_stream(runner, source, RunOptions(out=out, gt_dir=spec.gt))
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "stats.json"}
+
+
+def _stats_without_timing(folder):
+    stats = json.loads((folder / "stats.json").read_text())
+    for key in TIMING:
+        stats.pop(key, None)
+        stats["runner"].pop(key, None)
+    return stats
+
+
+def _assert_same_as_single_stream(bundle, spec, folder, reference):
+    if not reference.exists():
+        _single_stream(bundle, spec, reference)
+    assert _files(folder) == _files(reference), spec.name
+    assert _stats_without_timing(folder) == _stats_without_timing(reference)
+
+
+def test_source_list_names_every_source_and_rejects_a_bad_line(sources, tmp_path):
+    specs = read_sources(sources / "list.txt")
+    assert [s.name for s in specs] == ["drive", "robot", "broken", "pair_left", "mismatch_left", "kitti"]
+    assert specs[0].gt == str(sources / "drive_gt" / "disp") and specs[3].right == str(sources / "pair_right.mkv")
+    folder_specs = read_sources(sources)  # a folder: its videos and image folders, in name order
+    assert [s.name for s in folder_specs] == ["broken", "drive", "kitti", "mismatch_left", "mismatch_right", "pair_left",
+                                              "pair_right", "robot"]
+    (tmp_path / "bad.txt").write_text("drive.mkv --left x.mkv\n")
+    with pytest.raises(SourceListError, match=r"bad.txt:1: expected VIDEO"):
+        read_sources(tmp_path / "bad.txt")
+
+
+def test_two_workers_match_single_stream_runs_and_bad_sources_fail_alone(tiny_bundle, sources, tmp_path):
+    import ray
+
+    bundle = tiny_bundle.bundle
+    specs = read_sources(sources / "list.txt")
+    result = run_many(ManyStreamsRequest(bundle, specs, tmp_path / "job", workers=2, threads=1), log=lambda m: None)
+    assert result.ray_address.startswith("127.0.0.1:")
+    assert not ray.is_initialized()  # the job stops the Ray it started
+    assert result.exit_code == 3 and sorted(result.failed) == ["broken", "mismatch_left"]
+    job = json.loads((tmp_path / "job" / JOB_FILE).read_text())
+    states = {s["name"]: s for s in job["sources"]}
+    assert "not a readable video" in states["broken"]["reason"]
+    assert "sizes must match" in states["mismatch_left"]["reason"]
+    for spec in specs:
+        if spec.name in ("broken", "mismatch_left"):
+            assert not (tmp_path / "job" / spec.name).exists()
+            continue
+        assert states[spec.name]["state"] == "done"
+        _assert_same_as_single_stream(bundle, spec, tmp_path / "job" / spec.name, tmp_path / "single" / spec.name)
+    assert states["drive"]["metrics"]["epe"] > 0  # --gt given in the list: metrics recorded
+    assert sorted(p.name for p in (tmp_path / "job").iterdir()) == sorted([JOB_FILE, "drive", "robot", "pair_left", "kitti"])
+
+
+def _wait_for(predicate, job_file, seconds=120):
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        try:
+            job = json.loads(job_file.read_text())
+        except (OSError, ValueError):
+            job = None
+        if job is not None and predicate(job):
+            return job
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting on {job_file}")
+
+
+@pytest.fixture(scope="module")
+def long_sources(tmp_path_factory):
+    root = tmp_path_factory.mktemp("long-sources")
+    write_side_by_side_video(generate_clip(920_000, 64, 128, 3), root / "a_short.mkv")
+    for index, name in enumerate(("b_long", "c_long")):
+        write_side_by_side_video(_long_clip(920_001 + index, 120), root / f"{name}.mkv")
+    return root
+
+
+def test_a_worker_killed_mid_stream_has_its_stream_redone(tiny_bundle, long_sources, tmp_path):
+    bundle, out = tiny_bundle.bundle, tmp_path / "job"
+    child = cli_process([bundle, "--videos", long_sources, "--out", out, "--workers", "2", "--threads", "1"],
+                        stderr=subprocess.PIPE, text=True)
+    try:
+        job = _wait_for(lambda j: any(s["state"] == "running" and s["name"].endswith("long") and s["worker_pid"]
+                                      for s in j["sources"]), out / JOB_FILE)
+        victim = next(s for s in job["sources"] if s["state"] == "running" and s["name"].endswith("long"))
+        os.kill(victim["worker_pid"], signal.SIGKILL)
+        _, stderr = child.communicate(timeout=240)
+    finally:
+        child.kill()
+    assert child.returncode == 0, stderr
+    job = json.loads((out / JOB_FILE).read_text())
+    record = next(s for s in job["sources"] if s["name"] == victim["name"])
+    assert record["state"] == "done" and record["attempts"] == 2 and record["notes"] == [f"worker {victim['worker_pid']} died mid-stream"]
+    assert all(s["state"] == "done" for s in job["sources"])
+    assert sorted(p.name for p in out.iterdir()) == sorted([JOB_FILE, "a_short", "b_long", "c_long"])  # no staging left
+    for spec in read_sources(long_sources):
+        folder = out / spec.name
+        assert len(list((folder / "disp").iterdir())) == {"a_short": 3}.get(spec.name, 120)  # each frame once
+        _assert_same_as_single_stream(bundle, spec, folder, tmp_path / "single" / spec.name)
+
+
+def test_an_interrupted_job_resumes_skipping_the_done_source(tiny_bundle, long_sources, tmp_path):
+    bundle, out = tiny_bundle.bundle, tmp_path / "job"
+    args = [bundle, "--videos", long_sources, "--out", out, "--workers", "1", "--threads", "1"]
+    child = cli_process(args, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for(lambda j: j["sources"][0]["state"] == "done", out / JOB_FILE)
+        child.send_signal(signal.SIGINT)
+        _, stderr = child.communicate(timeout=120)
+    finally:
+        child.kill()
+    assert child.returncode == 130, stderr
+    job = json.loads((out / JOB_FILE).read_text())
+    assert [s["state"] for s in job["sources"]][0] == "done"
+    assert all(s["state"] in ("done", "pending") for s in job["sources"])
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # the stopped stream's staging folder is gone
+    done = out / "a_short"
+    mtimes = {p: p.stat().st_mtime_ns for p in done.rglob("*")}
+    rerun = cli_process(args, stderr=subprocess.PIPE, text=True)
+    _, stderr = rerun.communicate(timeout=240)
+    assert rerun.returncode == 0, stderr
+    assert {p: p.stat().st_mtime_ns for p in done.rglob("*")} == mtimes  # skipped, not rewritten
+    job = json.loads((out / JOB_FILE).read_text())
+    assert all(s["state"] == "done" for s in job["sources"])
+    for spec in read_sources(long_sources):
+        _assert_same_as_single_stream(bundle, spec, out / spec.name, tmp_path / "single" / spec.name)
+
+
+def test_a_done_source_whose_files_changed_is_redone(tiny_bundle, long_sources, tmp_path):
+    bundle, out = tiny_bundle.bundle, tmp_path / "job"
+    specs = read_sources(long_sources)[:1]
+    run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=lambda m: None)
+    (out / "a_short" / "disp" / "000001.png").write_bytes(b"damaged")
+    notes = []
+    result = run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=notes.append)
+    assert result.exit_code == 0 and result.frames_computed == 3 and any("changed" in n for n in notes)
+    _assert_same_as_single_stream(bundle, specs[0], out / "a_short", tmp_path / "single")
+
+
+def test_a_job_folder_is_not_reused_with_other_settings_or_over_foreign_files(tiny_bundle, long_sources, tmp_path):
+    from recsm_export.job_manifest import JobError
+    from recsm_export.stream_job import OutputExistsError
+
+    bundle = tiny_bundle.bundle
+    specs = read_sources(long_sources)[:1]
+    foreign = tmp_path / "thesis"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("x")
+    with pytest.raises(OutputExistsError, match="not a recsm-run job"):
+        run_many(ManyStreamsRequest(bundle, specs, foreign, workers=1), log=lambda m: None)
+    assert (foreign / "thesis.tex").read_text() == "x"
+    with pytest.raises(OutputExistsError, match="input"):
+        run_many(ManyStreamsRequest(bundle, specs, long_sources, workers=1), log=lambda m: None)
+    out = tmp_path / "job"
+    out.mkdir()
+    (out / JOB_FILE).write_text(json.dumps({"format": "recsm-run-job/1", "settings": {"npy": True}, "sources": []}))
+    with pytest.raises(JobError, match="other settings"):
+        run_many(ManyStreamsRequest(bundle, specs, out, workers=1), log=lambda m: None)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--video", "x.mkv"], "drop --video"),
+    (["--resume"], "rerunning the command resumes the job"),
+    ([], "--videos needs --out"),
+    (["--out", "job", "--workers", "0"], "--workers must be at least 1"),
+])
+def test_many_stream_options_that_do_not_fit_are_one_line_errors(tiny_bundle, long_sources, tmp_path, extra, message):
+    from typer.testing import CliRunner
+
+    from recsm_export.cli.run import app
+
+    args = [str(tiny_bundle.bundle), "--videos", str(long_sources), *[str(tmp_path / a) if a == "job" else a for a in extra]]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 1 and message in result.output, result.output
+    assert not (tmp_path / "job").exists()
