@@ -13,7 +13,8 @@ import os
 import re
 import threading
 
-FFMPEG_LINE = re.compile(r"^\[[\w,\- ]+ @ (0x)?[0-9a-fA-F]+\]\s*(?P<message>.*)$")
+# Searched, not anchored: on a terminal FFmpeg's line lands right after a progress bar's redraw.
+FFMPEG_LINE = re.compile(r"\[[\w,\- ]+ @ (0x)?[0-9a-fA-F]+\].*")
 _SYNC = b"\x00recsm-decoder-log-sync\n"  # one small write: it reaches the pipe whole (PIPE_BUF)
 
 
@@ -44,7 +45,8 @@ class DecoderLog:
     def __exit__(self, *exc) -> None:
         os.dup2(self._saved, 2)  # the pipe's last writer goes: the pump reads to its end and stops
         self._thread.join(timeout=5)
-        os.close(self._saved)
+        if not self._thread.is_alive():  # a pump still running (a child process holds the pipe) keeps its fd
+            os.close(self._saved)
 
     def _pump(self) -> None:
         pending = b""
@@ -53,8 +55,9 @@ class DecoderLog:
                 synced = _SYNC in chunk
                 chunk = chunk.replace(_SYNC, b"")
                 if chunk:
-                    os.write(self._saved, chunk)  # passed through at once: progress bars and errors still show
-                pending += chunk
+                    self._pass_through(chunk)
+                # A progress bar redraws with \r only: it ends a line too, so `pending` stays short.
+                pending += chunk.replace(b"\r", b"\n")
                 *lines, pending = pending.split(b"\n")
                 for line in lines:
                     self._look_at(line)
@@ -62,8 +65,16 @@ class DecoderLog:
                     self._synced.set()
         self._look_at(pending)
 
+    def _pass_through(self, chunk: bytes) -> None:
+        """At once, so progress bars and errors still show; a stderr that fails (a closed pipe) loses the
+        text but never stops the draining, or every writer of fd 2 would block."""
+        try:
+            os.write(self._saved, chunk)
+        except OSError:
+            pass
+
     def _look_at(self, raw: bytes) -> None:
-        match = FFMPEG_LINE.match(raw.decode(errors="replace").strip().split("\r")[-1])
+        match = FFMPEG_LINE.search(raw.decode(errors="replace").strip())
         if match:
             self.count += 1
             if len(self.errors) < self._keep:

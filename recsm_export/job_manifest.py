@@ -50,7 +50,8 @@ class SourceRecord:
     reason: str | None = None  # why it failed
     notes: list[str] = field(default_factory=list)  # what happened on the way: a worker lost, a changed result redone
     problems: list[str] = field(default_factory=list)  # input problems met in a stream that finished
-    attempts: int = 0  # times a worker started it (a worker that dies costs one)
+    attempts: int = 0  # times a worker started it
+    worker_deaths: int = 0  # of those, how many ended with the worker lost (an interrupted job's stops do not count)
     worker_pid: int | None = None  # the process running it, while running
     metrics: dict | None = None  # the --gt means, when ground truth was given
 
@@ -73,13 +74,18 @@ class JobManifest:
             return cls(path, settings, [SourceRecord(**spec.to_dict()) for spec in specs])
         try:
             data = json.loads(path.read_text())
-            if data.get("format") != JOB_FORMAT:
+            if not isinstance(data, dict) or data.get("format") != JOB_FORMAT or not isinstance(data.get("settings"), dict):
                 raise JobError(f"{path}: not a recsm-run job record")
             records = [SourceRecord(**entry) for entry in data["sources"]]
+            unknown = [r.state for r in records if r.state not in STATES]
+            if unknown:
+                raise ValueError(f"unknown state {unknown[0]!r}")
+        except JobError:
+            raise
         except (OSError, ValueError, TypeError, KeyError) as error:
             raise JobError(f"{path}: unreadable job record ({error}); move it away to start afresh") from error
-        if data.get("settings") != settings:
-            changed = sorted(k for k in set(settings) | set(data.get("settings", {})) if settings.get(k) != data["settings"].get(k))
+        if data["settings"] != settings:
+            changed = sorted(k for k in set(settings) | set(data["settings"]) if settings.get(k) != data["settings"].get(k))
             raise JobError(f"{out} holds a job started with other settings ({', '.join(changed)}); rerun it as it was, "
                            "or choose another --out")
         recorded = [r.spec for r in records]

@@ -32,7 +32,7 @@ from typing import Callable
 from recsm.staging import commit, recover_leftovers
 
 from .job_manifest import JOB_FILE, JobManifest, folder_checksum
-from .runtime import load_manifest
+from .runtime import load_manifest, sha256_file
 from .source_list import SourceSpec
 from .ray_workers import RayWorkers
 from .stream_job import EXIT_CODES, OutputExistsError, StopOnSignal, is_run_output
@@ -43,7 +43,7 @@ class ManyStreamsRequest:
     bundle: Path
     sources: list[SourceSpec]
     out: Path
-    workers: int = 2
+    workers: int = 1  # one worker with all the cores; more pay off with cores to spare or on a cluster (see the README)
     ray_address: str | None = None  # None: a local Ray on this machine, bound to 127.0.0.1
     k: int | None = None
     providers: list[str] | None = None
@@ -65,7 +65,9 @@ class ManyStreamsRequest:
 
     def settings(self) -> dict:
         """What the outputs depend on: a rerun must ask for the same to resume."""
-        return {"bundle": str(Path(self.bundle).absolute()), "k": self.k, "providers": self.providers,
+        manifest = Path(self.bundle) / "manifest.json"
+        return {"bundle": str(Path(self.bundle).absolute()),
+                "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": self.k, "providers": self.providers,
                 "keyframe_every": self.keyframe_every, "png": self.write_png, "npy": self.write_npy,
                 "preview": self.preview, "max_frames": self.max_frames}
 
@@ -87,6 +89,7 @@ class ManyStreamsResult:
     redone: list[str] = field(default_factory=list)  # sources rescheduled after their worker died
     interrupted: int | None = None
     ray_address: str = ""
+    startup_seconds: float = 0.0  # Ray started (or joined) and the first workers ready, their sessions created
 
     @property
     def failed(self) -> list[str]:
@@ -122,7 +125,8 @@ def prepare_job_folder(request: ManyStreamsRequest, log) -> JobManifest:
 
 
 def verify_done(manifest: JobManifest, log) -> list[str]:
-    """Done sources whose folder still has its checksum are skipped; the others go back to pending."""
+    """Done sources whose folder still has its checksum are skipped; every other source (running when
+    the job stopped, failed, or done but changed since) goes back to pending and is tried again."""
     skipped = []
     for record in manifest.sources:
         folder = manifest.path.parent / record.name
@@ -132,9 +136,9 @@ def verify_done(manifest: JobManifest, log) -> list[str]:
                 continue
             record.notes.append(f"{folder} changed or went missing after it was done; redone")
             log(f"{record.name}: {record.notes[-1]}")
-        if record.state in ("running", "done"):
-            record.state = "pending"
-        record.worker_pid = None
+        if record.state == "failed":
+            record.notes.append(f"failed before ({record.reason}); tried again")
+        record.state, record.reason, record.worker_pid = "pending", None, None
     return skipped
 
 
@@ -150,22 +154,30 @@ def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] |
     if not pending:
         result.seconds = time.perf_counter() - started
         return result
+    ray_started = time.perf_counter()
     workers = RayWorkers(request)
-    result.ray_address = workers.address
+    result.ray_address, result.startup_seconds = workers.address, time.perf_counter() - ray_started
     try:
         with StopOnSignal() as stop:  # after ray.init, which sets handlers of its own
-            _schedule(request, manifest, pending, workers, stop, result, progress, log)
+            stopped_early = _schedule(request, manifest, pending, workers, stop, result, progress, log)
     finally:
         workers.shutdown()
-    result.interrupted = stop.signal
+    result.interrupted = stop.signal if stopped_early else None
     result.seconds = time.perf_counter() - started
     return result
 
 
-def _schedule(request, manifest, pending, workers, stop, result, progress, log) -> None:
+def _schedule(request, manifest, pending, workers, stop, result, progress, log) -> bool:
+    """Run the pending sources; True if a signal stopped it with work left (that work is pending again)."""
     ray = workers.ray
     out = manifest.path.parent
-    idle = [workers.start() for _ in range(min(request.workers, len(pending)))]
+    idle, workers_started = [], time.perf_counter()
+    for _ in range(min(request.workers, len(pending))):
+        actor, pid = workers.start(stop)
+        if actor is None:  # stopped while waiting; nothing was dispatched yet
+            return True
+        idle.append((actor, pid))
+    result.startup_seconds += time.perf_counter() - workers_started
     in_flight = {}  # task ref -> (actor, pid, record, staging)
     frames_of_finished = 0
 
@@ -188,30 +200,32 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             record.state, record.worker_pid, record.attempts = "running", pid, record.attempts + 1
             manifest.save()
             in_flight[actor.process.remote(record.spec.to_dict(), staging)] = (actor, pid, record, Path(staging))
-        ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
+        ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.2)
         if stop.signal is not None:
             break
         for ref in ready:
             actor, pid, record, staging = in_flight.pop(ref)
             try:
                 outcome = ray.get(ref)
-            except ray.exceptions.RayActorError as error:
-                shutil.rmtree(staging, ignore_errors=True)
-                record.worker_pid = None
+            except ray.exceptions.RayTaskError as error:  # the stream raised: this source fails, the worker is fine
+                outcome = {"ok": False, "reason": f"{type(error.cause).__name__}: {error.cause}"}
+            except ray.exceptions.RayError as error:  # the worker died or is unreachable: another one redoes the stream
+                _lose_worker(ray, actor, ref, staging)
+                record.worker_pid, record.worker_deaths = None, record.worker_deaths + 1
                 record.notes.append(f"worker {pid} died mid-stream")
-                if record.attempts < request.max_attempts:
+                if record.worker_deaths < request.max_attempts:
                     record.state = "pending"
                     pending.insert(0, record)
                     result.redone.append(record.name)
                     log(f"{record.name}: worker {pid} died mid-stream; redone on another worker")
                 else:
-                    record.state, record.reason = "failed", f"its worker died {record.attempts} times (last: {error})"
+                    record.state, record.reason = "failed", f"its worker died {record.worker_deaths} times (last: {error})"
                     log(f"{record.name}: {record.reason}")
                 manifest.save()
-                idle.append(workers.start())
+                replacement = workers.start(stop)
+                if replacement[0] is not None:
+                    idle.append(replacement)
                 continue
-            except ray.exceptions.RayTaskError as error:
-                outcome = {"ok": False, "reason": f"{type(error.cause).__name__}: {error.cause}"}
             idle.append((actor, pid))
             _finish(record, outcome, staging, out / record.name)
             if outcome["ok"]:
@@ -219,14 +233,23 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
                 frames_of_finished += outcome["frames"]
             manifest.save()
         report()
-    if stop.signal is not None:
-        for actor, _, _, _ in in_flight.values():
-            ray.kill(actor)
-        ray.wait(list(in_flight), num_returns=len(in_flight), timeout=30)  # dead, so nothing writes into staging any more
-        for _, _, record, staging in in_flight.values():
-            shutil.rmtree(staging, ignore_errors=True)
-            record.state, record.worker_pid = "pending", None
-        manifest.save()
+    if stop.signal is None or not (pending or in_flight):
+        return False
+    for actor, _, _, _ in in_flight.values():
+        ray.kill(actor)
+    ray.wait(list(in_flight), num_returns=len(in_flight), timeout=30)  # dead, so nothing writes into staging any more
+    for _, _, record, staging in in_flight.values():
+        shutil.rmtree(staging, ignore_errors=True)
+        record.state, record.worker_pid = "pending", None
+    manifest.save()
+    return True
+
+
+def _lose_worker(ray, actor, ref, staging: Path) -> None:
+    """A worker that may still be alive (unreachable, not dead) is killed before its staging folder goes."""
+    ray.kill(actor)
+    ray.wait([ref], timeout=30)
+    shutil.rmtree(staging, ignore_errors=True)
 
 
 def _finish(record, outcome: dict, staging: Path, destination: Path) -> None:

@@ -5,6 +5,7 @@ of the toolkit works without the `[ray]` extra."""
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 
@@ -46,13 +47,24 @@ class RayWorkers:
                                "max_frames": request.max_frames}
         self.bundle = str(Path(request.bundle).absolute())
 
-    def start(self):
-        """(actor, pid) of a ready worker; its sessions are created before it takes a stream."""
+    def start(self, stop, timeout_s: float = 300.0):
+        """(actor, pid) of a ready worker (its sessions are created before it takes a stream), or
+        (None, None) when `stop` was signalled while waiting. RuntimeError if it cannot start."""
         actor = self.actor_class.remote(self.bundle, self.runner_options, self.output_options)
-        try:
-            return actor, self.ray.get(actor.pid.remote())
-        except self.ray.exceptions.RayError as error:  # e.g. the bundle or a provider missing on that machine
-            raise RuntimeError(f"a worker could not start: {error}") from error
+        ready_ref, deadline = actor.pid.remote(), time.monotonic() + timeout_s
+        while stop.signal is None:
+            ready, _ = self.ray.wait([ready_ref], timeout=0.5)
+            if ready:
+                try:
+                    return actor, self.ray.get(ready_ref)
+                except self.ray.exceptions.RayError as error:  # e.g. the bundle or a provider missing on that machine
+                    raise RuntimeError(f"a worker could not start: {error}") from error
+            if time.monotonic() > deadline:
+                self.ray.kill(actor)
+                raise RuntimeError(f"a worker did not start within {timeout_s:.0f} s: does the cluster have a free CPU "
+                                   "for each of the --workers?")
+        self.ray.kill(actor)
+        return None, None
 
     def shutdown(self) -> None:
         self.ray.shutdown()

@@ -20,7 +20,7 @@ from recsm.data.synthetic import generate_clip
 from recsm_export.job_manifest import JOB_FILE
 from recsm_export.many_streams import ManyStreamsRequest, run_many
 from recsm_export.runtime import StreamRunner
-from recsm_export.source_list import SourceListError, read_sources
+from recsm_export.source_list import SourceListError, SourceSpec, read_sources
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
 
@@ -152,7 +152,7 @@ def long_sources(tmp_path_factory):
     root = tmp_path_factory.mktemp("long-sources")
     write_side_by_side_video(generate_clip(920_000, 64, 128, 3), root / "a_short.mkv")
     for index, name in enumerate(("b_long", "c_long")):
-        write_side_by_side_video(_long_clip(920_001 + index, 120), root / f"{name}.mkv")
+        write_side_by_side_video(_long_clip(920_001 + index, 200), root / f"{name}.mkv")
     return root
 
 
@@ -171,12 +171,13 @@ def test_a_worker_killed_mid_stream_has_its_stream_redone(tiny_bundle, long_sour
     assert child.returncode == 0, stderr
     job = json.loads((out / JOB_FILE).read_text())
     record = next(s for s in job["sources"] if s["name"] == victim["name"])
-    assert record["state"] == "done" and record["attempts"] == 2 and record["notes"] == [f"worker {victim['worker_pid']} died mid-stream"]
+    assert record["state"] == "done" and record["worker_deaths"] == 1
+    assert record["notes"] == [f"worker {victim['worker_pid']} died mid-stream"]
     assert all(s["state"] == "done" for s in job["sources"])
     assert sorted(p.name for p in out.iterdir()) == sorted([JOB_FILE, "a_short", "b_long", "c_long"])  # no staging left
     for spec in read_sources(long_sources):
         folder = out / spec.name
-        assert len(list((folder / "disp").iterdir())) == {"a_short": 3}.get(spec.name, 120)  # each frame once
+        assert len(list((folder / "disp").iterdir())) == {"a_short": 3}.get(spec.name, 200)  # each frame once
         _assert_same_as_single_stream(bundle, spec, folder, tmp_path / "single" / spec.name)
 
 
@@ -192,8 +193,9 @@ def test_an_interrupted_job_resumes_skipping_the_done_source(tiny_bundle, long_s
         child.kill()
     assert child.returncode == 130, stderr
     job = json.loads((out / JOB_FILE).read_text())
-    assert [s["state"] for s in job["sources"]][0] == "done"
-    assert all(s["state"] in ("done", "pending") for s in job["sources"])
+    states = [s["state"] for s in job["sources"]]
+    assert states[0] == "done" and "pending" in states and "running" not in states  # the stream in flight went back
+    assert all(s["worker_deaths"] == 0 for s in job["sources"])  # being stopped is not a worker's death
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # the stopped stream's staging folder is gone
     done = out / "a_short"
     mtimes = {p: p.stat().st_mtime_ns for p in done.rglob("*")}
@@ -207,15 +209,19 @@ def test_an_interrupted_job_resumes_skipping_the_done_source(tiny_bundle, long_s
         _assert_same_as_single_stream(bundle, spec, out / spec.name, tmp_path / "single" / spec.name)
 
 
-def test_a_done_source_whose_files_changed_is_redone(tiny_bundle, long_sources, tmp_path):
+def test_a_rerun_redoes_a_changed_result_and_tries_a_failed_source_again(tiny_bundle, long_sources, tmp_path):
     bundle, out = tiny_bundle.bundle, tmp_path / "job"
-    specs = read_sources(long_sources)[:1]
-    run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=lambda m: None)
+    (tmp_path / "broken.mkv").write_bytes(b"no video")
+    specs = read_sources(long_sources)[:1] + [SourceSpec("broken", str(tmp_path / "broken.mkv"))]
+    first = run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=lambda m: None)
+    assert first.exit_code == 3 and first.failed == ["broken"]
     (out / "a_short" / "disp" / "000001.png").write_bytes(b"damaged")
     notes = []
     result = run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=notes.append)
-    assert result.exit_code == 0 and result.frames_computed == 3 and any("changed" in n for n in notes)
+    assert result.frames_computed == 3 and any("changed" in n for n in notes)
     _assert_same_as_single_stream(bundle, specs[0], out / "a_short", tmp_path / "single")
+    broken = json.loads((out / JOB_FILE).read_text())["sources"][1]
+    assert broken["state"] == "failed" and broken["attempts"] == 2 and broken["notes"][0].startswith("failed before")
 
 
 def test_a_job_folder_is_not_reused_with_other_settings_or_over_foreign_files(tiny_bundle, long_sources, tmp_path):

@@ -48,7 +48,7 @@ def run(
     bundle: Path = typer.Argument(..., help="bundle directory written by recsm-export"),
     video: Optional[Path] = typer.Option(None, "--video", help="side-by-side video, left video (with --right), or a folder of left/right images"),
     videos: Optional[Path] = typer.Option(None, "--videos", help="many streams: a folder of sources, or a list file of 'VIDEO [--right VIDEO] [--gt DIR]' lines (needs --out)"),
-    workers: int = typer.Option(2, "--workers", help="with --videos: Ray workers, one stream at a time each"),
+    workers: int = typer.Option(1, "--workers", help="with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)"),
     right: Optional[Path] = typer.Option(None, "--right", help="right-view video when --video is the left view"),
     out: Optional[Path] = typer.Option(None, help="output folder (default: next to the input, <name>_recsm)"),
