@@ -32,7 +32,7 @@ from typing import Callable
 from recsm.staging import commit, recover_leftovers
 
 from .job_manifest import JOB_FILE, JobManifest, folder_checksum
-from .runtime import load_manifest, sha256_file
+from .runtime import FITS, load_manifest, sha256_file
 from .source_list import SourceSpec
 from .ray_workers import RayWorkers
 from .stream_job import EXIT_CODES, OutputExistsError, StopOnSignal, is_run_output
@@ -49,6 +49,7 @@ class ManyStreamsRequest:
     providers: list[str] | None = None
     keyframe_every: int | None = None
     threads: int = 0  # per worker; 0: this machine's cores shared evenly between the local workers
+    fit: str = "pad"  # frames smaller than the bundle: padded or scaled up (runtime.FrameGeometry)
     write_png: bool = True
     write_npy: bool = False
     preview: bool = False
@@ -62,13 +63,15 @@ class ManyStreamsRequest:
             raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
         if not self.sources:
             raise ValueError("no sources to run")
+        if self.fit not in FITS:
+            raise ValueError(f"--fit must be one of {', '.join(FITS)}, got {self.fit!r}")
 
     def settings(self) -> dict:
         """What the outputs depend on: a rerun must ask for the same to resume."""
         manifest = Path(self.bundle) / "manifest.json"
         return {"bundle": str(Path(self.bundle).absolute()),
                 "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": self.k, "providers": self.providers,
-                "keyframe_every": self.keyframe_every, "png": self.write_png, "npy": self.write_npy,
+                "keyframe_every": self.keyframe_every, "fit": self.fit, "png": self.write_png, "npy": self.write_npy,
                 "preview": self.preview, "max_frames": self.max_frames}
 
 

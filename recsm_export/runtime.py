@@ -228,15 +228,21 @@ def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_p
     raise ValueError("no provider this bundle was validated on is usable here: " + "; ".join(skipped))
 
 
-class FrameGeometry:
-    """How frames of any size map into the graphs' input and back: larger frames are scaled down
-    to fit, smaller ones are padded (replicated edges, like RAFT's InputPadder), never scaled up:
-    scaling up multiplies every disparity and pushes near objects past the model's range."""
+FITS = ("pad", "scale")
 
-    def __init__(self, graph_shape: list, multiple: int):
+
+class FrameGeometry:
+    """How frames of any size map into the graphs' input and back. Larger frames are scaled down to
+    fit. Smaller ones are padded (replicated edges, like RAFT's InputPadder) with fit="pad", the
+    default, or scaled up to fill the input with fit="scale": scaling up multiplies every disparity,
+    which helps a far scene and pushes a near one past the model's range."""
+
+    def __init__(self, graph_shape: list, multiple: int, fit: str = "pad"):
+        if fit not in FITS:
+            raise ValueError(f"fit must be one of {', '.join(FITS)}, got {fit!r}")
         self.dynamic = not all(isinstance(v, int) for v in graph_shape[2:])
         self.graph_size = None if self.dynamic else (int(graph_shape[2]), int(graph_shape[3]))
-        self.multiple = multiple
+        self.multiple, self.fit = multiple, fit
 
     def place(self, h: int, w: int) -> tuple[int, int, int, int]:
         """(scaled h, scaled w, graph h, graph w) for a frame of h x w."""
@@ -244,7 +250,7 @@ class FrameGeometry:
             m = self.multiple
             return h, w, -(-h // m) * m, -(-w // m) * m
         gh, gw = self.graph_size
-        if h <= gh and w <= gw:
+        if h <= gh and w <= gw and self.fit == "pad":
             return h, w, gh, gw
         scale = min(gh / h, gw / w)
         return max(1, int(round(h * scale))), max(1, int(round(w * scale))), gh, gw
@@ -378,7 +384,7 @@ class StreamRunner:
     running raises RuntimeError instead of corrupting the state. Many runners in many threads are fine."""
 
     def __init__(self, bundle_dir, manifest: dict, providers=None, k: int | None = None, keyframe_every: int | None = None,
-                 consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0):
+                 consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0, fit: str = "pad"):
         self.bundle_dir = Path(bundle_dir)
         self.manifest = manifest
         steps = {g["k"]: name for name, g in manifest["graphs"].items() if g.get("k")}
@@ -393,7 +399,7 @@ class StreamRunner:
         self.session_settings, fallback = choose_session(manifest, providers, threads)
         self.sessions = GraphSessions(self.bundle_dir, manifest, steps[self.k], self.session_settings)
         self.geometry = FrameGeometry(manifest["graphs"][steps[self.k]]["inputs"][0]["shape"],
-                                      int(manifest["input"]["padding_multiple"]))
+                                      int(manifest["input"]["padding_multiple"]), fit)
         self.provider = self.session_settings.provider
         self.stats = RunnerStats(provider=self.provider, precision=self.session_settings.precision, fallback=fallback, k=self.k)
         self._state = None  # previous disparity at graph resolution ([1,1,h,w] numpy, or an OrtValue on device)

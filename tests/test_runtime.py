@@ -177,6 +177,20 @@ def test_smaller_frames_are_padded_and_larger_ones_resized(tiny_bundle, clip):
     assert np.median(big) == pytest.approx(2 * np.median(base), rel=0.05)
 
 
+def test_fit_scale_scales_smaller_frames_up_and_their_disparities_with_them(tiny_bundle, clip):
+    import cv2
+
+    full = StreamRunner.open(tiny_bundle.bundle).step(clip.left[0], clip.right[0])
+    half = [cv2.resize(view, (64, 32), interpolation=cv2.INTER_AREA) for view in (clip.left[0], clip.right[0])]
+    scaled = StreamRunner.open(tiny_bundle.bundle, fit="scale").step(*half)
+    padded = StreamRunner.open(tiny_bundle.bundle).step(*half)
+    assert scaled.shape == padded.shape == (32, 64)
+    # Scaled up, the graph sees the full picture again: half the width, half the disparities.
+    assert np.median(scaled) == pytest.approx(np.median(full) / 2, rel=0.1)
+    with pytest.raises(ValueError, match="fit must be one of pad, scale"):
+        StreamRunner.open(tiny_bundle.bundle, fit="stretch")
+
+
 def test_k_not_in_bundle_and_altered_bundle_are_refused(tiny_bundle, tmp_path):
     with pytest.raises(ValueError, match="K=4 is not in this bundle"):
         StreamRunner.open(tiny_bundle.bundle, k=4)

@@ -63,6 +63,7 @@ def run(
     keyframe_every: Optional[int] = typer.Option(None, help="re-seed through the keyframe graph every N frames"),
     max_frames: Optional[int] = typer.Option(None, help="stop after N frames"),
     threads: int = typer.Option(0, help="ONNX Runtime intra-op threads (0: default)"),
+    fit: str = typer.Option("pad", help="frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities scale too: better for far scenes, worse for near ones)"),
     calib: Optional[Path] = typer.Option(None, "--calib", help="rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal fx/baseline file; raw frames are rectified first"),
     depth: bool = typer.Option(False, "--depth", help="depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs --calib)"),
     depth_npy: bool = typer.Option(False, "--depth-npy", help="depth_npy/: float32 depth in metres, 0 = invalid (needs --calib)"),
@@ -78,7 +79,7 @@ def run(
             fail("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
         raise typer.Exit(_run_many(bundle, videos, out, workers, ray_address, k=k, providers=providers,
                                    keyframe_every=keyframe_every, threads=threads, png=png, npy=npy, preview=preview,
-                                   max_frames=max_frames))
+                                   max_frames=max_frames, fit=fit))
     if video is None:
         fail("name the input: --video PATH (one stream) or --videos LIST_OR_DIR (many)")
     try:
@@ -96,7 +97,7 @@ def run(
             fail(str(error))
     try:
         runner = StreamRunner.open(bundle, providers=[p.strip() for p in (providers or "").split(",") if p.strip()] or None,
-                                   k=k, keyframe_every=keyframe_every, threads=threads)
+                                   k=k, keyframe_every=keyframe_every, threads=threads, fit=fit)
     except BundleError as error:
         fail(f"bundle failed verification: {error}")
     except (ValueError, RuntimeError) as error:
@@ -144,7 +145,7 @@ def run(
 
 
 def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: str | None, *, k, providers, keyframe_every,
-              threads, png, npy, preview, max_frames) -> int:
+              threads, png, npy, preview, max_frames, fit) -> int:
     from ..job_manifest import JobError
     from ..many_streams import ManyStreamsRequest, run_many
     from ..source_list import SourceListError, read_sources
@@ -153,7 +154,7 @@ def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: 
         request = ManyStreamsRequest(bundle, read_sources(videos), out, workers=workers, ray_address=ray_address, k=k,
                                      providers=[p.strip() for p in (providers or "").split(",") if p.strip()] or None,
                                      keyframe_every=keyframe_every, threads=threads, write_png=png, write_npy=npy,
-                                     preview=preview, max_frames=max_frames)
+                                     preview=preview, max_frames=max_frames, fit=fit)
     except (SourceListError, ValueError) as error:
         fail(str(error))
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
