@@ -32,6 +32,7 @@ class DecoderLog:
         os.dup2(write, 2)
         os.close(write)
         self._synced = threading.Event()
+        self._closing, self._exited = threading.Lock(), False
         self._thread = threading.Thread(target=self._pump, daemon=True)
         self._thread.start()
         return self
@@ -45,8 +46,10 @@ class DecoderLog:
     def __exit__(self, *exc) -> None:
         os.dup2(self._saved, 2)  # the pipe's last writer goes: the pump reads to its end and stops
         self._thread.join(timeout=5)
-        if not self._thread.is_alive():  # a pump still running (a child process holds the pipe) keeps its fd
-            os.close(self._saved)
+        with self._closing:
+            self._exited = True
+            if not self._thread.is_alive():  # else the pump (a child process holds the pipe) closes it at its end
+                os.close(self._saved)
 
     def _pump(self) -> None:
         pending = b""
@@ -64,6 +67,9 @@ class DecoderLog:
                 if synced:
                     self._synced.set()
         self._look_at(pending)
+        with self._closing:
+            if self._exited:  # __exit__ gave up waiting and left the descriptor to us
+                os.close(self._saved)
 
     def _pass_through(self, chunk: bytes) -> None:
         """At once, so progress bars and errors still show; a stderr that fails (a closed pipe) loses the

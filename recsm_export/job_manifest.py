@@ -60,6 +60,20 @@ class SourceRecord:
         return SourceSpec(self.name, self.video, self.right, self.gt)
 
 
+_FIELD_TYPES = {"name": str, "video": str, "right": (str, type(None)), "gt": (str, type(None)), "state": str,
+                "frames": (int, type(None)), "checksum": (str, type(None)), "reason": (str, type(None)), "notes": list,
+                "problems": list, "attempts": int, "worker_deaths": int, "worker_pid": (int, type(None)),
+                "metrics": (dict, type(None))}
+
+
+def _check_types(record: SourceRecord) -> None:
+    for name, kind in _FIELD_TYPES.items():
+        if not isinstance(getattr(record, name), kind):
+            raise ValueError(f"source {record.name!r}: {name} is {getattr(record, name)!r}")
+    if record.state not in STATES:
+        raise ValueError(f"source {record.name!r}: unknown state {record.state!r}")
+
+
 @dataclass
 class JobManifest:
     path: Path
@@ -77,9 +91,8 @@ class JobManifest:
             if not isinstance(data, dict) or data.get("format") != JOB_FORMAT or not isinstance(data.get("settings"), dict):
                 raise JobError(f"{path}: not a recsm-run job record")
             records = [SourceRecord(**entry) for entry in data["sources"]]
-            unknown = [r.state for r in records if r.state not in STATES]
-            if unknown:
-                raise ValueError(f"unknown state {unknown[0]!r}")
+            for record in records:
+                _check_types(record)
         except JobError:
             raise
         except (OSError, ValueError, TypeError, KeyError) as error:

@@ -141,7 +141,9 @@ def verify_done(manifest: JobManifest, log) -> list[str]:
             log(f"{record.name}: {record.notes[-1]}")
         if record.state == "failed":
             record.notes.append(f"failed before ({record.reason}); tried again")
-        record.state, record.reason, record.worker_pid = "pending", None, None
+        # A fresh start: the notes keep the history, the rest describes the next try only.
+        record.state, record.reason, record.worker_pid, record.worker_deaths = "pending", None, None, 0
+        record.frames, record.checksum, record.metrics, record.problems = None, None, None, []
     return skipped
 
 
@@ -204,9 +206,7 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             manifest.save()
             in_flight[actor.process.remote(record.spec.to_dict(), staging)] = (actor, pid, record, Path(staging))
         ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.2)
-        if stop.signal is not None:
-            break
-        for ref in ready:
+        for ref in ready:  # before a stop is looked at: a finished stream is kept, not redone
             actor, pid, record, staging = in_flight.pop(ref)
             try:
                 outcome = ray.get(ref)
@@ -225,9 +225,8 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
                     record.state, record.reason = "failed", f"its worker died {record.worker_deaths} times (last: {error})"
                     log(f"{record.name}: {record.reason}")
                 manifest.save()
-                replacement = workers.start(stop)
-                if replacement[0] is not None:
-                    idle.append(replacement)
+                if pending:
+                    _replace_worker(workers, stop, idle, in_flight, log)
                 continue
             idle.append((actor, pid))
             _finish(record, outcome, staging, out / record.name)
@@ -248,11 +247,33 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
     return True
 
 
-def _lose_worker(ray, actor, ref, staging: Path) -> None:
-    """A worker that may still be alive (unreachable, not dead) is killed before its staging folder goes."""
+def _lose_worker(ray, actor, ref, staging: Path, timeout_s: float = 30.0) -> None:
+    """A worker that may still be alive (unreachable, not dead) is killed, and its staging folder goes
+    once it is confirmed dead; otherwise the folder stays for the next run's clean-up."""
     ray.kill(actor)
-    ray.wait([ref], timeout=30)
-    shutil.rmtree(staging, ignore_errors=True)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            ray.get(actor.pid.remote(), timeout=1)
+        except ray.exceptions.GetTimeoutError:
+            continue
+        except ray.exceptions.RayError:  # dead: nothing writes into its staging folder any more
+            shutil.rmtree(staging, ignore_errors=True)
+            return
+        time.sleep(0.1)  # still answering: the kill has not landed yet
+
+
+def _replace_worker(workers, stop, idle, in_flight, log) -> None:
+    """A fresh worker in place of a lost one; if it cannot start, the job goes on with the others."""
+    try:
+        actor, pid = workers.start(stop)
+    except RuntimeError as error:
+        if not (idle or in_flight):
+            raise
+        log(f"no replacement worker ({error}); going on with the others")
+        return
+    if actor is not None:
+        idle.append((actor, pid))
 
 
 def _finish(record, outcome: dict, staging: Path, destination: Path) -> None:

@@ -178,6 +178,7 @@ class RunnerStats:
     precision: str = "fp32"
     fallback: str = ""  # why the runner does not run on the bundle's first choice ("" when it does)
     k: int = 0
+    fit: str = "pad"  # how frames smaller than the bundle were placed (FrameGeometry)
     frames: int = 0
     keyframes: int = 0
     external_seeds: int = 0  # reset(initial_disparity=...) seeds that were used
@@ -195,7 +196,8 @@ class RunnerStats:
     def to_dict(self) -> dict:
         recent = np.asarray(self.latency_ms) if self.latency_ms else np.asarray([np.nan])
         return {
-            "provider": self.provider, "precision": self.precision, "fallback": self.fallback, "k": self.k, "frames": self.frames, "keyframes": self.keyframes,
+            "provider": self.provider, "precision": self.precision, "fallback": self.fallback, "k": self.k, "fit": self.fit,
+            "frames": self.frames, "keyframes": self.keyframes,
             "external_seeds": self.external_seeds, "keyframe_reasons": dict(self.keyframe_reasons), "keyframe_frames": list(self.keyframe_frames),
             "mean_latency_ms": self.mean_latency_ms, "median_latency_ms_recent": float(np.median(recent)),
             "p90_latency_ms_recent": float(np.percentile(recent, 90)), "last_photometric_error": self.last_photometric_error,
@@ -235,7 +237,8 @@ class FrameGeometry:
     """How frames of any size map into the graphs' input and back. Larger frames are scaled down to
     fit. Smaller ones are padded (replicated edges, like RAFT's InputPadder) with fit="pad", the
     default, or scaled up to fill the input with fit="scale": scaling up multiplies every disparity,
-    which helps a far scene and pushes a near one past the model's range."""
+    which helps a far scene and pushes a near one past the model's range. A bundle of dynamic size
+    takes every frame as it is (padded to its multiple), whatever the fit."""
 
     def __init__(self, graph_shape: list, multiple: int, fit: str = "pad"):
         if fit not in FITS:
@@ -276,7 +279,7 @@ class FrameGeometry:
     def disparity_from_graph(disparity: np.ndarray, placement, h: int, w: int) -> np.ndarray:
         sh, sw, _, _ = placement
         d = disparity[0, 0, :sh, :sw]
-        if (sh, sw) != (h, w):  # the frame was shrunk to fit: back to its size, disparity rescaled
+        if (sh, sw) != (h, w):  # the frame was scaled to fit: back to its size, disparity rescaled
             d = _resize(d[..., None], h, w)[..., 0] * (w / sw)
         return np.ascontiguousarray(d, dtype=np.float32)
 
@@ -401,7 +404,8 @@ class StreamRunner:
         self.geometry = FrameGeometry(manifest["graphs"][steps[self.k]]["inputs"][0]["shape"],
                                       int(manifest["input"]["padding_multiple"]), fit)
         self.provider = self.session_settings.provider
-        self.stats = RunnerStats(provider=self.provider, precision=self.session_settings.precision, fallback=fallback, k=self.k)
+        self.stats = RunnerStats(provider=self.provider, precision=self.session_settings.precision, fallback=fallback, k=self.k,
+                                 fit=fit)
         self._state = None  # previous disparity at graph resolution ([1,1,h,w] numpy, or an OrtValue on device)
         self._seed = None  # a user's initial disparity waiting for the next step
         self._busy = threading.Lock()
@@ -428,7 +432,8 @@ class StreamRunner:
         with self._exclusive("new_stream"):
             self._reset(None)
             self.policy.start("first frame")
-            self.stats = RunnerStats(provider=self.provider, precision=self.stats.precision, fallback=self.stats.fallback, k=self.k)
+            self.stats = RunnerStats(provider=self.provider, precision=self.stats.precision, fallback=self.stats.fallback, k=self.k,
+                                     fit=self.geometry.fit)
 
     def _reset(self, initial_disparity: np.ndarray | None) -> None:
         if initial_disparity is not None:
@@ -450,7 +455,7 @@ class StreamRunner:
             state = self._state.numpy() if isinstance(self._state, ort.OrtValue) else self._state
             counters = {"frames": self.stats.frames, "keyframes": self.stats.keyframes, "external_seeds": self.stats.external_seeds,
                         "keyframe_reasons": dict(self.stats.keyframe_reasons), "keyframe_frames": list(self.stats.keyframe_frames),
-                        **self.policy.to_dict(), "k": self.k, "warnings": list(self.stats.warnings)}
+                        **self.policy.to_dict(), "k": self.k, "fit": self.geometry.fit, "warnings": list(self.stats.warnings)}
             return {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
                     "counters": np.array(json.dumps(counters))}
 
@@ -460,6 +465,9 @@ class StreamRunner:
             counters = json.loads(str(snapshot["counters"]))
             if counters["k"] != self.k:
                 raise ValueError(f"the snapshot was taken at K={counters['k']}, this runner runs K={self.k}")
+            if counters.get("fit", "pad") != self.geometry.fit:  # the state is laid out in the graph as that fit placed it
+                raise ValueError(f"the snapshot was taken with fit={counters.get('fit', 'pad')!r}, this runner uses "
+                                 f"fit={self.geometry.fit!r}")
             state = np.asarray(snapshot["state"], np.float32)
             self._state = None if state.size == 0 else self.sessions.to_state(np.ascontiguousarray(state))
             self.policy.load(counters)

@@ -185,6 +185,9 @@ def test_fit_scale_scales_smaller_frames_up_and_their_disparities_with_them(tiny
     scaled = StreamRunner.open(tiny_bundle.bundle, fit="scale").step(*half)
     padded = StreamRunner.open(tiny_bundle.bundle).step(*half)
     assert scaled.shape == padded.shape == (32, 64)
+    assert StreamRunner.open(tiny_bundle.bundle, fit="scale").geometry.place(32, 64) == (64, 128, 64, 128)
+    assert StreamRunner.open(tiny_bundle.bundle).geometry.place(32, 64) == (32, 64, 64, 128)
+    assert not np.allclose(scaled, padded, atol=0.05)
     # Scaled up, the graph sees the full picture again: half the width, half the disparities.
     assert np.median(scaled) == pytest.approx(np.median(full) / 2, rel=0.1)
     with pytest.raises(ValueError, match="fit must be one of pad, scale"):
