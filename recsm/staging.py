@@ -53,7 +53,8 @@ def check_replaceable(destination: Path, is_ours: Callable[[Path], bool], what: 
                            "or empty it yourself)")
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """Whether process `pid` exists on this machine (one we may not signal counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -73,7 +74,7 @@ def recover_leftovers(destination: Path, log=print) -> None:
     pattern = re.compile(rf"^\.{re.escape(destination.name)}\.(partial|old)-(\d+)(-.*)?$")
     for entry in sorted(parent.iterdir()):
         match = pattern.match(entry.name)
-        if not match or not entry.is_dir() or _alive(int(match.group(2))):
+        if not match or not entry.is_dir() or process_alive(int(match.group(2))):
             continue
         if match.group(1) == "old" and not destination.exists():
             os.rename(entry, destination)

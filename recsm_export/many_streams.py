@@ -29,13 +29,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from recsm.staging import commit, recover_leftovers
+from recsm.staging import commit, process_alive, recover_leftovers
 
 from .job_manifest import JOB_FILE, JobManifest, folder_checksum
 from .runtime import FITS, load_manifest, sha256_file
 from .source_list import SourceSpec
 from .ray_workers import RayWorkers
-from .stream_job import EXIT_CODES, OutputExistsError, StopOnSignal, is_run_output
+from .stream_job import EXIT_CODES, OutputExistsError, StopOnSignal, is_run_output, refuse_output_over_inputs
 
 
 @dataclass
@@ -109,12 +109,10 @@ class ManyStreamsResult:
 
 def prepare_job_folder(request: ManyStreamsRequest, log) -> JobManifest:
     out = Path(request.out)
-    resolved = out.resolve()
-    for path in (request.bundle, *[p for s in request.sources for p in s.inputs()]):
-        inside = Path(path).resolve()
-        if inside == resolved or resolved in inside.parents:
-            raise OutputExistsError(f"--out {out} would hold or replace the input {path}; choose another folder")
-        if resolved == inside or inside in resolved.parents:
+    inputs = (request.bundle, *[p for s in request.sources for p in s.inputs()])
+    refuse_output_over_inputs(out, inputs)
+    for path in inputs:  # and, since every source's result lands in it, never inside an input either
+        if Path(path).resolve() in out.resolve().parents:
             raise OutputExistsError(f"--out {out} is inside the input {path}; choose a folder outside the inputs")
     if out.exists() and not out.is_dir():
         raise OutputExistsError(f"--out {out} exists and is not a folder")
@@ -184,7 +182,6 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
         idle.append((actor, pid))
     result.startup_seconds += time.perf_counter() - workers_started
     in_flight = {}  # task ref -> (actor, pid, record, staging)
-    frames_of_finished = 0
 
     def report() -> None:
         if progress is None:
@@ -196,7 +193,7 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             except Exception:  # a worker that died is handled by the scheduling loop
                 pass
         finished = manifest.count("done") + manifest.count("failed")
-        progress(Progress(len(manifest.sources), finished, frames_of_finished + live))
+        progress(Progress(len(manifest.sources), finished, result.frames_computed + live))
 
     while (pending or in_flight) and stop.signal is None:
         while pending and idle:
@@ -204,7 +201,7 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             staging = tempfile.mkdtemp(prefix=f".{record.name}.partial-{os.getpid()}-", dir=out)
             record.state, record.worker_pid, record.attempts = "running", pid, record.attempts + 1
             manifest.save()
-            in_flight[actor.process.remote(record.spec.to_dict(), staging)] = (actor, pid, record, Path(staging))
+            in_flight[actor.process.remote(record.spec, staging)] = (actor, pid, record, Path(staging))
         ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.2)
         for ref in ready:  # before a stop is looked at: a finished stream is kept, not redone
             actor, pid, record, staging = in_flight.pop(ref)
@@ -213,7 +210,7 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             except ray.exceptions.RayTaskError as error:  # the stream raised: this source fails, the worker is fine
                 outcome = {"ok": False, "reason": f"{type(error.cause).__name__}: {error.cause}"}
             except ray.exceptions.RayError as error:  # the worker died or is unreachable: another one redoes the stream
-                _lose_worker(ray, actor, ref, staging)
+                _lose_worker(ray, actor, pid, staging, local=request.ray_address is None)
                 record.worker_pid, record.worker_deaths = None, record.worker_deaths + 1
                 record.notes.append(f"worker {pid} died mid-stream")
                 if record.worker_deaths < request.max_attempts:
@@ -232,24 +229,24 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             _finish(record, outcome, staging, out / record.name)
             if outcome["ok"]:
                 result.frames_computed += outcome["frames"]
-                frames_of_finished += outcome["frames"]
             manifest.save()
         report()
     if stop.signal is None or not (pending or in_flight):
         return False
     for actor, _, _, _ in in_flight.values():
         ray.kill(actor)
-    ray.wait(list(in_flight), num_returns=len(in_flight), timeout=30)  # dead, so nothing writes into staging any more
-    for _, _, record, staging in in_flight.values():
-        shutil.rmtree(staging, ignore_errors=True)
+    for actor, pid, record, staging in in_flight.values():
+        _lose_worker(ray, actor, pid, staging, local=request.ray_address is None)
         record.state, record.worker_pid = "pending", None
     manifest.save()
     return True
 
 
-def _lose_worker(ray, actor, ref, staging: Path, timeout_s: float = 30.0) -> None:
-    """A worker that may still be alive (unreachable, not dead) is killed, and its staging folder goes
-    once it is confirmed dead; otherwise the folder stays for the next run's clean-up."""
+def _lose_worker(ray, actor, pid: int, staging: Path, local: bool, timeout_s: float = 30.0) -> None:
+    """Kill a worker (dead, unreachable or stopped) and remove its staging folder once nothing can
+    write there any more: Ray reports the actor dead and, on this machine, its process is gone (Ray
+    may report the death while the process still finishes a write). Unconfirmed, the folder stays
+    for the next run's clean-up."""
     ray.kill(actor)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -257,10 +254,16 @@ def _lose_worker(ray, actor, ref, staging: Path, timeout_s: float = 30.0) -> Non
             ray.get(actor.pid.remote(), timeout=1)
         except ray.exceptions.GetTimeoutError:
             continue
-        except ray.exceptions.RayError:  # dead: nothing writes into its staging folder any more
-            shutil.rmtree(staging, ignore_errors=True)
-            return
+        except ray.exceptions.RayError:  # Ray has it dead
+            break
         time.sleep(0.1)  # still answering: the kill has not landed yet
+    else:
+        return
+    while local and process_alive(pid):
+        if time.monotonic() > deadline:
+            return
+        time.sleep(0.05)
+    shutil.rmtree(staging, ignore_errors=True)
 
 
 def _replace_worker(workers, stop, idle, in_flight, log) -> None:

@@ -301,6 +301,10 @@ class KeyframePolicy:
         """Forget the stream: the next frame is a keyframe for `reason`."""
         self.pending_reason, self.frame_size, self.since_keyframe, self.baseline_error = reason, None, 0, None
 
+    def reset(self) -> None:
+        """The user reset the runner: the next frame is a keyframe, the baseline starts afresh."""
+        self.pending_reason, self.baseline_error = "reset", None
+
     def reason_for(self, size: tuple[int, int]) -> str | None:
         if self.pending_reason:
             return self.pending_reason
@@ -446,7 +450,7 @@ class StreamRunner:
         else:
             self._seed = None
         self._state = None
-        self.policy.pending_reason, self.policy.baseline_error = "reset", None
+        self.policy.reset()
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """The recursion's state and the keyframe policy's, as plain arrays (np.savez-able, no pickle):

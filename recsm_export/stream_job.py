@@ -113,15 +113,20 @@ def resume_point(out: Path) -> tuple[int, dict]:
     return int(snapshot.pop("next_frame")), snapshot
 
 
+def refuse_output_over_inputs(out: Path, inputs) -> None:
+    """OutputExistsError if `out` is one of `inputs` or holds one: replacing it would lose an input."""
+    resolved = Path(out).resolve()
+    for path in inputs:
+        inside = Path(path).resolve()
+        if inside == resolved or resolved in inside.parents:
+            raise OutputExistsError(f"--out {out} would replace the input {path}; choose another folder")
+
+
 def prepare_output(options: RunOptions, protected: tuple[Path, ...]) -> None:
     """A fresh, empty output folder. --overwrite replaces an earlier recsm-run result only: never a
     folder that holds (or is) one of the inputs, never anything else."""
     out = Path(options.out)
-    resolved = out.resolve()
-    for path in protected:
-        inside = Path(path).resolve()
-        if inside == resolved or resolved in inside.parents:
-            raise OutputExistsError(f"--out {out} would replace the input {path}; choose another folder")
+    refuse_output_over_inputs(out, protected)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         if not options.overwrite:
             hint = " or --resume to continue them" if (out / RESUME_FILE).is_file() else ""

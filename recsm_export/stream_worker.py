@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .decoder_log import DecoderLog
 from .runtime import StreamRunner
+from .source_list import SourceSpec
 from .stream_job import RunOptions, run_stream
 from .streams import StreamError, open_source
 
@@ -31,15 +32,14 @@ class StreamWorker:
         """Frames written of the stream in hand (read while `process` runs: the actor has two threads)."""
         return self.frames_done
 
-    def process(self, source: dict, staging: str) -> dict:
+    def process(self, source: SourceSpec, staging: str) -> dict:
         """Run one source into `staging`; {"ok": True, frames, problems, metrics} or {"ok": False, reason}."""
         self.frames_done = 0
-        inputs = tuple(Path(p) for p in (source["video"], source.get("right"), source.get("gt")) if p)
         try:
-            stream = open_source(Path(source["video"]), Path(source["right"]) if source.get("right") else None)
+            stream = open_source(Path(source.video), Path(source.right) if source.right else None)
             self.runner.new_stream()
-            options = RunOptions(out=Path(staging), gt_dir=Path(source["gt"]) if source.get("gt") else None,
-                                 protected=inputs, **self.output_options)
+            options = RunOptions(out=Path(staging), gt_dir=Path(source.gt) if source.gt else None,
+                                 protected=source.inputs(), **self.output_options)
 
             def on_frame(frames: int, fps: float) -> None:
                 self.frames_done = frames

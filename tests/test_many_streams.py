@@ -194,17 +194,17 @@ def test_an_interrupted_job_resumes_skipping_the_done_source(tiny_bundle, long_s
     assert child.returncode == 130, stderr
     job = json.loads((out / JOB_FILE).read_text())
     states = [s["state"] for s in job["sources"]]
-    assert states[0] == "done" and "pending" in states and "running" not in states  # the stream in flight went back
-    assert all(s["worker_deaths"] == 0 for s in job["sources"])  # being stopped is not a worker's death
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # the stopped stream's staging folder is gone
+    assert states[0] == "done" and "pending" in states and "running" not in states, job  # the stream in flight went back
+    assert all(s["worker_deaths"] == 0 for s in job["sources"]), job  # being stopped is not a worker's death
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], stderr  # the stopped stream's staging folder is gone
     done = out / "a_short"
     mtimes = {p: p.stat().st_mtime_ns for p in done.rglob("*")}
     rerun = cli_process(args, stderr=subprocess.PIPE, text=True)
     _, stderr = rerun.communicate(timeout=240)
     assert rerun.returncode == 0, stderr
-    assert {p: p.stat().st_mtime_ns for p in done.rglob("*")} == mtimes  # skipped, not rewritten
+    assert {p: p.stat().st_mtime_ns for p in done.rglob("*")} == mtimes, stderr  # skipped, not rewritten
     job = json.loads((out / JOB_FILE).read_text())
-    assert all(s["state"] == "done" for s in job["sources"])
+    assert all(s["state"] == "done" for s in job["sources"]), job
     for spec in read_sources(long_sources):
         _assert_same_as_single_stream(bundle, spec, out / spec.name, tmp_path / "single" / spec.name)
 

@@ -15,6 +15,7 @@ from recsm import CheckpointError
 from ..export import ExportError
 from ..pipeline import ExportOptions, ExportReport, export_bundle
 from ..validate import ValidationError
+from .arguments import comma_list
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
@@ -94,8 +95,8 @@ def run(
 ) -> None:
     options = ExportOptions(
         k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
-        providers=[p.strip() for p in providers.split(",") if p.strip()] if providers else None, frames=frames, atol=atol,
-        precisions=[p.strip() for p in precisions.split(",") if p.strip()],
+        providers=comma_list(providers) or None, frames=frames, atol=atol,
+        precisions=comma_list(precisions),
         simplify=not no_simplify, cpu_layout=not no_cpu_layout, profile=not skip_profile, random_init=random_init, preset=preset,
         profile_runs=profile_runs, threads=threads,
     )

@@ -26,6 +26,7 @@ from ..decoder_log import DecoderLog
 from ..runtime import BundleError, StreamRunner
 from ..stream_job import OutputExistsError, RunOptions, run_stream
 from ..streams import StreamError, open_source
+from .arguments import comma_list
 
 app = typer.Typer(add_completion=False, help=__doc__)
 # soft_wrap: an error stays on one line, whatever the terminal width. The terminal is decided now:
@@ -96,7 +97,7 @@ def run(
         except CalibrationError as error:
             fail(str(error))
     try:
-        runner = StreamRunner.open(bundle, providers=[p.strip() for p in (providers or "").split(",") if p.strip()] or None,
+        runner = StreamRunner.open(bundle, providers=comma_list(providers) or None,
                                    k=k, keyframe_every=keyframe_every, threads=threads, fit=fit)
     except BundleError as error:
         fail(f"bundle failed verification: {error}")
@@ -152,7 +153,7 @@ def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: 
 
     try:
         request = ManyStreamsRequest(bundle, read_sources(videos), out, workers=workers, ray_address=ray_address, k=k,
-                                     providers=[p.strip() for p in (providers or "").split(",") if p.strip()] or None,
+                                     providers=comma_list(providers) or None,
                                      keyframe_every=keyframe_every, threads=threads, write_png=png, write_npy=npy,
                                      preview=preview, max_frames=max_frames, fit=fit)
     except (SourceListError, ValueError) as error:
