@@ -1,7 +1,7 @@
 """One side-by-side benchmark run: every speed ratio the toolkit reports, measured together.
 
     python benchmarks/run.py [--checkpoint artifacts/recsm-lite.safetensors] [--out artifacts]
-                             [--stream-bundle BUNDLE] [--runs 5] [--threads 2]
+                             [--stream-bundle BUNDLE] [--variants-bundle BUNDLE] [--runs 5] [--threads 2]
 
 Prints a markdown table and writes OUT/benchmarks.md, OUT/benchmarks.json and OUT/benchmarks.png
 (latency against K and against resolution).
@@ -13,7 +13,10 @@ warm-up lets the previous block's spinning worker threads go idle). A time is th
 rounds of the block medians, and each ratio is taken inside a round, between blocks a few seconds
 apart, and reported as the median over rounds with its range: drift cancels in the ratio. The
 matrix-multiply floor is one more timer in every round, so each round's efficiency is taken
-against that round's rate.
+against that round's rate, and StereoSGBM is one more, so its ratio to every step is a ratio within rounds.
+
+With --variants-bundle (a bundle exported with `--precision fp32,bf16,int8,fp16`) every precision
+variant it lists is timed in the same rounds, and run end to end through recsm-run on the sample clip.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from full_range_reference import REFERENCES  # noqa: E402
+from precision_variants import end_to_end, short, variant_timers  # noqa: E402
 from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
@@ -244,7 +248,8 @@ def markdown(results: dict) -> str:
     k3 = main("recsm_k3.onnx")["ort_s"]
     references = results["full_range_references"]
     lines += ["", "## Ratios", "", "| ratio | measured | target |", "|---|---:|---:|",
-              f"| K=3 step / K=1 step | {ratio_cell(ratios['k3_over_k1'])} | <= 1.7 (paper: 0.054/0.032) |"]
+              f"| K=3 step / K=1 step | {ratio_cell(ratios['k3_over_k1'])} | <= 1.7 (paper: 0.054/0.032) |",
+              f"| StereoSGBM / K=3 step (ORT CPU fp32) | {ratio_cell(ratios['sgbm_over_k3'])} | >= 1.5 for the fastest variant (below) |"]
     for name in references:
         target = ">= 3" if "3-D" in name else "(for perspective)"
         lines.append(f"| {name} / K=3 step | {ratio_cell(ratios['reference_over_k3'][name])} | {target} |")
@@ -268,6 +273,8 @@ def markdown(results: dict) -> str:
               f"| RecSM keyframe (ORT CPU) | {main('init.onnx')['ort_s'] * 1e3:.0f} | - |",
               *(f"| {name} (ORT CPU, untrained; {ref['conv_matmul_gflop']:.0f} GFLOP) | {ref['ort_s'] * 1e3:.0f} | - |" for name, ref in references.items()),
               f"| StereoSGBM | {sg['s'] * 1e3:.0f} | {results['accuracy'].get('sgbm', '-')} |"]
+    if results.get("variants"):
+        lines += variants_markdown(results)
     if results.get("stream"):
         s = results["stream"]
         lines += ["", f"## recsm-run end to end ({s['bundle']}, K={s['k']})", "", "| measure | value |", "|---|---:|",
@@ -280,6 +287,26 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def variants_markdown(results: dict) -> list[str]:
+    v = results["variants"]
+    lines = ["", f"## Precision variants of the K=3 step ({v['bundle']}), StereoSGBM in the same rounds", "",
+             "Each variant passed numerical validation against torch fp32 and the accuracy gate (closed-loop D1 within "
+             f"+{v['margin_points']:g} points of the CPU fp32 graphs' on the held-out synthetic seeds and the Aloe clip, "
+             "frames placed into the bundle's size as the runner places them).", "",
+             "| variant | step ms | SGBM / step (>= 1.5) | CPU fp32 / step | gate D1 synthetic % | gate D1 Aloe % | recsm-run fps (sample) | sample D1 % |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    e2e = {row["key"]: row for row in v["end_to_end"]}
+    for row in v["rows"]:
+        run = e2e.get(row["key"], {})
+        aloe = row["gate_aloe_d1_percent"]
+        lines.append(f"| {row['key'].removeprefix('variant ')} | {row['s'] * 1e3:.1f} | {ratio_cell(row['sgbm_over_step'])} | "
+                     f"{ratio_cell(row['cpu_fp32_over_step'])} | {row['gate_synthetic_d1_percent']:.2f} | "
+                     f"{'-' if aloe is None else f'{aloe:.2f}'} | {run.get('fps', float('nan')):.2f} | {run.get('d1_percent', float('nan')):.2f} |")
+    for row in v["refused"]:
+        lines.append(f"| {short(row['provider'])} {row['precision']}: REFUSED | - | - | - | - | - | - | {row['refused_because']} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, default=Path("artifacts/recsm-lite.safetensors"))
@@ -290,10 +317,13 @@ def main() -> None:
     parser.add_argument("--eval-report", type=Path, default=Path("artifacts/eval-report.json"))
     parser.add_argument("--stream-bundle", type=Path, default=None, help="bundle for the recsm-run vs session.run figures")
     parser.add_argument("--video", type=Path, default=Path("artifacts/sample/stereo.mkv"))
+    parser.add_argument("--video-gt", type=Path, default=Path("artifacts/sample/disp"), help="the video's ground truth (KITTI PNGs)")
+    parser.add_argument("--variants-bundle", type=Path, default=None, help="bundle with precision variants: each timed in the rounds, and run end to end on --video")
     parser.add_argument("--memory-frames", type=int, default=1000)
     parser.add_argument("--skip-largest", action="store_true", help="leave out 768x2496")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)  # StereoSGBM on the same cores as the graphs
     if args.checkpoint.is_file():
         model, weights = load_checkpoint(args.checkpoint), str(args.checkpoint)
     else:
@@ -305,7 +335,13 @@ def main() -> None:
     resolutions = RESOLUTIONS[:2] if args.skip_largest else RESOLUTIONS
     with tempfile.TemporaryDirectory() as tmp:
         timers, rows = graph_timers(model, resolutions, Path(tmp), args.threads)
-        timers = {"matmul": matmul_timer(), **timers}
+        sgbm_left = (np.random.default_rng(0).random((*MAIN, 3)) * 255).astype(np.uint8)
+        matcher = sgbm_matcher(128)
+        timers = {"matmul": matmul_timer(), "sgbm": lambda: sgbm_disparity(matcher, sgbm_left, sgbm_left), **timers}
+        variant_rows, refused = [], []
+        if args.variants_bundle:
+            extra, variant_rows, refused = variant_timers(args.variants_bundle, args.threads)
+            timers.update(extra)
         with torch.no_grad():
             times = timed_rounds(timers, args.rounds, args.runs)
         k3_spec = step_spec(3)
@@ -331,9 +367,16 @@ def main() -> None:
     }
     if not args.skip_largest:
         results["ratios"]["k3_768x2496_over_384x1248"] = per_round(times["768x2496_recsm_k3.onnx"], k3)
-    left = (np.random.default_rng(0).random((*MAIN, 3)) * 255).astype(np.uint8)
-    matcher = sgbm_matcher(128)
-    results["sgbm"] = {"s": median_time(lambda: sgbm_disparity(matcher, left, left), args.runs)}
+    results["sgbm"] = {"s": float(np.median(times["sgbm"])), "rounds_s": times["sgbm"]}
+    results["ratios"]["sgbm_over_k3"] = per_round(times["sgbm"], k3)
+    if args.variants_bundle:
+        for row in variant_rows:
+            row["s"], row["rounds_s"] = float(np.median(times[row["key"]])), times[row["key"]]
+            row["sgbm_over_step"] = per_round(times["sgbm"], times[row["key"]])
+            row["cpu_fp32_over_step"] = per_round(k3, times[row["key"]])
+        results["variants"] = {"bundle": str(args.variants_bundle), "margin_points": 0.3, "rows": variant_rows, "refused": refused,
+                               "end_to_end": end_to_end(args.variants_bundle, args.video, args.video_gt if args.video_gt.is_dir() else None,
+                                                        args.threads, variant_rows)}
     results["accuracy"] = {}
     if args.eval_report.is_file():
         summary = json.loads(args.eval_report.read_text())["summary"]

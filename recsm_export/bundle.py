@@ -76,6 +76,15 @@ def bundle_readme(manifest: dict) -> str:
     inp = manifest["input"]
     size = "dynamic (multiple of %d)" % inp["padding_multiple"] if inp["dynamic"] else f"{inp['height']}x{inp['width']}"
     trained = manifest["model"]["weights"]
+
+    def session_row(entry: dict) -> str:
+        ms = entry.get("step_median_ms")
+        step_files = ", ".join(f"`{f}`" for name, f in sorted(entry.get("files", {}).items()) if manifest["graphs"][name].get("k"))
+        return f"| {entry['provider']} | {entry['precision']} | {step_files or '-'} | {'-' if ms is None else f'{ms:.1f}'} |"
+
+    sessions = "\n".join(session_row(e) for e in manifest.get("sessions", []))
+    refused = [c for c in manifest.get("variants", {}).get("candidates", []) if not c["accepted"]]
+    refused_text = "".join(f"\n- refused: {c['provider']} ({c['precision']}): {c['refused_because']}" for c in refused)
     return f"""# RecSM bundle
 
 Recursive video stereo matching (RecSM), exported by recsm-deploy {manifest['provenance']['versions'].get('recsm-deploy')}.
@@ -101,6 +110,13 @@ depth_m = depth_from_disparity(disp, fx, baseline)          # fx: rectified px; 
 ```
 
 `runner.py` needs `recsm_providers.py` beside it (the execution providers it may use).
+
+## Sessions the runner picks from (fastest first; `StreamRunner.open(".", precision="int8")` names one)
+
+| provider | precision | step graphs | largest step ms |
+|---|---|---|---|
+{sessions}
+{refused_text}
 
 `validation.json` holds the torch-vs-ONNX Runtime comparison (open and closed loop), `profile.json`
 the timings per provider, `manifest.json` what to load, how to preprocess and where it came from.

@@ -47,6 +47,7 @@ class ManyStreamsRequest:
     ray_address: str | None = None  # None: a local Ray on this machine, bound to 127.0.0.1
     k: int | None = None
     providers: list[str] | None = None
+    precision: str | None = None  # the bundle's variant to run (None: its fastest usable one)
     keyframe_every: int | None = None
     threads: int = 0  # per worker; 0: this machine's cores shared evenly between the local workers
     fit: str = "pad"  # frames smaller than the bundle: padded or scaled up (runtime.FrameGeometry)
@@ -71,6 +72,7 @@ class ManyStreamsRequest:
         manifest = Path(self.bundle) / "manifest.json"
         return {"bundle": str(Path(self.bundle).absolute()),
                 "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": self.k, "providers": self.providers,
+                "precision": self.precision,
                 "keyframe_every": self.keyframe_every, "fit": self.fit, "png": self.write_png, "npy": self.write_npy,
                 "preview": self.preview, "max_frames": self.max_frames}
 

@@ -1,4 +1,5 @@
-"""The export chain, one direction: checkpoint -> torch -> ONNX -> simplify -> CPU layout -> validate -> profile -> bundle.
+"""The export chain, one direction: checkpoint -> torch -> ONNX -> simplify -> CPU layout ->
+precision variants -> validate -> accuracy gate -> profile -> bundle.
 
 Each stage is a function in its own module with plain inputs and a result object; this module
 only runs them in order and assembles the manifest.
@@ -21,12 +22,17 @@ from . import bundle as bundle_io
 from .cpu_layout import LayoutResult, align_for_blocked_layout
 from .export import ExportResult, export_graph
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
-from .profile import ProfileReport, profile_graphs
-from .providers import CPU, ProviderStatus, SessionSettings, resolve
-from .providers import spec as provider_spec
+from .accuracy_gate import AccuracyFigures, gate_clips, measure
+from .accuracy_gate import verdict as accuracy_verdict
+from .precisions import ACCURACY_MARGIN_POINTS
+from .precisions import spec as precision_spec
+from .profile import ProfileJob, ProfileReport, profile_graphs
+from .providers import CPU, ProviderStatus, create_session, resolve
+from .quantize import CALIBRATION_SOURCES
 from .runtime import sha256_file
 from .simplify import SimplifyResult, simplify_graph
 from .validate import GraphValidation, ValidationError, validate_graph, validation_clip
+from .variants import Candidate, Verdict, build_variant_graphs, candidates
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 # The graphs need opset 13 or newer (Pad, Slice, DepthToSpace as written); torch's exporter stops at 20.
@@ -44,9 +50,12 @@ class ExportOptions:
     dynamic: bool = False
     out: Path = Path("bundle")
     providers: list[str] | None = None  # None: every available one
-    # Compute precisions to validate and time each provider at, where it offers them (providers.PROVIDERS):
-    # the graphs stay fp32; OpenVINO computes in bf16 or fp16 when asked. A session that fails validation is not listed.
+    # Precision variants to build, validate, gate and time on every provider that offers them (precisions.py).
+    # One that fails validation or the accuracy gate is not listed in the bundle's sessions, with its figures.
     precisions: list[str] = field(default_factory=lambda: ["fp32"])
+    gate_frames: int = 10  # frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)
+    calibration: str = "generated"  # int8 calibration input (quantize.CALIBRATION_SOURCES)
+    aloe: Path | None = None  # folder with the Aloe pair for the gate; None: OpenCV's sample data where installed
     frames: int = 10
     atol: float = 0.05  # px: max abs difference open loop; closed loop bounds derive from it (see validate.py)
     simplify: bool = True
@@ -115,6 +124,12 @@ def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
         raise ValueError(f"--frames must be >= 1, got {options.frames}")
     if options.atol <= 0:
         raise ValueError(f"--atol must be > 0, got {options.atol}")
+    for name in options.precisions:
+        precision_spec(name)  # ValueError naming the known ones
+    if options.gate_frames < 2:
+        raise ValueError(f"--gate-frames must be >= 2 (a keyframe and a step), got {options.gate_frames}")
+    if options.calibration not in CALIBRATION_SOURCES:
+        raise ValueError(f"calibration must be one of {', '.join(CALIBRATION_SOURCES)}, got {options.calibration!r}")
 
 
 def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options: ExportOptions) -> dict[str, str]:
@@ -154,43 +169,36 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     cfg = model.cfg
     check_options(options, cfg)
     specs = [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]
+    step_specs = [s for s in specs if not s.is_keyframe]
     bundle_io.recover_leftovers(Path(options.out), log)
     bundle_io.check_destination(Path(options.out))
     providers: list[ProviderStatus] = resolve(options.providers)
-    # The CPU provider validates every graph (a failure there refuses the bundle); every other usable
-    # provider asked for is validated too, and a failure there only keeps it out of the bundle's sessions.
-    session_settings = [SessionSettings(CPU)] + [SessionSettings(p.name, precision) for p in providers if p.available
-                                                 for precision in options.precisions
-                                                 if precision in provider_spec(p.name).precisions and (p.name, precision) != (CPU, "fp32")]
+    # The CPU provider's fp32 graphs must pass (a failure refuses the bundle); every other candidate
+    # that fails validation or the accuracy gate only stays out of the bundle's sessions.
+    tried = candidates(options.precisions, providers)
     with bundle_io.staging_directory(Path(options.out)) as staging:
-        built, validations = [build_graph(model, spec, staging, options, provenance, log) for spec in specs], []
-        for height, width in validation_sizes(options, cfg.size_multiple):
-            clip = validation_clip(height, width, options.frames + 1)
-            for settings in session_settings:
-                for spec in specs:
-                    log(f"validate {spec.file} at {height}x{width} on {settings.provider} "
-                        f"({'open loop' if spec.is_keyframe else f'open + closed loop, {options.frames} frames'})")
-                    validation = validate_graph(model, spec, staging / spec.file, clip, options.atol, settings)
-                    validations.append(validation)
-                    failure = validation.first_failure()
-                    if failure and settings.provider == CPU:
-                        raise ValidationError(f"validation failed: {failure}; no bundle written")
-                    if failure:
-                        log(f"  {failure}: {settings.provider} stays out of the bundle's sessions")
+        built = [build_graph(model, spec, staging, options, provenance, log) for spec in specs]
+        reduced = {c.precision.name for c in tried if c.precision.graphs != "fp32"}
+        variant_builds = build_variant_graphs(reduced, step_specs, staging, options.height, options.width, options.calibration, log)
+        verdicts = {c.key: Verdict(c) for c in tried}
+        validations = validate_candidates(model, specs, tried, verdicts, staging, options, cfg.size_multiple, log)
+        gate_notes = gate_candidates(specs, tried, verdicts, staging, options, cfg.size_multiple, log)
+        accepted = [c for c in tried if verdicts[c.key].accepted]
+        for name in sorted({c.file(s) for c in tried for s in step_specs} - {c.file(s) for c in accepted for s in step_specs}):
+            (staging / name).unlink(missing_ok=True)  # a variant no candidate kept leaves no file behind
         profile = None
         if options.profile:
-            log("profile " + ", ".join(p.name for p in providers if p.available))
-            per_provider: dict[str, list[str]] = {}
-            for settings in session_settings:
-                per_provider.setdefault(settings.provider, []).append(settings.precision)
-            profile = profile_graphs(model, [(s, staging / s.file) for s in specs], providers, options.height, options.width,
-                                     runs=options.profile_runs, threads=options.threads, precisions=per_provider)
+            log("profile " + ", ".join(c.key for c in accepted))
+            jobs = [ProfileJob(spec, staging / c.file(spec), c.settings(options.threads), c.precision.name) for c in accepted for spec in specs]
+            profile = profile_graphs(model, jobs, providers, options.height, options.width, runs=options.profile_runs, threads=options.threads)
         manifest = build_manifest(options, cfg, provenance, built, validations, profile)
-        manifest["sessions"] = validated_sessions(session_settings, validations, profile, f"recsm_k{max(options.k)}.onnx")
+        manifest["sessions"] = validated_sessions(accepted, specs, verdicts, profile, step_spec(max(options.k)))
+        manifest["variants"] = variant_table(tried, verdicts, variant_builds, gate_notes)
         bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
                                                            "graphs": [v.to_dict() for v in validations]})
         bundle_io.write_json(staging / "profile.json", profile.to_dict() if profile else {"skipped": True})
-        names = [s.file for s in specs] + ["validation.json", "profile.json"] + bundle_io.write_runner(staging)
+        variant_files = sorted({c.file(s) for c in accepted for s in step_specs} - {s.file for s in specs})
+        names = [s.file for s in specs] + variant_files + ["validation.json", "profile.json"] + bundle_io.write_runner(staging)
         manifest["files"] = bundle_io.file_table(staging, names)
         (staging / "README.md").write_text(bundle_io.bundle_readme(manifest))
         manifest["files"].update(bundle_io.file_table(staging, ["README.md"]))
@@ -198,6 +206,78 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         destination = bundle_io.commit(staging, Path(options.out))
     bundle_io.load(destination)  # what we wrote must verify
     return ExportReport(destination, built, validations, profile, time.perf_counter() - started, manifest)
+
+
+def validate_candidates(model: RecSM, specs: list[GraphSpec], tried: list[Candidate], verdicts: dict[str, Verdict], staging: Path,
+                        options: ExportOptions, multiple: int, log) -> list[GraphValidation]:
+    """Numerical validation of every candidate's graphs against torch fp32; raises ValidationError
+    when the CPU provider's fp32 graphs fail, records any other failure in its verdict."""
+    validations = []
+    for height, width in validation_sizes(options, multiple):
+        clip = validation_clip(height, width, options.frames + 1)
+        for candidate in tried:
+            verdict = verdicts[candidate.key]
+            for spec in specs:
+                if verdict.error:
+                    break
+                log(f"validate {candidate.file(spec)} at {height}x{width} on {candidate.key} "
+                    f"({'open loop' if spec.is_keyframe else f'open + closed loop, {options.frames} frames'})")
+                try:
+                    validation = validate_graph(model, spec, staging / candidate.file(spec), clip, options.atol,
+                                                candidate.settings(options.threads), candidate.precision.name, candidate.precision.p99_px)
+                except Exception as error:  # a session that cannot be made or run refuses this candidate only
+                    if candidate.is_reference:
+                        raise
+                    verdict.error = f"{candidate.file(spec)} on {candidate.key}: {error}"
+                    log(f"  {verdict.error}: stays out of the bundle's sessions")
+                    break
+                validations.append(validation)
+                failure = validation.first_failure()
+                if failure and candidate.is_reference:
+                    raise ValidationError(f"validation failed: {failure}; no bundle written")
+                if failure and not verdict.validation_failure:
+                    verdict.validation_failure = failure
+                    log(f"  {failure}: {candidate.key} stays out of the bundle's sessions")
+    return validations
+
+
+def gate_candidates(specs: list[GraphSpec], tried: list[Candidate], verdicts: dict[str, Verdict], staging: Path,
+                    options: ExportOptions, multiple: int, log) -> list[str]:
+    """The accuracy gate: closed-loop D1 of every candidate's step graphs against the CPU fp32 graphs'
+    on the same frames. Run on candidates that failed validation too, so a refusal shows its figures."""
+    clips = gate_clips(options.height, options.width, options.gate_frames, options.aloe)
+    for note in clips.notes:
+        log(f"  {note}")
+    keyframe_spec = next(s for s in specs if s.is_keyframe)
+    reference: dict[str, AccuracyFigures] = {}
+    for candidate in tried:
+        verdict = verdicts[candidate.key]
+        if verdict.error:
+            continue
+        settings = candidate.settings(options.threads)
+        failures = []
+        for spec in (s for s in specs if not s.is_keyframe):
+            log(f"accuracy gate: {candidate.file(spec)} on {candidate.key}")
+            try:
+                keyframe = create_session(staging / candidate.file(keyframe_spec), settings)
+                step = create_session(staging / candidate.file(spec), settings)
+                figures = measure(keyframe, step, clips, options.height, options.width, multiple)
+            except Exception as error:  # as in validation: only the reference must run
+                if candidate.is_reference:
+                    raise
+                verdict.error = f"{candidate.file(spec)} on {candidate.key}: {error}"
+                break
+            verdict.accuracy[candidate.file(spec)] = figures.to_dict()
+            if candidate.is_reference:
+                reference[spec.file] = figures
+                continue
+            refusal = accuracy_verdict(figures, reference[spec.file])
+            if refusal:
+                failures.append(f"{candidate.file(spec)}: {refusal}")
+        if failures:
+            verdict.gate_failure = "accuracy gate: " + "; ".join(failures)
+            log(f"  {verdict.gate_failure}: {candidate.key} stays out of the bundle's sessions")
+    return clips.notes
 
 
 def build_graph(model: RecSM, spec: GraphSpec, staging: Path, options: ExportOptions, provenance: dict, log) -> BuiltGraph:
@@ -219,21 +299,33 @@ def build_graph(model: RecSM, spec: GraphSpec, staging: Path, options: ExportOpt
     return BuiltGraph(spec, exported, simplified, layout)
 
 
-def validated_sessions(candidates: list[SessionSettings], validations: list[GraphValidation], profile: ProfileReport | None,
-                       timed_file: str) -> list[dict]:
-    """The (provider, precision) pairs every graph passed validation on, fastest first by the
-    profiled step graph `timed_file` (unprofiled ones after, the CPU provider first): what the
-    runner picks from."""
+def validated_sessions(accepted: list[Candidate], specs: list[GraphSpec], verdicts: dict[str, Verdict],
+                       profile: ProfileReport | None, timed: GraphSpec) -> list[dict]:
+    """The candidates that passed validation and the gate, fastest first by the profiled step graph
+    `timed` (unprofiled ones after, in the order tried, the CPU fp32 reference first): what the runner
+    picks from. Each names the provider, the variant, the compute precision to ask for and its files."""
     rows = []
-    for settings in candidates:
-        own = [v for v in validations if v.provider == settings.provider and v.precision == settings.precision]
-        if not own or not all(v.passed for v in own):
-            continue
+    for candidate in accepted:
         timings = [g.onnxruntime.median_ms for g in (profile.graphs if profile else [])
-                   if (g.provider, g.precision, g.file) == (settings.provider, settings.precision, timed_file)]
-        rows.append({"provider": settings.provider, "precision": settings.precision, "validated": True,
+                   if (g.provider, g.precision, g.file) == (candidate.provider, candidate.precision.name, candidate.file(timed))]
+        rows.append({"provider": candidate.provider, "precision": candidate.precision.name,
+                     "hint": candidate.precision.hint_on(candidate.provider),
+                     "files": {spec.name: candidate.file(spec) for spec in specs}, "validated": True,
+                     "accuracy": verdicts[candidate.key].accuracy,
                      "step_median_ms": round(timings[0], 2) if timings else None})
     return sorted(rows, key=lambda r: (r["step_median_ms"] is None, r["step_median_ms"] or 0.0))
+
+
+def variant_table(tried: list[Candidate], verdicts: dict[str, Verdict], builds: dict[str, object], notes: list[str]) -> dict:
+    """Every candidate the export tried, accepted or refused, with why and the figures."""
+    return {
+        "accuracy_margin_points": ACCURACY_MARGIN_POINTS,
+        "gate_notes": notes,
+        "built": {name: asdict(result) for name, result in builds.items()},
+        "candidates": [{"provider": c.provider, "precision": c.precision.name, "hint": c.precision.hint_on(c.provider),
+                        "accepted": verdicts[c.key].accepted, "refused_because": verdicts[c.key].reason,
+                        "accuracy": verdicts[c.key].accuracy} for c in tried],
+    }
 
 
 def _version(package: str) -> str:

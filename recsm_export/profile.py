@@ -66,42 +66,53 @@ def _time(fn, runs: int) -> list[float]:
     return out
 
 
+@dataclass(frozen=True)
+class ProfileJob:
+    """One graph file on one session: `precision` names the variant for the report."""
+    spec: GraphSpec
+    path: Path
+    settings: SessionSettings
+    precision: str = "fp32"
+
+
 @torch.no_grad()
-def profile_graphs(
-    model: RecSM, graphs: list[tuple[GraphSpec, Path]], providers: list[ProviderStatus], height: int, width: int,
-    runs: int = 10, warmup: int = 2, threads: int = 0, precisions: dict[str, list[str]] | None = None,
-) -> ProfileReport:
-    """precisions: per provider name, the precisions to time it at (default fp32 only)."""
+def profile_graphs(model: RecSM, jobs: list[ProfileJob], providers: list[ProviderStatus], height: int, width: int,
+                   runs: int = 10, warmup: int = 2, threads: int = 0) -> ProfileReport:
+    """Time every job's session, and torch eager once per graph on the same input."""
     report = ProfileReport(providers=list(providers))
     torch_threads = threads or torch.get_num_threads()
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(torch_threads)
+    eager_by_graph: dict[str, Timing] = {}
     try:
-        for spec, path in graphs:
+        for job in jobs:
+            spec = job.spec
             inputs = example_inputs(spec, height, width, seed=1)
             feeds = as_feeds(spec, inputs)
-            module = graph_module(model, spec)
-            for _ in range(warmup):
-                module(*inputs)
-            eager = Timing.of(_time(lambda: module(*inputs), runs))
-            for status, precision in ((s, p) for s in providers for p in (precisions or {}).get(s.name, ["fp32"])):
-                if not status.available:
-                    continue
-                started = time.perf_counter()
-                try:
-                    session = create_session(path, SessionSettings(status.name, precision, threads=threads))
-                except (ProviderFallbackError, ProviderUnavailableError) as error:
-                    status.available, status.reason = False, str(error)
-                    continue
-                created = time.perf_counter() - started
-                started = time.perf_counter()
+            if spec.name not in eager_by_graph:
+                module = graph_module(model, spec)
                 for _ in range(warmup):
-                    session.run(None, feeds)
-                warm = time.perf_counter() - started
-                timing = Timing.of(_time(lambda: session.run(None, feeds), runs))
-                report.graphs.append(GraphProfile(
-                    path.name, status.name, threads or (os.cpu_count() or 1) if status.name == "CPUExecutionProvider" else threads,
-                    created, warm, timing, eager, eager.median_ms / timing.median_ms, precision))
+                    module(*inputs)
+                eager_by_graph[spec.name] = Timing.of(_time(lambda: module(*inputs), runs))
+            eager = eager_by_graph[spec.name]
+            started = time.perf_counter()
+            try:
+                session = create_session(job.path, job.settings)
+            except (ProviderFallbackError, ProviderUnavailableError) as error:
+                for status in report.providers:
+                    if status.name == job.settings.provider:
+                        status.available, status.reason = False, str(error)
+                continue
+            created = time.perf_counter() - started
+            started = time.perf_counter()
+            for _ in range(warmup):
+                session.run(None, feeds)
+            warm = time.perf_counter() - started
+            timing = Timing.of(_time(lambda: session.run(None, feeds), runs))
+            provider = job.settings.provider
+            report.graphs.append(GraphProfile(
+                job.path.name, provider, threads or (os.cpu_count() or 1) if provider == "CPUExecutionProvider" else threads,
+                created, warm, timing, eager, eager.median_ms / timing.median_ms, job.precision))
     finally:
         torch.set_num_threads(previous_threads)
     return report

@@ -41,7 +41,8 @@ class RayWorkers:
             raise RuntimeError(f"the local Ray came up on {self.address}, not on 127.0.0.1; start it yourself "
                                "(ray start --head --node-ip-address 127.0.0.1) and pass --ray-address")
         self.actor_class = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(StreamWorker)
-        self.runner_options = {"providers": request.providers, "k": request.k, "keyframe_every": request.keyframe_every,
+        self.runner_options = {"providers": request.providers, "k": request.k, "precision": request.precision,
+                               "keyframe_every": request.keyframe_every,
                                "threads": threads, "fit": request.fit}
         self.output_options = {"write_png": request.write_png, "write_npy": request.write_npy, "preview": request.preview,
                                "max_frames": request.max_frames}

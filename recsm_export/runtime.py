@@ -158,6 +158,12 @@ def _check_schema(path: Path, manifest: dict) -> None:
     if not isinstance(sessions, list) or not all(isinstance(e, dict) and isinstance(e.get("provider"), str)
                                                  and isinstance(e.get("precision"), str) for e in sessions):
         fail("'sessions' must list tables with a provider and a precision")
+    for entry in sessions:
+        if not isinstance(entry.get("hint", ""), str):
+            fail(f"session {entry['provider']} ({entry['precision']}): 'hint' must be a string")
+        files = entry.get("files", {})
+        if not isinstance(files, dict) or not all(name in graphs and file in manifest["files"] for name, file in files.items()):
+            fail(f"session {entry['provider']} ({entry['precision']}): 'files' must map graphs of the bundle to files with a checksum entry")
 
 
 def check_graph_ports(path: Path, name: str, graph: dict, session) -> None:
@@ -205,27 +211,43 @@ class RunnerStats:
         }
 
 
-def choose_session(manifest: dict, requested=None, threads: int = 0) -> tuple[_providers.SessionSettings, str]:
-    """(settings, note): what the runner runs the bundle with, and why when that is not the bundle's first choice.
+@dataclass(frozen=True)
+class SessionChoice:
+    """What the runner runs a bundle with."""
+    settings: _providers.SessionSettings  # provider and the compute precision asked of it
+    precision: str  # the variant: fp32, bf16, int8, fp16
+    files: dict  # graph name -> the file this variant runs ({}: the graphs' own)
+    note: str  # why this is not the bundle's first choice ("" when it is)
 
-    The manifest's "sessions" lists the validated (provider, precision) pairs, fastest first; the
-    first whose provider is usable here wins. `requested` (provider names or aliases) restricts the
-    choice to those, in the user's order, and raises ValueError when none of them is usable."""
+
+def choose_session(manifest: dict, requested=None, threads: int = 0, precision: str | None = None) -> SessionChoice:
+    """What the runner runs the bundle with, and why when that is not the bundle's first choice.
+
+    The manifest's "sessions" lists the validated (provider, precision variant) pairs, fastest
+    first; the first whose provider is usable here wins. `requested` (provider names or aliases)
+    restricts the choice to those, in the user's order, and `precision` to that variant; either
+    raises ValueError when nothing listed matches or nothing matching is usable."""
     listed_by_bundle = bool(manifest.get("sessions"))  # an old bundle's guesses are not fallbacks
     listed = manifest.get("sessions") or [{"provider": p, "precision": "fp32"} for p in _UNLISTED_PREFERENCE]
     skipped = []
+    candidates = listed
     if requested:
         names = [_providers.canonical(p) for p in requested]
         candidates = [entry for name in names for entry in listed if entry["provider"] == name]
         if not candidates:
-            raise ValueError(f"the bundle was not validated on {', '.join(names)} (it lists {', '.join(e['provider'] for e in listed)})")
-    else:
-        candidates = listed
+            raise ValueError(f"the bundle was not validated on {', '.join(names)} (it lists {', '.join(dict.fromkeys(e['provider'] for e in listed))})")
+    if precision:
+        offered = sorted({e["precision"] for e in candidates})
+        candidates = [e for e in candidates if e["precision"] == precision]
+        if not candidates:
+            raise ValueError(f"the bundle has no validated {precision!r} session{' on those providers' if requested else ''} "
+                             f"(it lists {', '.join(offered)})")
     for entry in candidates:
         state = _providers.status(entry["provider"])
         if state.available:
             note = "" if not (skipped and listed_by_bundle) else "; ".join(skipped) + f"; running on {entry['provider']} ({entry['precision']})"
-            return _providers.SessionSettings(entry["provider"], entry["precision"], threads, stop_spinning=True), note
+            settings = _providers.SessionSettings(entry["provider"], entry.get("hint", entry["precision"]), threads, stop_spinning=True)
+            return SessionChoice(settings, entry["precision"], dict(entry.get("files") or {}), note)
         skipped.append(f"{entry['provider']} ({entry['precision']}) absent: {state.reason}")
     raise ValueError("no provider this bundle was validated on is usable here: " + "; ".join(skipped))
 
@@ -343,12 +365,17 @@ class GraphSessions:
     """The step graph of one K and the keyframe graph, on one provider, with their input and output
     names read from the manifest. On a GPU provider the state stays on the device between steps."""
 
-    def __init__(self, bundle_dir: Path, manifest: dict, step_graph: str, settings: _providers.SessionSettings):
+    def __init__(self, bundle_dir: Path, manifest: dict, step_graph: str, settings: _providers.SessionSettings, files: dict | None = None):
+        """files: graph name -> file of the precision variant to run (default: the graphs' own files)."""
         graphs = manifest["graphs"]
+        files = files or {}
         self.settings = settings
         self.on_device = _providers.spec(settings.provider).device == "gpu"
-        self.step = _providers.create_session(bundle_dir / graphs[step_graph]["file"], settings)
-        self.keyframe = _providers.create_session(bundle_dir / graphs[manifest["init_graph"]]["file"], settings)
+        init = manifest["init_graph"]
+        self.step_file = files.get(step_graph, graphs[step_graph]["file"])
+        self.keyframe_file = files.get(init, graphs[init]["file"])
+        self.step = _providers.create_session(bundle_dir / self.step_file, settings)
+        self.keyframe = _providers.create_session(bundle_dir / self.keyframe_file, settings)
         for name, session in ((step_graph, self.step), (manifest["init_graph"], self.keyframe)):
             check_graph_ports(bundle_dir / MANIFEST, name, graphs[name], session)
         step_ports, key_ports = graphs[step_graph], graphs[manifest["init_graph"]]
@@ -391,7 +418,8 @@ class StreamRunner:
     running raises RuntimeError instead of corrupting the state. Many runners in many threads are fine."""
 
     def __init__(self, bundle_dir, manifest: dict, providers=None, k: int | None = None, keyframe_every: int | None = None,
-                 consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0, fit: str = "pad"):
+                 consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0, fit: str = "pad",
+                 precision: str | None = None):
         self.bundle_dir = Path(bundle_dir)
         self.manifest = manifest
         steps = {g["k"]: name for name, g in manifest["graphs"].items() if g.get("k")}
@@ -403,12 +431,13 @@ class StreamRunner:
         self.policy = KeyframePolicy(keyframe_every, consistency_ratio, consistency_floor)
         # ONNX Runtime's workers spin after each run by default, on the cores where the video reader
         # and writer threads then want to run: the settings stop them when a run returns.
-        self.session_settings, fallback = choose_session(manifest, providers, threads)
-        self.sessions = GraphSessions(self.bundle_dir, manifest, steps[self.k], self.session_settings)
+        choice = choose_session(manifest, providers, threads, precision)
+        self.session_settings = choice.settings
+        self.sessions = GraphSessions(self.bundle_dir, manifest, steps[self.k], choice.settings, choice.files)
         self.geometry = FrameGeometry(manifest["graphs"][steps[self.k]]["inputs"][0]["shape"],
                                       int(manifest["input"]["padding_multiple"]), fit)
         self.provider = self.session_settings.provider
-        self.stats = RunnerStats(provider=self.provider, precision=self.session_settings.precision, fallback=fallback, k=self.k,
+        self.stats = RunnerStats(provider=self.provider, precision=choice.precision, fallback=choice.note, k=self.k,
                                  fit=fit)
         self._state = None  # previous disparity at graph resolution ([1,1,h,w] numpy, or an OrtValue on device)
         self._seed = None  # a user's initial disparity waiting for the next step
@@ -459,7 +488,8 @@ class StreamRunner:
             state = self._state.numpy() if isinstance(self._state, ort.OrtValue) else self._state
             counters = {"frames": self.stats.frames, "keyframes": self.stats.keyframes, "external_seeds": self.stats.external_seeds,
                         "keyframe_reasons": dict(self.stats.keyframe_reasons), "keyframe_frames": list(self.stats.keyframe_frames),
-                        **self.policy.to_dict(), "k": self.k, "fit": self.geometry.fit, "warnings": list(self.stats.warnings)}
+                        **self.policy.to_dict(), "k": self.k, "fit": self.geometry.fit, "precision": self.stats.precision,
+                        "warnings": list(self.stats.warnings)}
             return {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
                     "counters": np.array(json.dumps(counters))}
 
@@ -472,6 +502,9 @@ class StreamRunner:
             if counters.get("fit", "pad") != self.geometry.fit:  # the state is laid out in the graph as that fit placed it
                 raise ValueError(f"the snapshot was taken with fit={counters.get('fit', 'pad')!r}, this runner uses "
                                  f"fit={self.geometry.fit!r}")
+            if counters.get("precision", "fp32") != self.stats.precision:  # another variant would not continue the same stream
+                raise ValueError(f"the snapshot was taken on the {counters.get('precision', 'fp32')} variant, this runner "
+                                 f"runs {self.stats.precision}: pass --precision {counters.get('precision', 'fp32')}")
             state = np.asarray(snapshot["state"], np.float32)
             self._state = None if state.size == 0 else self.sessions.to_state(np.ascontiguousarray(state))
             self.policy.load(counters)

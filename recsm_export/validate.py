@@ -40,6 +40,12 @@ SENSITIVITY_SEED = 7  # the reference perturbation's noise is drawn from this se
 # chaotic recursion blows up changes with the noise: the closed-loop bounds allow 3x the reference's statistics.
 SENSITIVITY_FACTOR = 3.0
 REFERENCE_NOISE_CAP = 0.02  # x atol: the reference's perturbation is at most 1e-3 px at the default atol
+# A reduced-precision variant (precisions.py) is bounded on the error's distribution only, open loop
+# too: p99 within its own bound, p99.9 within this factor of it, every pixel finite. Closed loop the
+# bounds widen as for fp32, with the reference seed perturbed by the variant's median open-loop p99.
+# Whether the variant costs accuracy is the accuracy gate's question (accuracy_gate.py).
+REDUCED_TAIL_FACTOR = 4.0
+UNBOUNDED = float(np.finfo(np.float32).max)  # a bound only a non-finite error exceeds
 
 
 class ValidationError(RuntimeError):
@@ -108,8 +114,9 @@ class GraphValidation:
         for mode, rows in (("open loop", self.open_loop), ("closed loop", self.closed_loop)):
             for frame, c in enumerate(rows):
                 if not c.passed:
+                    max_limit = "finite" if c.max_limit >= UNBOUNDED else f"{c.max_limit:.3g}"
                     return (f"{self.file} at {self.height}x{self.width} on {self.provider} ({self.precision}): {mode} frame {frame}: max abs error "
-                            f"{c.max_abs:.3g} px (limit {c.max_limit:.3g}), p99.9 {c.p999_abs:.3g} px (limit {c.tail_limit:.3g}), "
+                            f"{c.max_abs:.3g} px (limit {max_limit}), p99.9 {c.p999_abs:.3g} px (limit {c.tail_limit:.3g}), "
                             f"p99 {c.p99_abs:.3g} px (limit {c.p99_limit:.3g}), mean {c.mean_abs:.3g}")
         return None
 
@@ -130,20 +137,27 @@ def _image(array: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, atol: float,
-                   settings: SessionSettings = SessionSettings()) -> GraphValidation:
+                   settings: SessionSettings = SessionSettings(), precision: str = "", reduced_p99: float | None = None) -> GraphValidation:
     """Keyframe graph: open loop on every frame. Step graph: open loop, then closed loop over the clip.
-    The graph runs in a session made with `settings` (the CPU provider by default)."""
+    The graph runs in a session made with `settings` (the CPU provider by default). `precision` names
+    the variant for the report (default: the settings' compute precision); with `reduced_p99` (px) the
+    bounds are a reduced precision's instead of atol's."""
     model.eval()
     session = create_session(path, settings)
     n, h, w = clip.disparity.shape
-    result = GraphValidation(path.name, h, w, settings.provider, settings.precision)
+    result = GraphValidation(path.name, h, w, settings.provider, precision or settings.precision)
+    reduced = reduced_p99 is not None
+    tolerance = reduced_p99 if reduced else atol
+    # (p99.9, max) bounds open and closed loop; the p99 bound is `tolerance` in both.
+    open_limits = (REDUCED_TAIL_FACTOR * tolerance, UNBOUNDED) if reduced else (atol, atol)
+    closed_limits = (REDUCED_TAIL_FACTOR * tolerance, UNBOUNDED) if reduced else (CLOSED_LOOP_TAIL_FACTOR * atol, CLOSED_LOOP_MAX_FACTOR * atol)
     lefts = [_image(f) for f in clip.left]
     rights = [_image(f) for f in clip.right]
     if spec.is_keyframe:
         for left, right in zip(lefts, rights):
             onnx_out = session.run(None, {"left": left, "right": right})[0]
             torch_out = model.keyframe(torch.from_numpy(left), torch.from_numpy(right)).numpy()
-            result.open_loop.append(OutputComparison.of(onnx_out, torch_out, atol))
+            result.open_loop.append(OutputComparison.of(onnx_out, torch_out, tolerance, *open_limits))
         return result
 
     def torch_step(left, right, prev: np.ndarray) -> np.ndarray:
@@ -156,19 +170,20 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     for t in range(1, n):
         context = np.ascontiguousarray(clip.disparity[t - 1][None, None])
         onnx_out, torch_out = step_both(lefts[t], rights[t], context, context)
-        result.open_loop.append(OutputComparison.of(onnx_out, torch_out, atol))
+        result.open_loop.append(OutputComparison.of(onnx_out, torch_out, tolerance, *open_limits))
     # Closed loop from a shared seed (torch's keyframe output), then each side on its own; beside it,
-    # torch from the seed perturbed by the export's own worst open-loop error: the model's sensitivity.
+    # torch from the seed perturbed by the export's own open-loop error: the model's sensitivity.
     seed = model.keyframe(torch.from_numpy(lefts[0]), torch.from_numpy(rights[0])).numpy()
-    # Capped: an export whose single steps are already far off must not buy itself a looser closed loop.
-    size = min(max([c.max_abs for c in result.open_loop] + [1e-5]), atol * REFERENCE_NOISE_CAP)
+    if reduced:  # the error every step of the variant makes at most pixels, within its bound
+        size = min(float(np.median([c.p99_abs for c in result.open_loop])), tolerance)
+    else:  # capped: an export whose single steps are already far off must not buy itself a looser closed loop
+        size = min(max([c.max_abs for c in result.open_loop] + [1e-5]), atol * REFERENCE_NOISE_CAP)
     noise = np.random.default_rng(SENSITIVITY_SEED).uniform(-size, size, seed.shape).astype(np.float32)
     torch_prev = onnx_prev = seed
     perturbed = seed + noise
     for t in range(1, n):
         onnx_prev, torch_prev = step_both(lefts[t], rights[t], torch_prev, onnx_prev)
         perturbed = torch_step(lefts[t], rights[t], perturbed)
-        reference = OutputComparison.of(perturbed, torch_prev, atol)
-        result.closed_loop.append(OutputComparison.of(onnx_prev, torch_prev, atol, CLOSED_LOOP_TAIL_FACTOR * atol,
-                                                      CLOSED_LOOP_MAX_FACTOR * atol, reference=reference))
+        reference = OutputComparison.of(perturbed, torch_prev, tolerance)
+        result.closed_loop.append(OutputComparison.of(onnx_prev, torch_prev, tolerance, *closed_limits, reference=reference))
     return result

@@ -143,24 +143,3 @@ def test_the_runner_takes_the_bundles_first_usable_session(tiny_bundle, tmp_path
 def test_asking_for_a_provider_the_bundle_was_not_validated_on_is_an_error(tiny_bundle):
     with pytest.raises(ValueError, match="not validated on CUDAExecutionProvider"):
         StreamRunner.open(tiny_bundle.bundle, providers=["cuda"])
-
-
-@needs_openvino
-def test_a_precision_that_fails_validation_is_refused_with_its_figures_and_the_rest_stay(tmp_path):
-    from recsm_export.pipeline import export_bundle
-
-    from .conftest import tiny_options
-
-    logs = []
-    report = export_bundle(tiny_options(tmp_path / "b", k=[1], providers=["cpu", "openvino"], precisions=["fp32", "bf16"]),
-                           log=logs.append)
-    listed = {(e["provider"], e["precision"]) for e in report.manifest["sessions"]}
-    assert ("CPUExecutionProvider", "fp32") in listed and (OPENVINO, "fp32") in listed
-    assert (OPENVINO, "bf16") not in listed  # bf16's 8-bit mantissa cannot hold a disparity to 0.05 px
-    assert report.manifest["validation"]["sessions"][f"{OPENVINO} (bf16)"] is False
-    refused = [v for v in json.loads((report.bundle / "validation.json").read_text())["graphs"]
-               if v["provider"] == OPENVINO and v["precision"] == "bf16"]
-    assert refused and not all(v["passed"] for v in refused) and max(v["worst_max_abs"] for v in refused) > 0.05
-    assert any("stays out of the bundle's sessions" in m for m in logs)
-    runner = StreamRunner.open(report.bundle)
-    assert (runner.stats.provider, runner.stats.precision) != (OPENVINO, "bf16")

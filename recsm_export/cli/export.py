@@ -56,18 +56,23 @@ def summary_tables(report: ExportReport) -> list[Table]:
         for p in report.profile.providers:
             if not p.available:
                 console.print(f"provider {p.name}: absent ({p.reason})")
-    sessions = Table(title="sessions the runner may use (fastest first) and those refused")
-    for column in ("provider", "precision", "validated", "step ms", "why refused"):
+    sessions = Table(title="precision variants: the sessions the runner may use (fastest first), then those refused")
+    for column in ("provider", "precision", "step ms", "gate D1 % synthetic / Aloe (largest K)", "why refused"):
         sessions.add_column(column)
+
+    def gate_figures(accuracy: dict) -> str:
+        if not accuracy:
+            return "-"
+        largest = accuracy[sorted(accuracy)[-1]]
+        aloe = largest["aloe_d1_percent"]
+        return f"{largest['synthetic_d1_percent']:.2f} / {'-' if aloe is None else f'{aloe:.2f}'}"
+
     for entry in report.manifest["sessions"]:
         ms = entry["step_median_ms"]
-        sessions.add_row(entry["provider"], entry["precision"], "yes", "-" if ms is None else f"{ms:.1f}", "")
-    refused = {}
-    for v in report.validations:
-        if not v.passed:
-            refused.setdefault((v.provider, v.precision), v.first_failure())
-    for (provider, precision), why in refused.items():
-        sessions.add_row(provider, precision, "NO", "-", why)
+        sessions.add_row(entry["provider"].replace("ExecutionProvider", ""), entry["precision"], "-" if ms is None else f"{ms:.1f}", gate_figures(entry["accuracy"]), "")
+    for row in report.manifest["variants"]["candidates"]:
+        if not row["accepted"]:
+            sessions.add_row(row["provider"].replace("ExecutionProvider", ""), row["precision"], "-", gate_figures(row["accuracy"]), f"REFUSED: {row['refused_because']}")
     tables.append(sessions)
     return tables
 
@@ -82,7 +87,9 @@ def run(
     dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
     out: Path = typer.Option(DEFAULTS.out, help="bundle directory (replaced only by a complete, validated bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to validate and profile besides the CPU provider (default: every usable one)"),
-    precisions: str = typer.Option(",".join(DEFAULTS.precisions), help="compute precisions to validate and time each provider at where it offers them, e.g. fp32,bf16,fp16 (OpenVINO); a failing one is left out of the bundle with its figures"),
+    precision: str = typer.Option(",".join(DEFAULTS.precisions), help="precision variants to build, validate, gate and time on every provider that offers them: fp32, bf16 (OpenVINO), int8 (QDQ graphs), fp16 (graphs for GPUs); one that fails is left out of the bundle with its figures"),
+    gate_frames: int = typer.Option(DEFAULTS.gate_frames, help="frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)"),
+    aloe: Optional[Path] = typer.Option(None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png for the accuracy gate (default: OpenCV's sample data where installed)"),
     frames: int = typer.Option(DEFAULTS.frames, help="closed-loop validation length"),
     atol: float = typer.Option(DEFAULTS.atol, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
@@ -96,7 +103,7 @@ def run(
     options = ExportOptions(
         k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
         providers=comma_list(providers) or None, frames=frames, atol=atol,
-        precisions=comma_list(precisions),
+        precisions=comma_list(precision), gate_frames=gate_frames, aloe=aloe,
         simplify=not no_simplify, cpu_layout=not no_cpu_layout, profile=not skip_profile, random_init=random_init, preset=preset,
         profile_runs=profile_runs, threads=threads,
     )

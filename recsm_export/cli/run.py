@@ -61,6 +61,7 @@ def run(
     gt: Optional[Path] = typer.Option(None, "--gt", help="folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE"),
     k: Optional[int] = typer.Option(None, help="SCS count (default: the largest in the bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to choose from, e.g. openvino,cpu (default: the fastest one the bundle was validated on that is usable here)"),
+    precision: Optional[str] = typer.Option(None, help="the bundle's precision variant to run, e.g. int8 or bf16 (default: the fastest validated one usable here)"),
     keyframe_every: Optional[int] = typer.Option(None, help="re-seed through the keyframe graph every N frames"),
     max_frames: Optional[int] = typer.Option(None, help="stop after N frames"),
     threads: int = typer.Option(0, help="ONNX Runtime intra-op threads (0: default)"),
@@ -78,7 +79,7 @@ def run(
             fail("--videos does not take --calib, depth outputs, --resume or --overwrite: rerunning the command resumes the job")
         if out is None:
             fail("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
-        raise typer.Exit(_run_many(bundle, videos, out, workers, ray_address, k=k, providers=providers,
+        raise typer.Exit(_run_many(bundle, videos, out, workers, ray_address, k=k, providers=providers, precision=precision,
                                    keyframe_every=keyframe_every, threads=threads, png=png, npy=npy, preview=preview,
                                    max_frames=max_frames, fit=fit))
     if video is None:
@@ -98,7 +99,7 @@ def run(
             fail(str(error))
     try:
         runner = StreamRunner.open(bundle, providers=comma_list(providers) or None,
-                                   k=k, keyframe_every=keyframe_every, threads=threads, fit=fit)
+                                   k=k, keyframe_every=keyframe_every, threads=threads, fit=fit, precision=precision)
     except BundleError as error:
         fail(f"bundle failed verification: {error}")
     except (ValueError, RuntimeError) as error:
@@ -145,7 +146,7 @@ def run(
         raise typer.Exit(result.exit_code)
 
 
-def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: str | None, *, k, providers, keyframe_every,
+def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: str | None, *, k, providers, precision, keyframe_every,
               threads, png, npy, preview, max_frames, fit) -> int:
     from ..job_manifest import JobError
     from ..many_streams import ManyStreamsRequest, run_many
@@ -153,7 +154,7 @@ def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: 
 
     try:
         request = ManyStreamsRequest(bundle, read_sources(videos), out, workers=workers, ray_address=ray_address, k=k,
-                                     providers=comma_list(providers) or None,
+                                     providers=comma_list(providers) or None, precision=precision,
                                      keyframe_every=keyframe_every, threads=threads, write_png=png, write_npy=npy,
                                      preview=preview, max_frames=max_frames, fit=fit)
     except (SourceListError, ValueError) as error:
