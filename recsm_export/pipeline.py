@@ -184,7 +184,8 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         validations = validate_candidates(model, specs, tried, verdicts, staging, options, cfg.size_multiple, log)
         gate_notes = gate_candidates(specs, tried, verdicts, staging, options, cfg.size_multiple, log)
         accepted = [c for c in tried if verdicts[c.key].accepted]
-        for name in sorted({c.file(s) for c in tried for s in step_specs} - {c.file(s) for c in accepted for s in step_specs}):
+        kept_files = {c.file(s) for c in accepted for s in step_specs}
+        for name in sorted({c.file(s) for c in tried for s in step_specs} - kept_files):
             (staging / name).unlink(missing_ok=True)  # a variant no candidate kept leaves no file behind
         profile = None
         if options.profile:
@@ -197,8 +198,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         bundle_io.write_json(staging / "validation.json", {"atol": options.atol, "frames": options.frames,
                                                            "graphs": [v.to_dict() for v in validations]})
         bundle_io.write_json(staging / "profile.json", profile.to_dict() if profile else {"skipped": True})
-        variant_files = sorted({c.file(s) for c in accepted for s in step_specs} - {s.file for s in specs})
-        names = [s.file for s in specs] + variant_files + ["validation.json", "profile.json"] + bundle_io.write_runner(staging)
+        names = [s.file for s in specs] + sorted(kept_files - {s.file for s in specs}) + ["validation.json", "profile.json"] + bundle_io.write_runner(staging)
         manifest["files"] = bundle_io.file_table(staging, names)
         (staging / "README.md").write_text(bundle_io.bundle_readme(manifest))
         manifest["files"].update(bundle_io.file_table(staging, ["README.md"]))
@@ -255,11 +255,11 @@ def gate_candidates(specs: list[GraphSpec], tried: list[Candidate], verdicts: di
         if verdict.error:
             continue
         settings = candidate.settings(options.threads)
-        failures = []
+        failures, keyframe = [], None
         for spec in (s for s in specs if not s.is_keyframe):
             log(f"accuracy gate: {candidate.file(spec)} on {candidate.key}")
             try:
-                keyframe = create_session(staging / candidate.file(keyframe_spec), settings)
+                keyframe = keyframe or create_session(staging / candidate.file(keyframe_spec), settings)
                 step = create_session(staging / candidate.file(spec), settings)
                 figures = measure(keyframe, step, clips, options.height, options.width, multiple)
             except Exception as error:  # as in validation: only the reference must run

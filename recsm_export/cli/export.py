@@ -32,6 +32,10 @@ def parse_k(text: str) -> list[int]:
     return values
 
 
+def short_name(provider: str) -> str:
+    return provider.replace("ExecutionProvider", "")
+
+
 def summary_tables(report: ExportReport) -> list[Table]:
     graphs = Table(title=f"bundle {report.bundle} ({report.seconds:.1f} s)")
     for column in ("graph", "nodes before", "after", "simplified", "worst |onnx - torch| px", "closed loop, last frame px", "MB"):
@@ -49,7 +53,7 @@ def summary_tables(report: ExportReport) -> list[Table]:
         for column in ("graph", "provider", "threads", "ms", "p90 ms", "fps", "torch eager ms", "torch / ORT"):
             timing.add_column(column, justify="right")
         for g in report.profile.graphs:
-            timing.add_row(g.file, f"{g.provider.replace('ExecutionProvider', '')} {g.precision}", str(g.threads), f"{g.onnxruntime.median_ms:.1f}",
+            timing.add_row(g.file, f"{short_name(g.provider)} {g.precision}", str(g.threads), f"{g.onnxruntime.median_ms:.1f}",
                            f"{g.onnxruntime.p90_ms:.1f}", f"{g.onnxruntime.fps:.2f}", f"{g.torch_eager.median_ms:.1f}",
                            f"{g.torch_over_onnxruntime:.2f}")
         tables.append(timing)
@@ -69,10 +73,10 @@ def summary_tables(report: ExportReport) -> list[Table]:
 
     for entry in report.manifest["sessions"]:
         ms = entry["step_median_ms"]
-        sessions.add_row(entry["provider"].replace("ExecutionProvider", ""), entry["precision"], "-" if ms is None else f"{ms:.1f}", gate_figures(entry["accuracy"]), "")
+        sessions.add_row(short_name(entry["provider"]), entry["precision"], "-" if ms is None else f"{ms:.1f}", gate_figures(entry["accuracy"]), "")
     for row in report.manifest["variants"]["candidates"]:
         if not row["accepted"]:
-            sessions.add_row(row["provider"].replace("ExecutionProvider", ""), row["precision"], "-", gate_figures(row["accuracy"]), f"REFUSED: {row['refused_because']}")
+            sessions.add_row(short_name(row["provider"]), row["precision"], "-", gate_figures(row["accuracy"]), f"REFUSED: {row['refused_because']}")
     tables.append(sessions)
     return tables
 
