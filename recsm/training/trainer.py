@@ -71,6 +71,8 @@ class TrainConfig:
     # Contraction: weight of |step(c + noise) - step(c)| on the last frame of each sequence, and the noise (px).
     consistency_weight: float = 0.0
     consistency_noise: float = 0.5
+    # Weight of occluded pixels (left view only, the left border's band included) relative to valid ones.
+    occluded_weight: float = 0.0
     peak_lr: float = PaperSchedule.peak_lr  # the schedule's plateau; lower keeps a fine-tune near the weights it starts from
 
 
@@ -110,7 +112,8 @@ def context_noise(context: torch.Tensor, amplitude: float) -> torch.Tensor:
 
 
 def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_output_probability: float,
-                  consistency_weight: float = 0.0, consistency_noise: float = 0.5, settle_weight: float = 0.0) -> torch.Tensor:
+                  consistency_weight: float = 0.0, consistency_noise: float = 0.5, settle_weight: float = 0.0,
+                  occluded_weight: float = 0.0) -> torch.Tensor:
     """Unroll one batch of sequences and sum the per-frame losses (averaged over frames).
 
     With consistency_weight > 0 the last step also runs from its context plus noise, and the
@@ -141,7 +144,7 @@ def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_out
                 perturbed, _ = model(left, right, context_noise(context, consistency_noise), k=k)
                 gap = torch.nn.functional.smooth_l1_loss(perturbed, previous.detach(), beta=0.1)
                 total = total + frames * consistency_weight * gap
-        total = total + recsm_loss(cfg, out, gt, valid)
+        total = total + recsm_loss(cfg, out, gt, valid, occluded_weight=occluded_weight)
     return total / frames
 
 
@@ -232,6 +235,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     model = RecSM(model_cfg)
     if not cfg.peak_lr > 0:
         raise ValueError(f"--peak-lr must be positive, got {cfg.peak_lr}")
+    if not cfg.occluded_weight >= 0:
+        raise ValueError(f"--occluded-weight must be 0 or more, got {cfg.occluded_weight}")
     if cfg.init_from and cfg.resume:
         raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
     if cfg.reinitialise and not cfg.init_from:
@@ -279,7 +284,7 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             group["lr"] = schedule.lr(step)
         batch = source.sample(rng, cfg.batch_size, cfg.crop, cfg.sequence_length)
         loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability, cfg.consistency_weight, cfg.consistency_noise,
-                             cfg.settle_weight)
+                             cfg.settle_weight, cfg.occluded_weight)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at step {step}; lower the learning rate or check the data")
         optimizer.zero_grad(set_to_none=True)
