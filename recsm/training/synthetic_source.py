@@ -147,7 +147,8 @@ class SyntheticSource:
                 lefts.append(np.clip(clip.left[window] * gain[0], 0, 255))
                 rights.append(np.clip(clip.right[window] * gain[1], 0, 255))
             disps.append(clip.disparity[window])
-            # A left pixel whose match lies left of the crop cannot be found in it: not supervised.
+            # A left pixel whose match lies left of the crop cannot be found in it: not valid (supervised only
+            # with --occluded-weight, as the band at an image's left border).
             inside_crop = np.arange(cw, dtype=np.float32)[None, None, :] - clip.disparity[window] >= 0
             valids.append(clip.valid[window] & inside_crop)
 
