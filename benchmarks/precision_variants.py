@@ -13,18 +13,14 @@ from pathlib import Path
 
 from recsm_export.export import as_feeds, example_inputs
 from recsm_export.graphs import step_spec
-from recsm_export.providers import SessionSettings, create_session, status
+from recsm_export.providers import SessionSettings, create_session, short_name, status
 from recsm_export.runtime import StreamRunner, load_manifest
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
 
 
-def short(provider: str) -> str:
-    return provider.replace("ExecutionProvider", "")
-
-
 def variant_key(entry: dict) -> str:
-    return f"variant {short(entry['provider'])} {entry['precision']}"
+    return f"variant {short_name(entry['provider'])} {entry['precision']}"
 
 
 def variant_timers(bundle: Path, threads: int, k: int = 3) -> tuple[dict, list[dict], list[dict]]:

@@ -38,7 +38,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from full_range_reference import REFERENCES  # noqa: E402
-from precision_variants import end_to_end, short, variant_timers  # noqa: E402
+from precision_variants import end_to_end, variant_timers  # noqa: E402
 from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
@@ -48,7 +48,7 @@ from recsm_export.export import as_feeds, example_inputs  # noqa: E402
 from recsm_export.flops import count_flops  # noqa: E402
 from recsm_export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
 from recsm_export.pipeline import export_unvalidated  # noqa: E402
-from recsm_export.providers import SessionSettings, create_session  # noqa: E402
+from recsm_export.providers import SessionSettings, create_session, short_name  # noqa: E402
 from recsm_export.simplify import simplify_graph  # noqa: E402
 
 RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
@@ -303,7 +303,7 @@ def variants_markdown(results: dict) -> list[str]:
                      f"{ratio_cell(row['cpu_fp32_over_step'])} | {row['gate_synthetic_d1_percent']:.2f} | "
                      f"{'-' if aloe is None else f'{aloe:.2f}'} | {run.get('fps', float('nan')):.2f} | {run.get('d1_percent', float('nan')):.2f} |")
     for row in v["refused"]:
-        lines.append(f"| {short(row['provider'])} {row['precision']}: REFUSED | - | - | - | - | - | - | {row['refused_because']} |")
+        lines.append(f"| {short_name(row['provider'])} {row['precision']}: REFUSED | - | - | - | - | - | - | {row['refused_because']} |")
     return lines
 
 

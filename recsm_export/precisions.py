@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .providers import CPU
+from .providers import CPU, PROVIDERS
 from .providers import spec as provider_spec
 
 
@@ -51,9 +51,10 @@ class PrecisionSpec:
         return f"{stem}.{self.graphs}.onnx"
 
 
-OPENVINO = "OpenVINOExecutionProvider"
-GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
-ALL_PROVIDERS = GPU_PROVIDERS + (OPENVINO, CPU)
+OPENVINO = provider_spec("openvino").name
+# Read from the provider table, so a provider added there is offered fp32 (and fp16 on a GPU) here too.
+GPU_PROVIDERS = tuple(p.name for p in PROVIDERS if p.device == "gpu")
+ALL_PROVIDERS = tuple(p.name for p in PROVIDERS)
 
 PRECISIONS: tuple[PrecisionSpec, ...] = (
     PrecisionSpec("fp32", "fp32", "fp32", ALL_PROVIDERS, p99_px=None),

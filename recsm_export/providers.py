@@ -74,6 +74,11 @@ class SessionSettings:
     profile_prefix: str = ""  # per-node profiling into files with this prefix (benchmarks/profile_layers.py)
 
 
+def short_name(provider: str) -> str:
+    """CPUExecutionProvider -> CPU: for tables."""
+    return provider.replace("ExecutionProvider", "")
+
+
 def spec(name: str) -> ProviderSpec:
     """A provider by ONNX Runtime name or alias; raises ValueError naming the known ones."""
     lowered = name.lower()

@@ -14,6 +14,7 @@ from recsm import CheckpointError
 
 from ..export import ExportError
 from ..pipeline import ExportOptions, ExportReport, export_bundle
+from ..providers import short_name
 from ..validate import ValidationError
 from .arguments import comma_list
 
@@ -30,10 +31,6 @@ def parse_k(text: str) -> list[int]:
     if not values or min(values) < 1:
         raise typer.BadParameter(f"--k values must be >= 1, got {text!r}")
     return values
-
-
-def short_name(provider: str) -> str:
-    return provider.replace("ExecutionProvider", "")
 
 
 def summary_tables(report: ExportReport) -> list[Table]:
