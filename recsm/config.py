@@ -52,6 +52,9 @@ class RecSMConfig:
     dom_dilations: tuple[int, ...] = (1, 2, 4, 8, 1, 1)
     # The first dom_image_blocks dilated blocks see only the left image: once per frame, not per SCS.
     dom_image_blocks: int = 0
+    # The image-only blocks and the convex upsampler also see the full-resolution left image, rearranged to
+    # 1/dom_stride (space-to-depth): where inside a cell an edge lies, which the pooled image loses.
+    dom_image_detail: bool = False
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
     # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
@@ -85,6 +88,8 @@ class RecSMConfig:
             raise ValueError(f"recursion_state must be 'full' or 'coarse', got {self.recursion_state!r}")
         if self.dom_upsample not in ("bilinear", "convex"):
             raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
+        if self.dom_image_detail and (self.dom_image_blocks == 0 or self.dom_stride == 1):
+            raise ValueError("dom_image_detail needs dom_image_blocks > 0 and dom_stride > 1 (at full resolution the DOM sees every pixel already)")
 
     # --- derived facts -------------------------------------------------------------------------
     def range_for(self, scs_index: int) -> tuple[int, int, int]:
@@ -195,3 +200,6 @@ _PRESETS: dict[str, RecSMConfig] = {
         recursion_state="coarse",
     ),
 }
+# lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step
+# at 384x1248; trained in session 11 (runs 15 and 16) and not shipped (docs/design-notes.md).
+_PRESETS["lite-detail"] = dataclasses.replace(_PRESETS["lite"], preset="lite-detail", dom_image_detail=True)

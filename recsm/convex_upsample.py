@@ -25,17 +25,31 @@ def neighbours_3x3(x: torch.Tensor) -> torch.Tensor:
 
 
 class ConvexUpsampler(nn.Module):
-    def __init__(self, feature_channels: int, factor: int):
+    def __init__(self, feature_channels: int, factor: int, detail_channels: int = 0):
         super().__init__()
         self.factor = factor
         self.mask = nn.Conv2d(feature_channels, 9 * factor * factor, 1)
         # Near-zero logits: equal weights, a 3x3 box filter of the nearest coarse values.
         near_zero_(self.mask)
+        # Optional logits from full-resolution image detail at the coarse scale (space-to-depth): they
+        # start at zero, so the upsampler first computes what it computed without them.
+        self.detail_mask = None
+        if detail_channels:
+            self.detail_mask = nn.Conv2d(detail_channels, 9 * factor * factor, 1, bias=False)
+            nn.init.zeros_(self.detail_mask.weight)
 
-    def forward(self, values: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
-        """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w] -> [B, 1, f*h, f*w] in full-resolution pixels."""
+    def detail_logits(self, detail: torch.Tensor) -> torch.Tensor:
+        """detail [B, detail_channels, h, w] -> weight logits to add in forward() (they do not depend on the values)."""
+        return self.detail_mask(detail)
+
+    def forward(self, values: torch.Tensor, features: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+        """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w], bias from detail_logits()
+        or None -> [B, 1, f*h, f*w] in full-resolution pixels."""
         b, _, h, w = values.shape
         f2 = self.factor * self.factor
-        logits = self.mask(features).view(b, 9, f2, h, w)
+        logits = self.mask(features)
+        if bias is not None:
+            logits = logits + bias
+        logits = logits.view(b, 9, f2, h, w)
         combined = soft_argmin(logits, neighbours_3x3(values).unsqueeze(2)).squeeze(1)  # [B, f2, h, w]
         return F.pixel_shuffle(combined * self.factor, self.factor)

@@ -14,6 +14,13 @@ depend on the disparity, so they run once per frame (`prepare`), and each SCS ad
 to its own head's (disparity and photometric error) before the remaining blocks, as RAFT computes
 its context features once for all its iterations: the DOM's share of each further SCS shrinks by
 the blocks moved.
+
+At 1/dom_stride the pooled image no longer says where inside a cell an edge lies, and the convex
+upsampler that draws the output's edges reads only those features. With `image_detail` the full-
+resolution left image also enters, rearranged into the stride x stride pixels of every cell
+(space-to-depth, no information lost): once per frame into the image-only blocks and, as a per-frame
+bias of the upsampling weights, into the upsampler. Both start at zero, so weights trained without
+it load unchanged and compute what they computed.
 """
 
 from __future__ import annotations
@@ -54,6 +61,7 @@ class DOMFrame:
     left: torch.Tensor
     right: torch.Tensor
     image_features: torch.Tensor | None
+    upsample_bias: torch.Tensor | None = None  # the upsampler's weight logits drawn from the full-resolution image
 
 
 def _head(cin: int, channels: int) -> nn.Sequential:
@@ -62,7 +70,7 @@ def _head(cin: int, channels: int) -> nn.Sequential:
 
 class DOM(nn.Module):
     def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, photometric: bool, max_disparity: int,
-                 upsample: str = "bilinear", image_blocks: int = 0):
+                 upsample: str = "bilinear", image_blocks: int = 0, image_detail: bool = False):
         super().__init__()
         self.stride = stride
         self.photometric = photometric
@@ -71,20 +79,35 @@ class DOM(nn.Module):
         if image_blocks:
             self.image_head = _head(3, channels)
             self.image_blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations[:image_blocks]))
+        detail_channels = 3 * stride * stride
+        self.detail_head = None
+        if image_detail:
+            self.detail_head = nn.Conv2d(detail_channels, channels, 3, 1, 1, bias=False)
+            nn.init.zeros_(self.detail_head.weight)
         # Per SCS: the disparity, the photometric error and (without image-only blocks) the image.
         cin = 1 + (0 if image_blocks else 3) + (3 if photometric else 0)
         self.head = _head(cin, channels)
         self.blocks = nn.Sequential(*(DilatedResidualBlock(channels, d) for d in dilations[image_blocks:]))
         self.residual = nn.Conv2d(channels, 1, 3, 1, 1)
         near_zero_(self.residual)  # starts as the identity: relu(d + ~0)
-        self.upsampler = ConvexUpsampler(channels, stride) if upsample == "convex" and stride > 1 else None
+        self.upsampler = None
+        if upsample == "convex" and stride > 1:
+            self.upsampler = ConvexUpsampler(channels, stride, detail_channels if image_detail else 0)
 
     def prepare(self, left: torch.Tensor, right: torch.Tensor) -> DOMFrame:
         """Normalised full-resolution images -> what every SCS of this frame shares (computed once)."""
+        detail = F.pixel_unshuffle(left, self.stride) if self.detail_head is not None else None
         if self.stride > 1:
             left, right = F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
-        image_features = self.image_blocks(self.image_head(left)) if self.image_blocks is not None else None
-        return DOMFrame(left, right, image_features)
+        image_features, upsample_bias = None, None
+        if self.image_blocks is not None:
+            x = self.image_head(left)
+            if detail is not None:
+                x = x + self.detail_head(detail)
+            image_features = self.image_blocks(x)
+        if detail is not None and self.upsampler is not None:
+            upsample_bias = self.upsampler.detail_logits(detail)
+        return DOMFrame(left, right, image_features, upsample_bias)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
     def refine(self, estimate: MREMOutput, frame: DOMFrame) -> tuple[torch.Tensor, torch.Tensor]:
@@ -102,7 +125,7 @@ class DOM(nn.Module):
         features = self.blocks(x)
         return self.residual(features), features
 
-    def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], sharp: bool) -> torch.Tensor:
+    def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], frame: DOMFrame, sharp: bool) -> torch.Tensor:
         """relu(MREM estimate + DOM residual) at full resolution; `sharp` picks convex over bilinear
         upsampling when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
         residual, features = refined
@@ -110,10 +133,10 @@ class DOM(nn.Module):
             # The whole estimate lives at the DOM's scale: it is upsampled, not added to the context.
             coarse = estimate.coarse + residual
             if sharp and self.upsampler is not None:
-                return F.relu(self.upsampler(coarse, features))
+                return F.relu(self.upsampler(coarse, features, frame.upsample_bias))
             return F.relu(upsample_disparity(coarse, self.stride))
         if sharp and self.upsampler is not None:
-            return F.relu(estimate.disparity + self.upsampler(residual, features))
+            return F.relu(estimate.disparity + self.upsampler(residual, features, frame.upsample_bias))
         if estimate.stride == self.stride:
             # Both residuals live at one scale and upsampling is linear: add them first, upsample once.
             return F.relu(estimate.context + upsample_disparity(estimate.residual + residual, self.stride))

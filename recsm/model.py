@@ -46,7 +46,7 @@ class RecSM(nn.Module):
             for i in range(cfg.num_scs)
         )
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample,
-                       cfg.dom_image_blocks)
+                       cfg.dom_image_blocks, cfg.dom_image_detail)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
         # The part of each scale's correlation volume any lookup reads: estimates in 0..max_disparity
         # with the widest radius used at that scale as slack each side (a branch's estimate carries the
@@ -104,10 +104,10 @@ class RecSM(nn.Module):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
             refined = self.dom.refine(out, dom_frame)
             last = index == k - 1
-            context = self.dom.add_residual(out, refined, sharp=last)
+            context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
             if keep_branches:
                 # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled.
-                emitted = context if last else self.dom.add_residual(out, refined, sharp=True)
+                emitted = context if last else self.dom.add_residual(out, refined, dom_frame, sharp=True)
                 stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted))
         return context, stages
 

@@ -1,10 +1,14 @@
+import dataclasses
 import json
 import shutil
 
 import numpy as np
 import onnx
 import pytest
+import torch
 
+from recsm import RecSM, RecSMConfig
+from recsm.checkpoint import save_checkpoint
 from recsm_export import bundle as bundle_io
 from recsm_export import pipeline
 from recsm_export.export import ExportError, read_opset
@@ -195,3 +199,16 @@ def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tin
     result = validate.validate_graph(model, step_spec(1), tiny_bundle.bundle / "recsm_k1.onnx", validate.validation_clip(64, 128, 5), 0.05)
     assert result.open_loop and all(c.passed for c in result.open_loop)
     assert not result.passed and "closed loop frame 1" in result.first_failure()
+
+
+def test_a_model_with_image_detail_exports_and_validates(tmp_path):
+    torch.manual_seed(0)
+    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), dom_image_detail=True)).eval()
+    with torch.no_grad():  # detail weights start at zero: give them something to compute
+        torch.nn.init.normal_(model.dom.detail_head.weight, std=0.1)
+        torch.nn.init.normal_(model.dom.upsampler.detail_mask.weight, std=0.1)
+    checkpoint = save_checkpoint(model, tmp_path / "detail.safetensors")
+    report = export_bundle(tiny_options(tmp_path / "bundle", k=[1], frames=2, random_init=False, checkpoint=checkpoint),
+                           log=lambda m: None)
+    assert all(v.passed for v in report.validations)
+    assert report.manifest["model"]["trained"] is True

@@ -67,7 +67,41 @@ def test_one_dom_serves_every_scs_and_its_image_blocks_run_once_per_frame(tiny_c
         dataclasses.replace(tiny_cfg, dom_image_blocks=len(tiny_cfg.dom_dilations) + 1)
 
 
-def test_gradients_reach_every_parameter(tiny_cfg, small_clip):
+def test_image_detail_tells_the_dom_where_inside_a_cell_an_edge_lies_and_starts_as_the_model_without_it(tiny_cfg, small_clip):
+    stride = tiny_cfg.dom_stride
+    # Two images with the same average in every stride x stride cell: an edge across each cell, one
+    # vertical and one horizontal. The pooled image cannot tell them apart.
+    vertical = torch.zeros(1, 3, 64, 128)
+    horizontal = torch.zeros(1, 3, 64, 128)
+    for offset in range(stride // 2, stride):
+        vertical[..., :, offset::stride] = 1.0
+        horizontal[..., offset::stride, :] = 1.0
+    torch.testing.assert_close(torch.nn.functional.avg_pool2d(vertical, stride), torch.nn.functional.avg_pool2d(horizontal, stride))
+    detail_cfg = dataclasses.replace(tiny_cfg, dom_image_detail=True)
+    torch.manual_seed(0)
+    plain = RecSM(tiny_cfg).eval()
+    detailed = RecSM(detail_cfg).eval()
+    assert detailed.load_state_dict(plain.state_dict(), strict=False).missing_keys == [
+        "dom.detail_head.weight", "dom.upsampler.detail_mask.weight"]
+    with torch.no_grad():
+        same = [plain.dom.prepare(vertical, vertical), plain.dom.prepare(horizontal, horizontal)]
+        torch.testing.assert_close(same[0].image_features, same[1].image_features)
+        # Fresh detail weights are zero: weights trained without detail compute what they computed.
+        left, right, disp = stereo_batch(small_clip)
+        torch.testing.assert_close(detailed(left, right, disp), plain(left, right, disp), rtol=0, atol=0)
+        torch.nn.init.normal_(detailed.dom.detail_head.weight, std=0.1)
+        torch.nn.init.normal_(detailed.dom.upsampler.detail_mask.weight, std=0.1)
+        seen = [detailed.dom.prepare(vertical, vertical), detailed.dom.prepare(horizontal, horizontal)]
+    assert (seen[0].image_features - seen[1].image_features).abs().max() > 1e-3
+    assert (seen[0].upsample_bias - seen[1].upsample_bias).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="dom_image_detail needs dom_image_blocks > 0"):
+        dataclasses.replace(detail_cfg, dom_image_blocks=0)
+    assert RecSMConfig.preset("lite-detail") == dataclasses.replace(RecSMConfig.preset("lite"), preset="lite-detail", dom_image_detail=True)
+
+
+@pytest.mark.parametrize("image_detail", [False, True])
+def test_gradients_reach_every_parameter(tiny_cfg, small_clip, image_detail):
+    tiny_cfg = dataclasses.replace(tiny_cfg, dom_image_detail=image_detail)
     torch.manual_seed(0)
     model = RecSM(tiny_cfg).train()
     left, right, disp = stereo_batch(small_clip, 1)
