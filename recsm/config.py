@@ -201,5 +201,5 @@ _PRESETS: dict[str, RecSMConfig] = {
     ),
 }
 # lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step
-# at 384x1248; trained in session 11 (runs 15 and 16) and not shipped (docs/design-notes.md).
+# at 384x1248; trained in session 11 (runs 15 and 16, run 17 the control without it), not shipped (docs/design-notes.md).
 _PRESETS["lite-detail"] = dataclasses.replace(_PRESETS["lite"], preset="lite-detail", dom_image_detail=True)
