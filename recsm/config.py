@@ -55,6 +55,9 @@ class RecSMConfig:
     # The image-only blocks and the convex upsampler also see the full-resolution left image, rearranged to
     # 1/dom_stride (space-to-depth): where inside a cell an edge lies, which the pooled image loses.
     dom_image_detail: bool = False
+    # Weight of a fixed joint-bilateral term in the convex upsampler's weight logits (colour_distances in
+    # convex_upsample.py): a full-resolution pixel prefers the neighbour cells of its own colour. 0: off.
+    upsample_guidance: float = 0.0
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
     # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
@@ -90,6 +93,10 @@ class RecSMConfig:
             raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
         if self.dom_image_detail and (self.dom_image_blocks == 0 or self.dom_stride == 1):
             raise ValueError("dom_image_detail needs dom_image_blocks > 0 and dom_stride > 1 (at full resolution the DOM sees every pixel already)")
+        if self.upsample_guidance < 0:
+            raise ValueError(f"upsample_guidance must be >= 0, got {self.upsample_guidance}")
+        if self.upsample_guidance and (self.dom_upsample != "convex" or self.dom_stride == 1):
+            raise ValueError("upsample_guidance needs dom_upsample='convex' and dom_stride > 1 (it weighs the convex upsampler's neighbours)")
 
     # --- derived facts -------------------------------------------------------------------------
     def range_for(self, scs_index: int) -> tuple[int, int, int]:
@@ -179,9 +186,11 @@ _PRESETS: dict[str, RecSMConfig] = {
     # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
     # aggregate it at half SCS 1's width.
     # The recursion's state is the 1/4 estimate (recursion_state="coarse"): a ±0.01 px seed perturbation
-    # then dies out where the full-resolution state let it grow.
+    # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry a fixed
+    # joint-bilateral term (upsample_guidance; since session 12, before which runs had none).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
-                        dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse"),
+                        dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
+                        upsample_guidance=2.0),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -198,6 +207,7 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_upsample="convex",
         dom_image_blocks=4,
         recursion_state="coarse",
+        upsample_guidance=2.0,
     ),
 }
 # lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step

@@ -14,14 +14,36 @@ import torch.nn.functional as F
 from torch import nn
 
 from .extractor import near_zero_
+from .resample import space_to_depth
 from .soft_argmin import soft_argmin
 
 
 def neighbours_3x3(x: torch.Tensor) -> torch.Tensor:
-    """[B, 1, H, W] -> [B, 9, H, W]: the 3x3 neighbourhood of every pixel (replicate at borders)."""
+    """[B, C, H, W] -> [B, 9 * C, H, W]: the 3x3 neighbourhood of every pixel (replicate at borders),
+    neighbour n of channel c at n * C + c."""
     h, w = x.shape[-2:]
     padded = F.pad(x, (1, 1, 1, 1), mode="replicate")
     return torch.cat([padded[:, :, dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3)], dim=1)
+
+
+def colour_distances(image: torch.Tensor, cells: torch.Tensor, factor: int) -> torch.Tensor:
+    """What a joint-bilateral upsampling weighs, in the upsampler's logit order: ||I(p) - cells(n)||^2 for
+    every full-resolution pixel p of a cell and each of the cell's 3x3 neighbour cells n.
+
+    image [B, C, f*h, f*w], cells [B, C, h, w] its f x f averages, f = factor -> [B, 9 * f * f, h, w].
+    -w times this, added to the weight logits, makes a pixel draw its disparity mostly from the neighbour
+    cells whose colour it shares: the output's depth edge follows the image's edge inside a cell. Nothing
+    here is learned, so it holds on photographs the learned logits never saw (docs/design-notes.md)."""
+    b, c, h, w = cells.shape
+    f2 = factor * factor
+    pixels = space_to_depth(image, factor)  # [B, C * f2, h, w]
+    # Channel by channel, as sums of products: elementwise ops a runtime can fuse (no reduction over a
+    # middle axis, no Pow, nothing larger than the [B, 9, f2, h, w] result).
+    total = None
+    for channel in range(c):
+        difference = pixels[:, channel * f2 : (channel + 1) * f2].unsqueeze(1) - neighbours_3x3(cells[:, channel : channel + 1]).unsqueeze(2)
+        total = difference * difference if total is None else total + difference * difference
+    return total.view(b, 9 * f2, h, w)
 
 
 class ConvexUpsampler(nn.Module):

@@ -31,10 +31,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .convex_upsample import ConvexUpsampler
+from .convex_upsample import ConvexUpsampler, colour_distances
 from .extractor import near_zero_
 from .mrem import MREMOutput
-from .resample import downsample_disparity, pooled_upsample, upsample_disparity
+from .resample import downsample_disparity, pooled_upsample, space_to_depth, upsample_disparity
 from .warp import warp_horizontal
 
 
@@ -70,9 +70,10 @@ def _head(cin: int, channels: int) -> nn.Sequential:
 
 class DOM(nn.Module):
     def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, photometric: bool, max_disparity: int,
-                 upsample: str = "bilinear", image_blocks: int = 0, image_detail: bool = False):
+                 upsample: str = "bilinear", image_blocks: int = 0, image_detail: bool = False, upsample_guidance: float = 0.0):
         super().__init__()
         self.stride = stride
+        self.upsample_guidance = float(upsample_guidance)
         self.photometric = photometric
         self.max_disparity = float(max_disparity)
         self.image_blocks = None
@@ -96,7 +97,8 @@ class DOM(nn.Module):
 
     def prepare(self, left: torch.Tensor, right: torch.Tensor) -> DOMFrame:
         """Normalised full-resolution images -> what every SCS of this frame shares (computed once)."""
-        detail = F.pixel_unshuffle(left, self.stride) if self.detail_head is not None else None
+        detail = space_to_depth(left, self.stride) if self.detail_head is not None else None
+        full_left = left
         if self.stride > 1:
             left, right = F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
         image_features, upsample_bias = None, None
@@ -107,6 +109,9 @@ class DOM(nn.Module):
             image_features = self.image_blocks(x)
         if detail is not None and self.upsampler is not None:
             upsample_bias = self.upsampler.detail_logits(detail)
+        if self.upsample_guidance and self.upsampler is not None:
+            guidance = -self.upsample_guidance * colour_distances(full_left, left, self.stride)
+            upsample_bias = guidance if upsample_bias is None else upsample_bias + guidance
         return DOMFrame(left, right, image_features, upsample_bias)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.

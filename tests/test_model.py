@@ -77,6 +77,7 @@ def test_image_detail_tells_the_dom_where_inside_a_cell_an_edge_lies_and_starts_
         vertical[..., :, offset::stride] = 1.0
         horizontal[..., offset::stride, :] = 1.0
     torch.testing.assert_close(torch.nn.functional.avg_pool2d(vertical, stride), torch.nn.functional.avg_pool2d(horizontal, stride))
+    tiny_cfg = dataclasses.replace(tiny_cfg, upsample_guidance=0.0)  # the guidance alone tells the images apart too
     detail_cfg = dataclasses.replace(tiny_cfg, dom_image_detail=True)
     torch.manual_seed(0)
     plain = RecSM(tiny_cfg).eval()
@@ -97,6 +98,21 @@ def test_image_detail_tells_the_dom_where_inside_a_cell_an_edge_lies_and_starts_
     with pytest.raises(ValueError, match="dom_image_detail needs dom_image_blocks > 0"):
         dataclasses.replace(detail_cfg, dom_image_blocks=0)
     assert RecSMConfig.preset("lite-detail") == dataclasses.replace(RecSMConfig.preset("lite"), preset="lite-detail", dom_image_detail=True)
+
+
+def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_upsampler(tiny_cfg, small_clip):
+    assert tiny_cfg.upsample_guidance > 0 and RecSMConfig.preset("lite").upsample_guidance > 0
+    torch.manual_seed(0)
+    guided = RecSM(tiny_cfg).eval()
+    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_guidance=0.0)).eval()
+    plain.load_state_dict(guided.state_dict())  # strict: weights trained either way load into the other
+    left, right, disp = stereo_batch(small_clip)
+    with torch.no_grad():
+        assert (guided(left, right, disp) - plain(left, right, disp)).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="upsample_guidance needs dom_upsample='convex'"):
+        dataclasses.replace(tiny_cfg, dom_upsample="bilinear")
+    with pytest.raises(ValueError, match="upsample_guidance must be >= 0"):
+        dataclasses.replace(tiny_cfg, upsample_guidance=-1.0)
 
 
 @pytest.mark.parametrize("image_detail", [False, True])

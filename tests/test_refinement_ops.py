@@ -2,8 +2,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from recsm.convex_upsample import ConvexUpsampler, neighbours_3x3
-from recsm.resample import downsample_disparity, pooled_upsample, upsample_disparity
+from recsm.convex_upsample import ConvexUpsampler, colour_distances, neighbours_3x3
+from recsm.resample import downsample_disparity, pooled_upsample, space_to_depth, upsample_disparity
 from recsm.soft_argmin import soft_argmin
 
 
@@ -29,6 +29,28 @@ def test_convex_upsampling_scales_values_and_can_keep_an_edge_sharp():
         up.mask.bias.view(9, 16)[4] = 50.0
         sharp = up(coarse, torch.zeros(1, 3, 4, 6))[0, 0, 0]
     assert sharp[:12].abs().max() < 1e-3 and (sharp[12:] - 40.0).abs().max() < 1e-3
+
+
+def test_colour_distances_put_the_depth_edge_where_the_image_edge_lies_inside_a_cell():
+    up = ConvexUpsampler(feature_channels=3, factor=4)
+    with torch.no_grad():
+        up.mask.weight.zero_()
+        up.mask.bias.zero_()
+    coarse = torch.zeros(1, 1, 4, 6)
+    coarse[..., 3:] = 10.0  # a depth edge between coarse columns 2 and 3 (full-resolution columns 11 | 12)
+    image = torch.zeros(1, 3, 16, 24)
+    image[..., 11:] = 1.0  # the image's edge one pixel earlier, inside coarse column 2 (columns 8..11)
+    features = torch.zeros(1, 3, 4, 6)
+    with torch.no_grad():
+        guided = up(coarse, features, -50.0 * colour_distances(image, F.avg_pool2d(image, 4), 4))[0, 0, 0]
+        blurred = up(coarse, features)[0, 0, 0]
+    assert guided[:11].abs().max() < 0.1 and (guided[11:] - 40.0).abs().max() < 0.1
+    assert 10.0 < blurred[11] < 20.0  # without guidance: the box filter's third of the far side
+
+
+def test_space_to_depth_is_pixel_unshuffle():
+    x = torch.randn(2, 3, 8, 12)
+    torch.testing.assert_close(space_to_depth(x, 4), F.pixel_unshuffle(x, 4), rtol=0, atol=0)
 
 
 def test_neighbours_are_replicated_at_the_border():

@@ -107,6 +107,9 @@ def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
     messages = []
     second = train(tiny_train_config(tmp_path / "second", 1, init_from=str(first.checkpoint)), log=messages.append)
     assert any("initialised from" in m for m in messages) and second.steps_done == 1
+    # The upsampler's guidance has no weights: a fine-tune may switch it, and the checkpoint records what it trained.
+    unguided = train(tiny_train_config(tmp_path / "unguided", 1, init_from=str(first.checkpoint), upsample_guidance=0.0), log=lambda m: None)
+    assert load_checkpoint(first.checkpoint).cfg.upsample_guidance > 0 and load_checkpoint(unguided.checkpoint).cfg.upsample_guidance == 0
     # A K=2 model has no place for the third SCS of a K=3 checkpoint.
     with pytest.raises(CheckpointError, match=r"'mrems\.2\.[a-z0-9.]+' has no place in this model"):
         train(tiny_train_config(tmp_path / "third", 1, k=2, init_from=str(first.checkpoint)), log=lambda m: None)

@@ -37,6 +37,8 @@ STATE_FORMAT = "recsm-train-state/1"
 @dataclass
 class TrainConfig:
     preset: str = "lite"
+    # Overrides the preset's RecSMConfig.upsample_guidance (the joint-bilateral term of the convex upsampler); None keeps it.
+    upsample_guidance: float | None = None
     k: int = 3
     data: str = "synthetic"  # "synthetic" or "kitti"
     data_root: str | None = None
@@ -231,7 +233,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k)
+    overrides = {} if cfg.upsample_guidance is None else {"upsample_guidance": cfg.upsample_guidance}
+    model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k, **overrides)
     model = RecSM(model_cfg)
     if not cfg.peak_lr > 0:
         raise ValueError(f"--peak-lr must be positive, got {cfg.peak_lr}")
