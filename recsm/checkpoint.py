@@ -73,7 +73,7 @@ def load_checkpoint(
     except (ValueError, TypeError) as error:
         raise CheckpointError(f"{path}: stored config is invalid ({error})") from error
     if config is not None and config != stored:
-        field_name, want, have = _first_config_difference(config, stored)
+        field_name, want, have = first_config_difference(config, stored)
         raise CheckpointError(f"{path}: config mismatch at {field_name!r}: expected {want!r}, checkpoint has {have!r}")
     model = RecSM(stored)
     model.load_state_dict(_read_fitting_state(path, model.state_dict(), allow_missing=False, device=map_location))
@@ -137,12 +137,12 @@ def _read_fitting_state(path: Path, expected: dict[str, torch.Tensor], allow_mis
         raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
 
 
-def _first_config_difference(a, b, prefix: str = ""):
+def first_config_difference(a, b, prefix: str = ""):
     for f in dataclasses.fields(a):
         va, vb = getattr(a, f.name), getattr(b, f.name)
         if dataclasses.is_dataclass(va) and dataclasses.is_dataclass(vb):
             if va != vb:
-                return _first_config_difference(va, vb, f"{prefix}{f.name}.")
+                return first_config_difference(va, vb, f"{prefix}{f.name}.")
         elif va != vb:
             return f"{prefix}{f.name}", va, vb
     return prefix or "<config>", a, b

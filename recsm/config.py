@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -93,10 +94,11 @@ class RecSMConfig:
             raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
         if self.dom_image_detail and (self.dom_image_blocks == 0 or self.dom_stride == 1):
             raise ValueError("dom_image_detail needs dom_image_blocks > 0 and dom_stride > 1 (at full resolution the DOM sees every pixel already)")
-        if self.upsample_guidance < 0:
-            raise ValueError(f"upsample_guidance must be >= 0, got {self.upsample_guidance}")
+        if not (math.isfinite(self.upsample_guidance) and self.upsample_guidance >= 0):
+            raise ValueError(f"upsample_guidance must be a finite number >= 0, got {self.upsample_guidance}")
         if self.upsample_guidance and (self.dom_upsample != "convex" or self.dom_stride == 1):
-            raise ValueError("upsample_guidance needs dom_upsample='convex' and dom_stride > 1 (it weighs the convex upsampler's neighbours)")
+            raise ValueError("upsample_guidance needs dom_upsample='convex' and dom_stride > 1 (it weighs the convex upsampler's "
+                             f"neighbours); got dom_upsample={self.dom_upsample!r}, dom_stride={self.dom_stride}: pass upsample_guidance=0 with them")
 
     # --- derived facts -------------------------------------------------------------------------
     def range_for(self, scs_index: int) -> tuple[int, int, int]:
@@ -187,7 +189,7 @@ _PRESETS: dict[str, RecSMConfig] = {
     # aggregate it at half SCS 1's width.
     # The recursion's state is the 1/4 estimate (recursion_state="coarse"): a ±0.01 px seed perturbation
     # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry a fixed
-    # joint-bilateral term (upsample_guidance; since session 12, before which runs had none).
+    # joint-bilateral term (upsample_guidance): it sharpens real edges without training (docs/design-notes.md).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
                         upsample_guidance=2.0),
@@ -211,5 +213,5 @@ _PRESETS: dict[str, RecSMConfig] = {
     ),
 }
 # lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step
-# at 384x1248; trained in session 11 (runs 15 and 16, run 17 the control without it), not shipped (docs/design-notes.md).
+# at 384x1248 (measured without the guidance); not shipped (docs/design-notes.md). Runs 15-16 trained it without the guidance.
 _PRESETS["lite-detail"] = dataclasses.replace(_PRESETS["lite"], preset="lite-detail", dom_image_detail=True)

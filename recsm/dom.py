@@ -73,6 +73,8 @@ class DOM(nn.Module):
                  upsample: str = "bilinear", image_blocks: int = 0, image_detail: bool = False, upsample_guidance: float = 0.0):
         super().__init__()
         self.stride = stride
+        if upsample_guidance and not (upsample == "convex" and stride > 1):
+            raise ValueError("upsample_guidance weighs the convex upsampler's neighbours: it needs upsample='convex' and stride > 1")
         self.upsample_guidance = float(upsample_guidance)
         self.photometric = photometric
         self.max_disparity = float(max_disparity)
@@ -109,7 +111,7 @@ class DOM(nn.Module):
             image_features = self.image_blocks(x)
         if detail is not None and self.upsampler is not None:
             upsample_bias = self.upsampler.detail_logits(detail)
-        if self.upsample_guidance and self.upsampler is not None:
+        if self.upsample_guidance:
             guidance = -self.upsample_guidance * colour_distances(full_left, left, self.stride)
             upsample_bias = guidance if upsample_bias is None else upsample_bias + guidance
         return DOMFrame(left, right, image_features, upsample_bias)

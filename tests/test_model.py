@@ -109,10 +109,12 @@ def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_up
     left, right, disp = stereo_batch(small_clip)
     with torch.no_grad():
         assert (guided(left, right, disp) - plain(left, right, disp)).abs().max() > 1e-3
-    with pytest.raises(ValueError, match="upsample_guidance needs dom_upsample='convex'"):
-        dataclasses.replace(tiny_cfg, dom_upsample="bilinear")
-    with pytest.raises(ValueError, match="upsample_guidance must be >= 0"):
-        dataclasses.replace(tiny_cfg, upsample_guidance=-1.0)
+    for refused in ({"dom_upsample": "bilinear"}, {"dom_stride": 1}):
+        with pytest.raises(ValueError, match="upsample_guidance needs dom_upsample='convex' .* pass upsample_guidance=0 with them"):
+            dataclasses.replace(tiny_cfg, **refused)
+    for weight in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="upsample_guidance must be a finite number >= 0"):
+            dataclasses.replace(tiny_cfg, upsample_guidance=weight)
 
 
 @pytest.mark.parametrize("image_detail", [False, True])

@@ -50,6 +50,9 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
 def test_resume_continues_exactly(tmp_path):
     straight = train(tiny_train_config(tmp_path / "a", 4), log=lambda m: None)
     train(tiny_train_config(tmp_path / "b", 4), log=lambda m: None, stop_after=2)
+    # A state made for another model is refused, naming the field (and how to repeat an older run).
+    with pytest.raises(CheckpointError, match=r"'upsample_guidance' is 2.0 there, 0.0 here .*--upsample-guidance 0"):
+        train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_guidance=0.0), log=lambda m: None)
     resumed = train(tiny_train_config(tmp_path / "b", 4, resume=True), log=lambda m: None)
     assert straight.steps_done == resumed.steps_done == 4
     a = load_checkpoint(straight.checkpoint).state_dict()

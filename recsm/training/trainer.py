@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from safetensors import safe_open
 
-from ..checkpoint import CheckpointError, in_module, load_matching_weights, save_checkpoint, save_safetensors_atomically
+from ..checkpoint import CheckpointError, first_config_difference, in_module, load_matching_weights, save_checkpoint, save_safetensors_atomically
 from ..config import RecSMConfig
 from ..data.synthetic import VALIDATION_SEEDS, generate_clip
 from ..evaluation import run_closed_loop, sequence_metrics
@@ -204,8 +204,12 @@ def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
             metadata = f.metadata() or {}
             if metadata.get("format") != STATE_FORMAT:
                 raise CheckpointError(f"{path}: not a RecSM training state")
-            if RecSMConfig.from_json(metadata["recsm_config"]) != model.cfg:
-                raise CheckpointError(f"{path}: training state was made for a different model config")
+            stored = RecSMConfig.from_json(metadata["recsm_config"])
+            if stored != model.cfg:
+                field_name, want, have = first_config_difference(model.cfg, stored)
+                hint = " (states saved before the presets had it: add --upsample-guidance 0)" if field_name == "upsample_guidance" else ""
+                raise CheckpointError(f"{path}: training state was made for a different model config: {field_name!r} is {have!r} "
+                                      f"there, {want!r} here{hint}")
             tensors = {key: f.get_tensor(key) for key in f.keys()}
     except CheckpointError:
         raise
