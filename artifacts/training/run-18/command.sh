@@ -9,8 +9,8 @@ recsm-train --preset lite-detail --upsample-guidance 2.0 --k 3 --steps 2500 --ba
     --flying-fraction 0.7 --road-photo-fraction 0.5 --texture-bank /work/textures --camera-effects \
     --static-probability 0.25 --consistency-weight 4.0 --consistency-noise 0.25 --peak-lr 5e-5 --occluded-weight 1.0 \
     --out /work/runs/run18
-# Session 12: started 19:11 UTC, still training when the session ended (checkpoints every 100 steps in /work/runs/run18;
-# resume with this command plus --resume). train_log.jsonl here is the log up to the commit. Not evaluated with recsm-eval yet;
-# decision data so far (held-out flying dev clips 650001-650004, /work/runs/probe15/dev.py): the shipped weights 29.24 %,
-# step 500 31.36 %, step 1000 28.56 %, step 1500 29.05 % D1; trainer validation road / flying 0.95 / 15.6 (500),
-# 1.83 / 14.8 (1000), 1.53 / 17.9 (1500).
+# Session 12: 9451 s on this 2-core CPU machine (1.4-1.8 s/step alone; much slower while reports were regenerated beside it).
+# Not shipped. recsm-eval --checkpoint /work/runs/run18/model.safetensors --out eval-report.json --threads 2 (75 s):
+# generated seeds K=1/2/3 D1 4.82/3.54/3.14 % (target K=3 <= 2: broken, the shipped file 1.04); Aloe 23.50/18.48/16.73 %
+# (shipped 23.98/19.07/17.27), GT-seeded last 10 16.85 %, seed perturbation Aloe 0.13 px, still frame Aloe 0.12 px but
+# generated 0.35 px (target 0.05: broken). Dev flying clips D1: shipped 29.24 %; steps 500/1000/1500/2000: 31.36/28.56/29.05/28.82 %.
