@@ -14,7 +14,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from .extractor import near_zero_
-from .resample import space_to_depth
 from .soft_argmin import soft_argmin
 
 
@@ -26,17 +25,17 @@ def neighbours_3x3(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([padded[:, :, dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3)], dim=1)
 
 
-def colour_distances(image: torch.Tensor, cells: torch.Tensor, factor: int) -> torch.Tensor:
+def colour_distances(pixels: torch.Tensor, cells: torch.Tensor, factor: int) -> torch.Tensor:
     """What a joint-bilateral upsampling weighs, in the upsampler's logit order: ||I(p) - cells(n)||^2 for
     every full-resolution pixel p of a cell and each of the cell's 3x3 neighbour cells n.
 
-    image [B, C, f*h, f*w], cells [B, C, h, w] its f x f averages, f = factor -> [B, 9 * f * f, h, w].
+    pixels [B, C * f * f, h, w] an image I rearranged by resample.space_to_depth (f = factor), cells [B, C, h, w]
+    its f x f averages -> [B, 9 * f * f, h, w].
     -w times this, added to the weight logits, makes a pixel draw its disparity mostly from the neighbour
     cells whose colour it shares: the output's depth edge follows the image's edge inside a cell. Nothing
     here is learned, so it holds on photographs the learned logits never saw (docs/design-notes.md)."""
     b, c, h, w = cells.shape
     f2 = factor * factor
-    pixels = space_to_depth(image, factor)  # [B, C * f2, h, w]
     # Channel by channel, as sums of products: elementwise ops a runtime can fuse (no reduction over a
     # middle axis, no Pow, nothing larger than the [B, 9, f2, h, w] result).
     total = None
@@ -65,8 +64,8 @@ class ConvexUpsampler(nn.Module):
         return self.detail_mask(detail)
 
     def forward(self, values: torch.Tensor, features: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-        """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w], bias from detail_logits()
-        or None -> [B, 1, f*h, f*w] in full-resolution pixels."""
+        """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w], bias per-frame
+        weight logits (detail_logits(), the colour guidance) or None -> [B, 1, f*h, f*w] in full-resolution pixels."""
         b, _, h, w = values.shape
         f2 = self.factor * self.factor
         logits = self.mask(features)

@@ -99,8 +99,9 @@ class DOM(nn.Module):
 
     def prepare(self, left: torch.Tensor, right: torch.Tensor) -> DOMFrame:
         """Normalised full-resolution images -> what every SCS of this frame shares (computed once)."""
-        detail = space_to_depth(left, self.stride) if self.detail_head is not None else None
-        full_left = left
+        # The full-resolution left image in each cell's channels: read by the detail path and the colour guidance.
+        pixels = space_to_depth(left, self.stride) if self.detail_head is not None or self.upsample_guidance else None
+        detail = pixels if self.detail_head is not None else None
         if self.stride > 1:
             left, right = F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
         image_features, upsample_bias = None, None
@@ -112,7 +113,7 @@ class DOM(nn.Module):
         if detail is not None and self.upsampler is not None:
             upsample_bias = self.upsampler.detail_logits(detail)
         if self.upsample_guidance:
-            guidance = -self.upsample_guidance * colour_distances(full_left, left, self.stride)
+            guidance = -self.upsample_guidance * colour_distances(pixels, left, self.stride)
             upsample_bias = guidance if upsample_bias is None else upsample_bias + guidance
         return DOMFrame(left, right, image_features, upsample_bias)
 

@@ -42,7 +42,7 @@ def test_colour_distances_put_the_depth_edge_where_the_image_edge_lies_inside_a_
     image[..., 11:] = 1.0  # the image's edge one pixel earlier, inside coarse column 2 (columns 8..11)
     features = torch.zeros(1, 3, 4, 6)
     with torch.no_grad():
-        guided = up(coarse, features, -50.0 * colour_distances(image, F.avg_pool2d(image, 4), 4))[0, 0, 0]
+        guided = up(coarse, features, -50.0 * colour_distances(space_to_depth(image, 4), F.avg_pool2d(image, 4), 4))[0, 0, 0]
         blurred = up(coarse, features)[0, 0, 0]
     assert guided[:11].abs().max() < 0.1 and (guided[11:] - 40.0).abs().max() < 0.1
     assert 10.0 < blurred[11] < 20.0  # without guidance: the box filter's third of the far side
