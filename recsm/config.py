@@ -59,6 +59,11 @@ class RecSMConfig:
     # Weight of a fixed joint-bilateral term in the convex upsampler's weight logits (colour_distances in
     # convex_upsample.py): a full-resolution pixel prefers the neighbour cells of its own colour. 0: off.
     upsample_guidance: float = 0.0
+    # Weight of a fixed photometric term in the output's convex-upsampler logits (match_costs in
+    # convex_upsample.py): a full-resolution pixel prefers the neighbour cells whose disparity the right view
+    # confirms around it, scored at half resolution. Needs recursion_state="coarse" (the upsampler then
+    # sees whole disparities, not residuals). 0: off.
+    upsample_photometric: float = 0.0
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
     # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
@@ -99,6 +104,12 @@ class RecSMConfig:
         if self.upsample_guidance and (self.dom_upsample != "convex" or self.dom_stride == 1):
             raise ValueError("upsample_guidance needs dom_upsample='convex' and dom_stride > 1 (it weighs the convex upsampler's "
                              f"neighbours); got dom_upsample={self.dom_upsample!r}, dom_stride={self.dom_stride}: pass upsample_guidance=0 with them")
+        if not (math.isfinite(self.upsample_photometric) and self.upsample_photometric >= 0):
+            raise ValueError(f"upsample_photometric must be a finite number >= 0, got {self.upsample_photometric}")
+        if self.upsample_photometric and (self.dom_upsample != "convex" or self.dom_stride == 1 or self.recursion_state != "coarse"):
+            raise ValueError("upsample_photometric needs dom_upsample='convex', dom_stride > 1 and recursion_state='coarse' (it scores "
+                             f"the disparities of the convex upsampler's neighbours); got dom_upsample={self.dom_upsample!r}, "
+                             f"dom_stride={self.dom_stride}, recursion_state={self.recursion_state!r}: pass upsample_photometric=0 with them")
 
     # --- derived facts -------------------------------------------------------------------------
     def range_for(self, scs_index: int) -> tuple[int, int, int]:
@@ -188,11 +199,12 @@ _PRESETS: dict[str, RecSMConfig] = {
     # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
     # aggregate it at half SCS 1's width.
     # The recursion's state is the 1/4 estimate (recursion_state="coarse"): a ±0.01 px seed perturbation
-    # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry a fixed
-    # joint-bilateral term (upsample_guidance): it sharpens real edges without training (docs/design-notes.md).
+    # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry two fixed
+    # terms, a joint-bilateral one (upsample_guidance) and, at the output, a photometric one
+    # (upsample_photometric): they sharpen real edges without training (docs/design-notes.md).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                        upsample_guidance=2.0),
+                        upsample_guidance=2.0, upsample_photometric=32.0),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -210,6 +222,7 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_image_blocks=4,
         recursion_state="coarse",
         upsample_guidance=2.0,
+        upsample_photometric=32.0,
     ),
 }
 # lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step

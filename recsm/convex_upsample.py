@@ -9,11 +9,14 @@ opset ONNX Runtime and TensorRT run.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from .extractor import near_zero_
+from .resample import space_to_depth
 from .soft_argmin import soft_argmin
 
 
@@ -43,6 +46,55 @@ def colour_distances(pixels: torch.Tensor, cells: torch.Tensor, factor: int) -> 
         difference = pixels[:, channel * f2 : (channel + 1) * f2].unsqueeze(1) - neighbours_3x3(cells[:, channel : channel + 1]).unsqueeze(2)
         total = difference * difference if total is None else total + difference * difference
     return total.view(b, 9 * f2, h, w)
+
+
+def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor, factor: int, sub: int, weight: float,
+                window: int = 3) -> torch.Tensor:
+    """A photometric term for the upsampler's weight logits, in its logit order: for every full-resolution pixel
+    p of a cell and each of the cell's 3x3 neighbour cells n, -weight times how badly n's disparity matches
+    around p.
+
+    disparity [B, 1, h, w] the coarse estimate (pixels of the coarse scale; detached: the cost only ranks
+    candidates), left/right [B, C, sub*h, sub*w] the normalised images at a matching scale `sub` times finer
+    than the estimate (sub divides factor) -> [B, 9 * factor^2, h, w]. The cost is the mean absolute colour
+    difference between the left image and the right one sampled at x - d_n (the nearest pixel, borders
+    replicated), box-filtered window x window at the matching scale; every full-resolution pixel reads the
+    matching pixel it lies in. The learned logits and the colour guidance can only say which neighbour looks
+    alike; this says which neighbour's depth the right view confirms, so where a cell straddles a depth edge
+    each pixel takes the side that matches. Nothing here is learned (docs/design-notes.md)."""
+    b, _, h, w = disparity.shape
+    if factor % sub or tuple(left.shape[-2:]) != (sub * h, sub * w):
+        raise ValueError(f"match_costs: images {tuple(left.shape[-2:])} are not {sub} (a divisor of {factor}) times the estimate's {(h, w)}")
+    height, width, channels = sub * h, sub * w, left.shape[1]
+    candidates = neighbours_3x3(disparity.detach()) * sub  # [B, 9, h, w] in pixels of the matching scale
+    if sub > 1:
+        candidates = F.interpolate(candidates, scale_factor=sub, mode="nearest")
+    # One flat row index per (candidate, pixel), in that order, so the gathered colours line up with the left
+    # image by a broadcast over the candidate axis (a broadcast over an inner axis is several times slower on
+    # ONNX Runtime). +0.5 then truncation is rounding to the nearest column; the row offset is added as an
+    # integer, since x + offset in fp32 loses the fraction past 2^24 / 2^7 = 131072 pixels.
+    x = torch.arange(width, dtype=candidates.dtype).view(1, 1, 1, width) + 0.5
+    row_start = (torch.arange(b, dtype=torch.int32).view(b, 1, 1, 1) * (height * width)
+                 + torch.arange(height, dtype=torch.int32).view(1, 1, height, 1) * width)
+    index = ((x - candidates).clamp(0, width - 1).to(torch.int32) + row_start).reshape(-1)
+    rows = right.permute(0, 2, 3, 1).reshape(b * height * width, channels)
+    picked = torch.index_select(rows, 0, index).view(b, 9, height, width, channels)
+    cost = (picked - left.permute(0, 2, 3, 1).unsqueeze(1)).abs().sum(-1)  # [B, 9, H', W']
+    if window > 1:
+        cost = F.avg_pool2d(cost, window, 1, window // 2, count_include_pad=False)
+    # Scaled at the matching scale, before the channel gather fans it out 16 / sub^2 times: by the weights of
+    # space_to_depth's one-hot convolution (a constant, so the int8 export keeps it fp32) where there is one.
+    scale = -weight / channels
+    cost = space_to_depth(cost, sub, scale) if sub > 1 else cost * scale  # [B, 9 * sub^2, h, w]
+    return cost[:, _full_resolution_order(factor, sub)]
+
+
+@lru_cache(maxsize=None)
+def _full_resolution_order(factor: int, sub: int) -> list[int]:
+    """Channel n * factor^2 + i * factor + j (the upsampler's order: neighbour n, row i and column j inside
+    the cell) reads neighbour n's cost at the matching pixel (i, j) lies in."""
+    ratio = factor // sub
+    return [n * sub * sub + (i // ratio) * sub + j // ratio for n in range(9) for i in range(factor) for j in range(factor)]
 
 
 class ConvexUpsampler(nn.Module):

@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .convex_upsample import ConvexUpsampler, colour_distances
+from .convex_upsample import ConvexUpsampler, colour_distances, match_costs
 from .extractor import near_zero_
 from .mrem import MREMOutput
 from .resample import downsample_disparity, pooled_upsample, space_to_depth, upsample_disparity
@@ -62,6 +62,9 @@ class DOMFrame:
     right: torch.Tensor
     image_features: torch.Tensor | None
     upsample_bias: torch.Tensor | None = None  # the upsampler's weight logits drawn from the full-resolution image
+    # The normalised images at half resolution, where match_costs scores the output's candidates (None: off).
+    match_left: torch.Tensor | None = None
+    match_right: torch.Tensor | None = None
 
 
 def _head(cin: int, channels: int) -> nn.Sequential:
@@ -70,12 +73,16 @@ def _head(cin: int, channels: int) -> nn.Sequential:
 
 class DOM(nn.Module):
     def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, photometric: bool, max_disparity: int,
-                 upsample: str = "bilinear", image_blocks: int = 0, image_detail: bool = False, upsample_guidance: float = 0.0):
+                 upsample: str = "bilinear", image_blocks: int = 0, image_detail: bool = False, upsample_guidance: float = 0.0,
+                 upsample_photometric: float = 0.0):
         super().__init__()
         self.stride = stride
         if upsample_guidance and not (upsample == "convex" and stride > 1):
             raise ValueError("upsample_guidance weighs the convex upsampler's neighbours: it needs upsample='convex' and stride > 1")
         self.upsample_guidance = float(upsample_guidance)
+        if upsample_photometric and not (upsample == "convex" and stride > 1):
+            raise ValueError("upsample_photometric scores the convex upsampler's neighbours: it needs upsample='convex' and stride > 1")
+        self.upsample_photometric = float(upsample_photometric)
         self.photometric = photometric
         self.max_disparity = float(max_disparity)
         self.image_blocks = None
@@ -102,6 +109,9 @@ class DOM(nn.Module):
         # The full-resolution left image in each cell's channels: read by the detail path and the colour guidance.
         pixels = space_to_depth(left, self.stride) if self.detail_head is not None or self.upsample_guidance else None
         detail = pixels if self.detail_head is not None else None
+        match_left, match_right = None, None
+        if self.upsample_photometric:
+            match_left, match_right = F.avg_pool2d(left, 2), F.avg_pool2d(right, 2)
         if self.stride > 1:
             left, right = F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
         image_features, upsample_bias = None, None
@@ -115,7 +125,7 @@ class DOM(nn.Module):
         if self.upsample_guidance:
             guidance = -self.upsample_guidance * colour_distances(pixels, left, self.stride)
             upsample_bias = guidance if upsample_bias is None else upsample_bias + guidance
-        return DOMFrame(left, right, image_features, upsample_bias)
+        return DOMFrame(left, right, image_features, upsample_bias, match_left, match_right)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
     def refine(self, estimate: MREMOutput, frame: DOMFrame) -> tuple[torch.Tensor, torch.Tensor]:
@@ -141,7 +151,13 @@ class DOM(nn.Module):
             # The whole estimate lives at the DOM's scale: it is upsampled, not added to the context.
             coarse = estimate.coarse + residual
             if sharp and self.upsampler is not None:
-                return F.relu(self.upsampler(coarse, features, frame.upsample_bias))
+                bias = frame.upsample_bias
+                if frame.match_left is not None:
+                    # Scored at half resolution: as good as full resolution on the dev clips, a quarter of the work.
+                    costs = match_costs(coarse, frame.match_left, frame.match_right, self.stride, self.stride // 2,
+                                        self.upsample_photometric)
+                    bias = costs if bias is None else bias + costs
+                return F.relu(self.upsampler(coarse, features, bias))
             return F.relu(upsample_disparity(coarse, self.stride))
         if sharp and self.upsampler is not None:
             return F.relu(estimate.disparity + self.upsampler(residual, features, frame.upsample_bias))

@@ -81,17 +81,17 @@ def upsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
 
 
 @lru_cache(maxsize=None)
-def _space_to_depth_kernel(channels: int, factor: int) -> torch.Tensor:
-    """[C*f*f, C, f, f] one-hot weights: output channel c*f*f + i*f + j reads channel c at row i, column j.
+def _space_to_depth_kernel(channels: int, factor: int, scale: float = 1.0) -> torch.Tensor:
+    """[C*f*f, C, f, f] one-hot weights (times scale): output channel c*f*f + i*f + j reads channel c at row i, column j.
     Python numbers, like bilinear_phase_kernel, so the int8 export sees a constant and keeps the convolution fp32."""
-    kernel = [[[[1.0 if o == (c * factor + i) * factor + j else 0.0 for j in range(factor)] for i in range(factor)] for c in range(channels)]
+    kernel = [[[[scale if o == (c * factor + i) * factor + j else 0.0 for j in range(factor)] for i in range(factor)] for c in range(channels)]
               for o in range(channels * factor * factor)]
     return torch.tensor(kernel, dtype=torch.float32)
 
 
-def space_to_depth(x: torch.Tensor, factor: int) -> torch.Tensor:
+def space_to_depth(x: torch.Tensor, factor: int, scale: float = 1.0) -> torch.Tensor:
     """F.pixel_unshuffle(x, factor) as a strided convolution with one-hot weights: bit-exact in fp32 (not under
     TF32 or bf16, which round the inputs; sizes must be multiples of factor, which the model checks). pixel_unshuffle
     exports as a 6-D Transpose: 5.5 ms for a 384x1248 image on ONNX Runtime's CPU provider, 2 threads, this
-    convolution about 1 ms."""
-    return F.conv2d(x, _space_to_depth_kernel(x.shape[1], factor).to(x), stride=factor)
+    convolution about 1 ms. `scale` multiplies the result for free (the one-hot weights carry it)."""
+    return F.conv2d(x, _space_to_depth_kernel(x.shape[1], factor, float(scale)).to(x), stride=factor)

@@ -117,6 +117,29 @@ def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_up
             dataclasses.replace(tiny_cfg, upsample_guidance=weight)
 
 
+def test_upsample_photometric_adds_no_parameters_and_is_refused_without_a_coarse_state(tiny_cfg, small_clip):
+    assert tiny_cfg.upsample_photometric > 0 and RecSMConfig.preset("lite").upsample_photometric > 0
+    torch.manual_seed(0)
+    matched = RecSM(tiny_cfg).eval()
+    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_photometric=0.0)).eval()
+    plain.load_state_dict(matched.state_dict())  # strict: weights trained either way load into the other
+    left, right, disp = stereo_batch(small_clip)
+    with torch.no_grad():
+        assert (matched(left, right, disp) - plain(left, right, disp)).abs().max() > 1e-3
+        # Only what leaves the step is scored: the context an SCS hands the next one is upsampled as before.
+        _, with_term = matched.forward_with_intermediates(left, right, disp)
+        _, without = plain.forward_with_intermediates(left, right, disp)
+    assert len(with_term.scs) == 3
+    for scs_with, scs_without in zip(with_term.scs, without.scs):
+        torch.testing.assert_close(scs_with.mrem, scs_without.mrem, rtol=0, atol=0)
+    for refused in ({"recursion_state": "full"}, {"dom_upsample": "bilinear", "upsample_guidance": 0.0}):
+        with pytest.raises(ValueError, match="upsample_photometric needs dom_upsample='convex', dom_stride > 1 and recursion_state='coarse'"):
+            dataclasses.replace(tiny_cfg, **refused)
+    for weight in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="upsample_photometric must be a finite number >= 0"):
+            dataclasses.replace(tiny_cfg, upsample_photometric=weight)
+
+
 @pytest.mark.parametrize("image_detail", [False, True])
 def test_gradients_reach_every_parameter(tiny_cfg, small_clip, image_detail):
     tiny_cfg = dataclasses.replace(tiny_cfg, dom_image_detail=image_detail)
@@ -164,7 +187,9 @@ def test_a_coarse_state_forgets_context_detail_finer_than_the_dom_scale(tiny_cfg
     """Detail of the previous disparity below 1/4 (zero-mean inside every 4x4 block) cannot reach the
     output with the coarse state, so a recursion cannot accumulate it; the full state carries it."""
     torch.manual_seed(0)
-    model = RecSM(dataclasses.replace(tiny_cfg, recursion_state=state)).eval()
+    # The photometric term needs the coarse state (it scores whole disparities); it reads no context detail either.
+    photometric = tiny_cfg.upsample_photometric if state == "coarse" else 0.0
+    model = RecSM(dataclasses.replace(tiny_cfg, recursion_state=state, upsample_photometric=photometric)).eval()
     left, right, disp = stereo_batch(small_clip, 1)
     checker = torch.tensor([[1.0, -1.0], [-1.0, 1.0]]).repeat(32, 64).view(1, 1, 64, 128) * 0.5
     with torch.no_grad():

@@ -2,9 +2,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from recsm.convex_upsample import ConvexUpsampler, colour_distances, neighbours_3x3
+from recsm.convex_upsample import ConvexUpsampler, colour_distances, match_costs, neighbours_3x3
 from recsm.resample import downsample_disparity, pooled_upsample, space_to_depth, upsample_disparity
 from recsm.soft_argmin import soft_argmin
+from recsm.warp import warp_horizontal
 
 
 def test_soft_argmin_is_the_softmax_expectation_even_for_huge_logits():
@@ -46,6 +47,32 @@ def test_colour_distances_put_the_depth_edge_where_the_image_edge_lies_inside_a_
         blurred = up(coarse, features)[0, 0, 0]
     assert guided[:11].abs().max() < 0.1 and (guided[11:] - 40.0).abs().max() < 0.1
     assert 10.0 < blurred[11] < 20.0  # without guidance: the box filter's third of the far side
+
+
+def test_match_costs_let_each_pixel_of_a_cell_on_a_depth_edge_take_the_side_the_right_view_confirms():
+    up = ConvexUpsampler(feature_channels=3, factor=4)
+    with torch.no_grad():
+        up.mask.weight.zero_()
+        up.mask.bias.zero_()
+    torch.manual_seed(0)
+    # A textured right view, constant in 2x2 blocks so that the half-resolution images match exactly, and a left
+    # view made from it: background 4 px, foreground 8 px from full-resolution column 14, inside coarse column 3.
+    right = torch.rand(1, 3, 8, 16).repeat_interleave(2, -1).repeat_interleave(2, -2)
+    truth = torch.full((1, 1, 16, 32), 4.0)
+    truth[..., 14:] = 8.0
+    left = warp_horizontal(right, truth)
+    coarse = torch.full((1, 1, 4, 8), 1.0)  # coarse pixels: 4 px / 4
+    coarse[..., 3:] = 2.0  # the cell on the edge says foreground for all four of its columns
+    features = torch.zeros(1, 3, 4, 8)
+    with torch.no_grad():
+        costs = match_costs(coarse, F.avg_pool2d(left, 2), F.avg_pool2d(right, 2), factor=4, sub=2, weight=50.0, window=1)
+        matched = up(coarse, features, costs)[0, 0, 0]
+        blurred = up(coarse, features)[0, 0, 0]
+    assert costs.shape == (1, 9 * 16, 4, 8)
+    torch.testing.assert_close(matched[8:16], truth[0, 0, 0, 8:16], atol=0.05, rtol=0)
+    assert (blurred[12:14] - 4.0).abs().min() > 1.0  # without the term: a mixture of both sides
+    with pytest.raises(ValueError, match="not 3 .* times the estimate's"):
+        match_costs(coarse, left, right, factor=4, sub=3, weight=1.0)
 
 
 def test_space_to_depth_is_pixel_unshuffle():

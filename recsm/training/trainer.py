@@ -39,6 +39,8 @@ class TrainConfig:
     preset: str = "lite"
     # Overrides the preset's RecSMConfig.upsample_guidance (the joint-bilateral term of the convex upsampler); None keeps it.
     upsample_guidance: float | None = None
+    # Overrides the preset's RecSMConfig.upsample_photometric (the photometric term at the output); None keeps it.
+    upsample_photometric: float | None = None
     k: int = 3
     data: str = "synthetic"  # "synthetic" or "kitti"
     data_root: str | None = None
@@ -207,7 +209,8 @@ def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
             stored = RecSMConfig.from_json(metadata["recsm_config"])
             if stored != model.cfg:
                 field_name, want, have = first_config_difference(model.cfg, stored)
-                hint = " (states saved before the presets had it: add --upsample-guidance 0)" if field_name == "upsample_guidance" else ""
+                option = {"upsample_guidance": "--upsample-guidance", "upsample_photometric": "--upsample-photometric"}.get(field_name)
+                hint = f" (states saved before the presets had it: add {option} 0)" if option else ""
                 raise CheckpointError(f"{path}: training state was made for a different model config: {field_name!r} is {have!r} "
                                       f"there, {want!r} here{hint}")
             tensors = {key: f.get_tensor(key) for key in f.keys()}
@@ -237,7 +240,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    overrides = {} if cfg.upsample_guidance is None else {"upsample_guidance": cfg.upsample_guidance}
+    overrides = {name: value for name, value in (("upsample_guidance", cfg.upsample_guidance),
+                                                 ("upsample_photometric", cfg.upsample_photometric)) if value is not None}
     model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k, **overrides)
     model = RecSM(model_cfg)
     if not cfg.peak_lr > 0:
