@@ -199,12 +199,13 @@ _PRESETS: dict[str, RecSMConfig] = {
     # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
     # aggregate it at half SCS 1's width.
     # The recursion's state is the 1/4 estimate (recursion_state="coarse"): a ±0.01 px seed perturbation
-    # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry two fixed
-    # terms, a joint-bilateral one (upsample_guidance) and, at the output, a photometric one
-    # (upsample_photometric): they sharpen real edges without training (docs/design-notes.md).
+    # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry a fixed
+    # joint-bilateral term (upsample_guidance): it sharpens real edges without training. The photometric term
+    # (upsample_photometric) stays off: more accurate, but inside the recursion it amplifies a seed difference
+    # (docs/design-notes.md).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                        upsample_guidance=2.0, upsample_photometric=32.0),
+                        upsample_guidance=2.0),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -222,7 +223,6 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_image_blocks=4,
         recursion_state="coarse",
         upsample_guidance=2.0,
-        upsample_photometric=32.0,
     ),
 }
 # lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step

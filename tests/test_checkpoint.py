@@ -54,7 +54,7 @@ def test_truncated_and_foreign_files_are_refused(tiny_model, tmp_path):
 
 def test_fine_tuning_into_a_grown_model_loads_what_fits_and_names_the_rest(tmp_path):
     torch.manual_seed(0)
-    bilinear = RecSM(RecSMConfig.preset("tiny", dom_upsample="bilinear", upsample_guidance=0.0, upsample_photometric=0.0))
+    bilinear = RecSM(RecSMConfig.preset("tiny", dom_upsample="bilinear", upsample_guidance=0.0))
     path = save_checkpoint(bilinear, tmp_path / "m.safetensors")
     grown = RecSM(RecSMConfig.preset("tiny"))  # the same network plus the DOM's convex upsampler
     fresh = load_matching_weights(grown, path)

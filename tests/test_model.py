@@ -118,7 +118,8 @@ def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_up
 
 
 def test_upsample_photometric_adds_no_parameters_and_is_refused_without_a_coarse_state(tiny_cfg, small_clip):
-    assert tiny_cfg.upsample_photometric > 0 and RecSMConfig.preset("lite").upsample_photometric > 0
+    assert tiny_cfg.upsample_photometric == 0 and RecSMConfig.preset("lite").upsample_photometric == 0  # off: see design-notes
+    tiny_cfg = dataclasses.replace(tiny_cfg, upsample_photometric=32.0)
     torch.manual_seed(0)
     matched = RecSM(tiny_cfg).eval()
     plain = RecSM(dataclasses.replace(tiny_cfg, upsample_photometric=0.0)).eval()
@@ -188,7 +189,7 @@ def test_a_coarse_state_forgets_context_detail_finer_than_the_dom_scale(tiny_cfg
     output with the coarse state, so a recursion cannot accumulate it; the full state carries it."""
     torch.manual_seed(0)
     # The photometric term needs the coarse state (it scores whole disparities); it reads no context detail either.
-    photometric = tiny_cfg.upsample_photometric if state == "coarse" else 0.0
+    photometric = 32.0 if state == "coarse" else 0.0
     model = RecSM(dataclasses.replace(tiny_cfg, recursion_state=state, upsample_photometric=photometric)).eval()
     left, right, disp = stereo_batch(small_clip, 1)
     checker = torch.tensor([[1.0, -1.0], [-1.0, 1.0]]).repeat(32, 64).view(1, 1, 64, 128) * 0.5

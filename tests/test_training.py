@@ -50,11 +50,12 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
 def test_resume_continues_exactly(tmp_path):
     straight = train(tiny_train_config(tmp_path / "a", 4), log=lambda m: None)
     train(tiny_train_config(tmp_path / "b", 4), log=lambda m: None, stop_after=2)
-    # A state made for another model is refused, naming the field (and how to repeat an older run).
-    with pytest.raises(CheckpointError, match=r"'upsample_guidance' is 2.0 there, 0.0 here .*--upsample-guidance 0"):
+    # A state made for another model is refused, naming the field, and where the state predates a fixed term
+    # (0 there), how to repeat the older run.
+    with pytest.raises(CheckpointError, match=r"'upsample_guidance' is 2.0 there, 0.0 here$"):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_guidance=0.0), log=lambda m: None)
-    with pytest.raises(CheckpointError, match=r"'upsample_photometric' is 32.0 there, 0.0 here .*--upsample-photometric 0"):
-        train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_photometric=0.0), log=lambda m: None)
+    with pytest.raises(CheckpointError, match=r"'upsample_photometric' is 0.0 there, 32.0 here .*add --upsample-photometric 0"):
+        train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_photometric=32.0), log=lambda m: None)
     resumed = train(tiny_train_config(tmp_path / "b", 4, resume=True), log=lambda m: None)
     assert straight.steps_done == resumed.steps_done == 4
     a = load_checkpoint(straight.checkpoint).state_dict()
@@ -113,10 +114,10 @@ def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
     second = train(tiny_train_config(tmp_path / "second", 1, init_from=str(first.checkpoint)), log=messages.append)
     assert any("initialised from" in m for m in messages) and second.steps_done == 1
     # The upsampler's fixed terms have no weights: a fine-tune may switch them, and the checkpoint records what it trained.
-    unguided = train(tiny_train_config(tmp_path / "unguided", 1, init_from=str(first.checkpoint), upsample_guidance=0.0,
-                                       upsample_photometric=0.0), log=lambda m: None)
-    assert load_checkpoint(first.checkpoint).cfg.upsample_guidance > 0 and load_checkpoint(unguided.checkpoint).cfg.upsample_guidance == 0
-    assert load_checkpoint(first.checkpoint).cfg.upsample_photometric > 0 and load_checkpoint(unguided.checkpoint).cfg.upsample_photometric == 0
+    switched = train(tiny_train_config(tmp_path / "switched", 1, init_from=str(first.checkpoint), upsample_guidance=0.0,
+                                       upsample_photometric=32.0), log=lambda m: None)
+    assert load_checkpoint(first.checkpoint).cfg.upsample_guidance > 0 and load_checkpoint(switched.checkpoint).cfg.upsample_guidance == 0
+    assert load_checkpoint(first.checkpoint).cfg.upsample_photometric == 0 and load_checkpoint(switched.checkpoint).cfg.upsample_photometric == 32
     # A K=2 model has no place for the third SCS of a K=3 checkpoint.
     with pytest.raises(CheckpointError, match=r"'mrems\.2\.[a-z0-9.]+' has no place in this model"):
         train(tiny_train_config(tmp_path / "third", 1, k=2, init_from=str(first.checkpoint)), log=lambda m: None)
