@@ -20,7 +20,9 @@ upsampler that draws the output's edges reads only those features. With `image_d
 resolution left image also enters, rearranged into the stride x stride pixels of every cell
 (space-to-depth, no information lost): once per frame into the image-only blocks and, as a per-frame
 bias of the upsampling weights, into the upsampler. Both start at zero, so weights trained without
-it load unchanged and compute what they computed.
+it load unchanged and compute what they computed. Two fixed terms can join that bias, neither learned:
+the colour guidance (per frame) and, for the step's output only, the photometric one (per step, from the
+coarse estimate it upsamples); see convex_upsample.py.
 """
 
 from __future__ import annotations
