@@ -61,8 +61,8 @@ class RecSMConfig:
     upsample_guidance: float = 0.0
     # Weight of a fixed photometric term in the output's convex-upsampler logits (match_costs in
     # convex_upsample.py): a full-resolution pixel prefers the neighbour cells whose disparity the right view
-    # confirms around it, scored at half resolution. Needs recursion_state="coarse" (the upsampler then
-    # sees whole disparities, not residuals). 0: off.
+    # confirms around it, scored at half resolution. Needs recursion_state="coarse" and dom_stride=4 (the
+    # upsampler then sees whole disparities, not residuals). 0: off.
     upsample_photometric: float = 0.0
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
@@ -106,9 +106,12 @@ class RecSMConfig:
                              f"neighbours); got dom_upsample={self.dom_upsample!r}, dom_stride={self.dom_stride}: pass upsample_guidance=0 with them")
         if not (math.isfinite(self.upsample_photometric) and self.upsample_photometric >= 0):
             raise ValueError(f"upsample_photometric must be a finite number >= 0, got {self.upsample_photometric}")
-        if self.upsample_photometric and (self.dom_upsample != "convex" or self.dom_stride == 1 or self.recursion_state != "coarse"):
-            raise ValueError("upsample_photometric needs dom_upsample='convex', dom_stride > 1 and recursion_state='coarse' (it scores "
-                             f"the disparities of the convex upsampler's neighbours); got dom_upsample={self.dom_upsample!r}, "
+        # Only where the DOM upsamples the whole coarse estimate (the coarse state at the MREM's finest scale) does the
+        # upsampler see disparities, which the term scores, rather than residuals.
+        finest = BRANCH_STRIDES[-1]
+        if self.upsample_photometric and (self.dom_upsample != "convex" or self.dom_stride != finest or self.recursion_state != "coarse"):
+            raise ValueError(f"upsample_photometric needs dom_upsample='convex', dom_stride={finest} and recursion_state='coarse' (it "
+                             f"scores the disparities of the convex upsampler's neighbours); got dom_upsample={self.dom_upsample!r}, "
                              f"dom_stride={self.dom_stride}, recursion_state={self.recursion_state!r}: pass upsample_photometric=0 with them")
 
     # --- derived facts -------------------------------------------------------------------------

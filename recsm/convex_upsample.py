@@ -63,8 +63,11 @@ def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
     alike; this says which neighbour's depth the right view confirms, so where a cell straddles a depth edge
     each pixel takes the side that matches. Nothing here is learned (docs/design-notes.md)."""
     b, _, h, w = disparity.shape
-    if factor % sub or tuple(left.shape[-2:]) != (sub * h, sub * w):
-        raise ValueError(f"match_costs: images {tuple(left.shape[-2:])} are not {sub} (a divisor of {factor}) times the estimate's {(h, w)}")
+    if factor % sub:
+        raise ValueError(f"match_costs: the matching scale must divide the upsampling factor, got sub={sub} and factor={factor}")
+    if tuple(left.shape[-2:]) != (sub * h, sub * w) or left.shape != right.shape or left.shape[0] != b:
+        raise ValueError(f"match_costs: left and right must both be [{b}, C, {sub * h}, {sub * w}] ({sub} times the estimate's "
+                         f"{h}x{w}), got {tuple(left.shape)} and {tuple(right.shape)}")
     height, width, channels = sub * h, sub * w, left.shape[1]
     candidates = neighbours_3x3(disparity.detach()) * sub  # [B, 9, h, w] in pixels of the matching scale
     if sub > 1:
@@ -72,17 +75,18 @@ def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
     # One flat row index per (candidate, pixel), in that order, so the gathered colours line up with the left
     # image by a broadcast over the candidate axis (a broadcast over an inner axis is several times slower on
     # ONNX Runtime). +0.5 then truncation is rounding to the nearest column; the row offset is added as an
-    # integer, since x + offset in fp32 loses the fraction past 2^24 / 2^7 = 131072 pixels.
-    x = torch.arange(width, dtype=candidates.dtype).view(1, 1, 1, width) + 0.5
-    row_start = (torch.arange(b, dtype=torch.int32).view(b, 1, 1, 1) * (height * width)
-                 + torch.arange(height, dtype=torch.int32).view(1, 1, height, 1) * width)
+    # integer after it: added in fp32 to a column of a large image, it would eat the fraction that decides the rounding.
+    device = disparity.device
+    x = torch.arange(width, dtype=candidates.dtype, device=device).view(1, 1, 1, width) + 0.5
+    row_start = (torch.arange(b, dtype=torch.int32, device=device).view(b, 1, 1, 1) * (height * width)
+                 + torch.arange(height, dtype=torch.int32, device=device).view(1, 1, height, 1) * width)
     index = ((x - candidates).clamp(0, width - 1).to(torch.int32) + row_start).reshape(-1)
     rows = right.permute(0, 2, 3, 1).reshape(b * height * width, channels)
     picked = torch.index_select(rows, 0, index).view(b, 9, height, width, channels)
     cost = (picked - left.permute(0, 2, 3, 1).unsqueeze(1)).abs().sum(-1)  # [B, 9, H', W']
     if window > 1:
         cost = F.avg_pool2d(cost, window, 1, window // 2, count_include_pad=False)
-    # Scaled at the matching scale, before the channel gather fans it out 16 / sub^2 times: by the weights of
+    # Scaled at the matching scale, before the channel gather fans it out factor^2 / sub^2 times: by the weights of
     # space_to_depth's one-hot convolution (a constant, so the int8 export keeps it fp32) where there is one.
     scale = -weight / channels
     cost = space_to_depth(cost, sub, scale) if sub > 1 else cost * scale  # [B, 9 * sub^2, h, w]

@@ -161,6 +161,8 @@ class DOM(nn.Module):
                     bias = costs if bias is None else bias + costs
                 return F.relu(self.upsampler(coarse, features, bias))
             return F.relu(upsample_disparity(coarse, self.stride))
+        if frame.match_left is not None:
+            raise ValueError("upsample_photometric scores whole disparities: it needs the coarse recursion state at the DOM's stride")
         if sharp and self.upsampler is not None:
             return F.relu(estimate.disparity + self.upsampler(residual, features, frame.upsample_bias))
         if estimate.stride == self.stride:

@@ -133,8 +133,9 @@ def test_upsample_photometric_adds_no_parameters_and_is_refused_without_a_coarse
     assert len(with_term.scs) == 3
     for scs_with, scs_without in zip(with_term.scs, without.scs):
         torch.testing.assert_close(scs_with.mrem, scs_without.mrem, rtol=0, atol=0)
-    for refused in ({"recursion_state": "full"}, {"dom_upsample": "bilinear", "upsample_guidance": 0.0}):
-        with pytest.raises(ValueError, match="upsample_photometric needs dom_upsample='convex', dom_stride > 1 and recursion_state='coarse'"):
+    # At dom_stride 2 the DOM upsamples residuals, not the coarse estimate: nothing for the term to score.
+    for refused in ({"recursion_state": "full"}, {"dom_upsample": "bilinear", "upsample_guidance": 0.0}, {"dom_stride": 2}):
+        with pytest.raises(ValueError, match="upsample_photometric needs dom_upsample='convex', dom_stride=4 and recursion_state='coarse'"):
             dataclasses.replace(tiny_cfg, **refused)
     for weight in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="upsample_photometric must be a finite number >= 0"):

@@ -71,8 +71,40 @@ def test_match_costs_let_each_pixel_of_a_cell_on_a_depth_edge_take_the_side_the_
     assert costs.shape == (1, 9 * 16, 4, 8)
     torch.testing.assert_close(matched[8:16], truth[0, 0, 0, 8:16], atol=0.05, rtol=0)
     assert (blurred[12:14] - 4.0).abs().min() > 1.0  # without the term: a mixture of both sides
-    with pytest.raises(ValueError, match="not 3 .* times the estimate's"):
-        match_costs(coarse, left, right, factor=4, sub=3, weight=1.0)
+    with pytest.raises(ValueError, match="the matching scale must divide the upsampling factor, got sub=3 and factor=4"):
+        match_costs(coarse, F.avg_pool2d(left, 2), F.avg_pool2d(right, 2), factor=4, sub=3, weight=1.0)
+    with pytest.raises(ValueError, match=r"left and right must both be \[1, C, 8, 16\]"):
+        match_costs(coarse, left, right, factor=4, sub=2, weight=1.0)
+
+
+def test_match_costs_equal_a_pixel_by_pixel_reading_of_their_definition():
+    torch.manual_seed(1)
+    b, h, w, factor, sub, weight = 2, 3, 5, 4, 2, 3.0
+    disparity = torch.rand(b, 1, h, w) * 6 - 1  # fractional, some below 0 and past the left border
+    left, right = torch.rand(b, 3, sub * h, sub * w), torch.rand(b, 3, sub * h, sub * w)
+    got = match_costs(disparity, left, right, factor, sub, weight, window=3)
+    H, W = sub * h, sub * w
+
+    def cost(batch, n, y, x):  # box 3x3 (no padding) of each pixel's own neighbour n, sampled at the nearest column
+        total, count = 0.0, 0
+        for yy in range(max(y - 1, 0), min(y + 2, H)):
+            for xx in range(max(x - 1, 0), min(x + 2, W)):
+                cy, cx = min(max(yy // sub + n // 3 - 1, 0), h - 1), min(max(xx // sub + n % 3 - 1, 0), w - 1)
+                column = int(min(max(xx + 0.5 - float(disparity[batch, 0, cy, cx]) * sub, 0), W - 1))
+                total += float((left[batch, :, yy, xx] - right[batch, :, yy, column]).abs().mean())
+                count += 1
+        return -weight * total / count
+
+    expected = torch.zeros_like(got)
+    for batch in range(b):
+        for n in range(9):
+            for i in range(factor):
+                for j in range(factor):
+                    for cy in range(h):
+                        for cx in range(w):
+                            pixel = ((cy * factor + i) * sub // factor, (cx * factor + j) * sub // factor)
+                            expected[batch, n * factor * factor + i * factor + j, cy, cx] = cost(batch, n, *pixel)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
 
 
 def test_space_to_depth_is_pixel_unshuffle():

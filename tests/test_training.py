@@ -54,7 +54,7 @@ def test_resume_continues_exactly(tmp_path):
     # (0 there), how to repeat the older run.
     with pytest.raises(CheckpointError, match=r"'upsample_guidance' is 2.0 there, 0.0 here$"):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_guidance=0.0), log=lambda m: None)
-    with pytest.raises(CheckpointError, match=r"'upsample_photometric' is 0.0 there, 32.0 here .*add --upsample-photometric 0"):
+    with pytest.raises(CheckpointError, match=r"'upsample_photometric' is 0.0 there, 32.0 here .*resume with --upsample-photometric 0"):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_photometric=32.0), log=lambda m: None)
     resumed = train(tiny_train_config(tmp_path / "b", 4, resume=True), log=lambda m: None)
     assert straight.steps_done == resumed.steps_done == 4

@@ -210,7 +210,7 @@ def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
             if stored != model.cfg:
                 field_name, want, have = first_config_difference(model.cfg, stored)
                 option = {"upsample_guidance": "--upsample-guidance", "upsample_photometric": "--upsample-photometric"}.get(field_name)
-                hint = f" (states saved before the presets had it: add {option} 0)" if option and have == 0 else ""
+                hint = f" (the state was trained with it at 0: resume with {option} 0)" if option and have == 0 else ""
                 raise CheckpointError(f"{path}: training state was made for a different model config: {field_name!r} is {have!r} "
                                       f"there, {want!r} here{hint}")
             tensors = {key: f.get_tensor(key) for key in f.keys()}
