@@ -99,13 +99,13 @@ class RecSMConfig:
             raise ValueError(f"dom_upsample must be 'bilinear' or 'convex', got {self.dom_upsample!r}")
         if self.dom_image_detail and (self.dom_image_blocks == 0 or self.dom_stride == 1):
             raise ValueError("dom_image_detail needs dom_image_blocks > 0 and dom_stride > 1 (at full resolution the DOM sees every pixel already)")
-        if not (math.isfinite(self.upsample_guidance) and self.upsample_guidance >= 0):
-            raise ValueError(f"upsample_guidance must be a finite number >= 0, got {self.upsample_guidance}")
+        for name in ("upsample_guidance", "upsample_photometric"):  # the upsampler's fixed terms' weights
+            weight = getattr(self, name)
+            if not (math.isfinite(weight) and weight >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {weight}")
         if self.upsample_guidance and (self.dom_upsample != "convex" or self.dom_stride == 1):
             raise ValueError("upsample_guidance needs dom_upsample='convex' and dom_stride > 1 (it weighs the convex upsampler's "
                              f"neighbours); got dom_upsample={self.dom_upsample!r}, dom_stride={self.dom_stride}: pass upsample_guidance=0 with them")
-        if not (math.isfinite(self.upsample_photometric) and self.upsample_photometric >= 0):
-            raise ValueError(f"upsample_photometric must be a finite number >= 0, got {self.upsample_photometric}")
         # Only where the DOM upsamples the whole coarse estimate (the coarse state at the MREM's finest scale) does the
         # upsampler see disparities, which the term scores, rather than residuals.
         finest = BRANCH_STRIDES[-1]

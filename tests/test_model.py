@@ -100,15 +100,22 @@ def test_image_detail_tells_the_dom_where_inside_a_cell_an_edge_lies_and_starts_
     assert RecSMConfig.preset("lite-detail") == dataclasses.replace(RecSMConfig.preset("lite"), preset="lite-detail", dom_image_detail=True)
 
 
+def assert_fixed_term_has_no_parameters_and_changes_the_output(cfg, field, clip):
+    """A fixed term of the upsampler (cfg has it on): weights trained with or without it load into the other
+    (strict), and it changes the output. Returns (model with it, model without it)."""
+    torch.manual_seed(0)
+    with_term = RecSM(cfg).eval()
+    without = RecSM(dataclasses.replace(cfg, **{field: 0.0})).eval()
+    without.load_state_dict(with_term.state_dict())
+    left, right, disp = stereo_batch(clip)
+    with torch.no_grad():
+        assert (with_term(left, right, disp) - without(left, right, disp)).abs().max() > 1e-3
+    return with_term, without
+
+
 def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_upsampler(tiny_cfg, small_clip):
     assert tiny_cfg.upsample_guidance > 0 and RecSMConfig.preset("lite").upsample_guidance > 0
-    torch.manual_seed(0)
-    guided = RecSM(tiny_cfg).eval()
-    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_guidance=0.0)).eval()
-    plain.load_state_dict(guided.state_dict())  # strict: weights trained either way load into the other
-    left, right, disp = stereo_batch(small_clip)
-    with torch.no_grad():
-        assert (guided(left, right, disp) - plain(left, right, disp)).abs().max() > 1e-3
+    assert_fixed_term_has_no_parameters_and_changes_the_output(tiny_cfg, "upsample_guidance", small_clip)
     for refused in ({"dom_upsample": "bilinear"}, {"dom_stride": 1}):
         with pytest.raises(ValueError, match="upsample_guidance needs dom_upsample='convex' .* pass upsample_guidance=0 with them"):
             dataclasses.replace(tiny_cfg, **refused)
@@ -120,13 +127,9 @@ def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_up
 def test_upsample_photometric_adds_no_parameters_and_is_refused_without_a_coarse_state(tiny_cfg, small_clip):
     assert tiny_cfg.upsample_photometric == 0 and RecSMConfig.preset("lite").upsample_photometric == 0  # off: see design-notes
     tiny_cfg = dataclasses.replace(tiny_cfg, upsample_photometric=32.0)
-    torch.manual_seed(0)
-    matched = RecSM(tiny_cfg).eval()
-    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_photometric=0.0)).eval()
-    plain.load_state_dict(matched.state_dict())  # strict: weights trained either way load into the other
+    matched, plain = assert_fixed_term_has_no_parameters_and_changes_the_output(tiny_cfg, "upsample_photometric", small_clip)
     left, right, disp = stereo_batch(small_clip)
     with torch.no_grad():
-        assert (matched(left, right, disp) - plain(left, right, disp)).abs().max() > 1e-3
         # Only what leaves the step is scored: the context an SCS hands the next one is upsampled as before.
         _, with_term = matched.forward_with_intermediates(left, right, disp)
         _, without = plain.forward_with_intermediates(left, right, disp)
