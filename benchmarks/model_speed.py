@@ -44,9 +44,10 @@ def main() -> None:
         right = torch.rand(1, 3, args.height, args.width) * 255
         prev = torch.rand(1, 1, args.height, args.width) * 40
         with torch.no_grad():
-            k1 = median_seconds(lambda: model(left, right, prev, k=1), args.runs)
-            k3 = median_seconds(lambda: model(left, right, prev, k=3), args.runs)
-            key = median_seconds(lambda: model.keyframe(left, right), args.runs)
+            # step(): the state and what is shown, as a deployment computes them
+            k1 = median_seconds(lambda: model.step(left, right, prev, k=1), args.runs)
+            k3 = median_seconds(lambda: model.step(left, right, prev, k=3), args.runs)
+            key = median_seconds(lambda: model.step(left, right, None), args.runs)
         print(f"| {name} | {params:,} | {k1:.3f} | {k3:.3f} | {k3 / k1:.2f} | {key:.3f} |", flush=True)
 
 

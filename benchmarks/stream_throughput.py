@@ -24,7 +24,7 @@ import numpy as np
 
 from recsm.disparity_io import write_kitti_png
 from recsm_export.providers import SessionSettings, create_session
-from recsm_export.runtime import StreamRunner, load_manifest
+from recsm_export.runtime import StreamRunner, load_manifest, shown_and_state
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
 
@@ -50,9 +50,9 @@ def bare_loop(bundle: Path, manifest: dict, frames: list, k: int, threads: int) 
 
     feeds = [(prepare(l), prepare(r)) for l, r in frames]
     started = time.perf_counter()  # like recsm-run's clock: the keyframe graph on frame 0, then steps
-    state = init.run(None, {"left": feeds[0][0], "right": feeds[0][1]})[0]
+    state = shown_and_state(init.run(None, {"left": feeds[0][0], "right": feeds[0][1]}))[1]
     for left, right in feeds[1:]:
-        state = step.run(None, {"left": left, "right": right, "prev_disp": state})[0]
+        state = shown_and_state(step.run(None, {"left": left, "right": right, "prev_disp": state}))[1]
     return len(feeds) / (time.perf_counter() - started)
 
 

@@ -12,6 +12,7 @@ _EXPORTS = {
     "RecSM": "recsm.model",
     "Intermediates": "recsm.model",
     "SCSOutput": "recsm.model",
+    "StepResult": "recsm.model",
     "CheckpointError": "recsm.checkpoint",
     "load_checkpoint": "recsm.checkpoint",
     "save_checkpoint": "recsm.checkpoint",

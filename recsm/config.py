@@ -61,8 +61,9 @@ class RecSMConfig:
     upsample_guidance: float = 0.0
     # Weight of a fixed photometric term in the output's convex-upsampler logits (match_costs in
     # convex_upsample.py): a full-resolution pixel prefers the neighbour cells whose disparity the right view
-    # confirms around it, scored at half resolution. Needs recursion_state="coarse" and dom_stride=4 (the
-    # upsampler then sees whole disparities, not residuals). 0: off.
+    # confirms around it, scored at half resolution. It shapes only the disparity a user sees; the recursion's
+    # state is the same estimate upsampled without it (model.step() returns both). Needs recursion_state="coarse"
+    # and dom_stride=4 (the upsampler then sees whole disparities, not residuals). 0: off.
     upsample_photometric: float = 0.0
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2

@@ -122,11 +122,16 @@ class ConvexUpsampler(nn.Module):
     def forward(self, values: torch.Tensor, features: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
         """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w], bias per-frame
         weight logits (detail_logits(), the colour guidance) or None -> [B, 1, f*h, f*w] in full-resolution pixels."""
-        b, _, h, w = values.shape
-        f2 = self.factor * self.factor
+        return self.combine(values, self.logits(features, bias))
+
+    def logits(self, features: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+        """The weight logits [B, 9 * f * f, h, w]: learned from the features, plus bias if given."""
         logits = self.mask(features)
-        if bias is not None:
-            logits = logits + bias
-        logits = logits.view(b, 9, f2, h, w)
+        return logits if bias is None else logits + bias
+
+    def combine(self, values: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+        """The convex combination of values' 3x3 neighbours that logits weigh -> [B, 1, f*h, f*w] full-resolution pixels."""
+        b, _, h, w = values.shape
+        logits = logits.view(b, 9, self.factor * self.factor, h, w)
         combined = soft_argmin(logits, neighbours_3x3(values).unsqueeze(2)).squeeze(1)  # [B, f2, h, w]
         return F.pixel_shuffle(combined * self.factor, self.factor)

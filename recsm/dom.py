@@ -21,8 +21,10 @@ resolution left image also enters, rearranged into the stride x stride pixels of
 (space-to-depth, no information lost): once per frame into the image-only blocks and, as a per-frame
 bias of the upsampling weights, into the upsampler. Both start at zero, so weights trained without
 it load unchanged and compute what they computed. Two fixed terms can join that bias, neither learned:
-the colour guidance (per frame) and, for the step's output only, the photometric one (per step, from the
-coarse estimate it upsamples); see convex_upsample.py.
+the colour guidance (per frame) and the photometric one (per step, from the coarse estimate it upsamples;
+see convex_upsample.py). The photometric term shapes only what a user sees: the recursion's state is the
+same estimate upsampled without it, because inside the recursion its choices amplify a small change of the
+state into a different choice (docs/design-notes.md).
 """
 
 from __future__ import annotations
@@ -145,21 +147,28 @@ class DOM(nn.Module):
         features = self.blocks(x)
         return self.residual(features), features
 
-    def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], frame: DOMFrame, sharp: bool) -> torch.Tensor:
+    def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], frame: DOMFrame, sharp: bool,
+                     shown: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """relu(MREM estimate + DOM residual) at full resolution; `sharp` picks convex over bilinear
-        upsampling when the DOM has an upsampler (the model uses it where an output leaves the graph)."""
+        upsampling when the DOM has an upsampler (the model uses it where an output leaves the graph).
+
+        With `shown` (sharp, and the photometric term on) returns (state, shown): the same coarse estimate
+        upsampled without the photometric term, the recursion's next state, and with it, what a user sees."""
         residual, features = refined
+        if shown and not (sharp and frame.match_left is not None):
+            raise ValueError("add_residual: a shown output differs from the state only with sharp=True and the photometric term on")
         if estimate.coarse_state and estimate.stride == self.stride:
             # The whole estimate lives at the DOM's scale: it is upsampled, not added to the context.
             coarse = estimate.coarse + residual
             if sharp and self.upsampler is not None:
-                bias = frame.upsample_bias
-                if frame.match_left is not None:
-                    # Scored at half resolution: as good as full resolution on the dev clips, a quarter of the work.
-                    costs = match_costs(coarse, frame.match_left, frame.match_right, self.stride, self.stride // 2,
-                                        self.upsample_photometric)
-                    bias = costs if bias is None else bias + costs
-                return F.relu(self.upsampler(coarse, features, bias))
+                logits = self.upsampler.logits(features, frame.upsample_bias)
+                state = F.relu(self.upsampler.combine(coarse, logits))
+                if not shown:
+                    return state
+                # Scored at half resolution: as good as full resolution on the dev clips, a quarter of the work.
+                costs = match_costs(coarse, frame.match_left, frame.match_right, self.stride, self.stride // 2,
+                                    self.upsample_photometric)
+                return state, F.relu(self.upsampler.combine(coarse, logits + costs))
             return F.relu(upsample_disparity(coarse, self.stride))
         if frame.match_left is not None:
             raise ValueError("upsample_photometric scores whole disparities: it needs the coarse recursion state at the DOM's stride")

@@ -1,5 +1,5 @@
 """Closed-loop evaluation of a torch RecSM on stereo clips, as deployed: the keyframe path on
-frame 0, then the step model fed its own previous output."""
+frame 0, then the step model fed its own previous state; what is scored is what a user sees."""
 
 from __future__ import annotations
 
@@ -18,18 +18,19 @@ def to_tensor(image: np.ndarray) -> torch.Tensor:
 
 @torch.no_grad()
 def run_closed_loop(model: RecSM, clip: StereoClip, k: int | None = None, seed: np.ndarray | None = None) -> np.ndarray:
-    """-> [N,H,W] float32 predictions: the keyframe path on frame 0, then each step from the previous output.
+    """-> [N,H,W] float32 predictions as shown: the keyframe path on frame 0, then each step from the previous state.
 
     With `seed` (HxW px), frame 0's output is the seed itself (a run started from a given disparity)."""
     model.eval()
-    predictions, previous = [], None
+    predictions, state = [], None
     for left, right in zip(clip.left, clip.right):
         l, r = to_tensor(left), to_tensor(right)
-        if previous is None:
-            previous = model.keyframe(l, r) if seed is None else torch.from_numpy(np.asarray(seed, np.float32))[None, None]
+        if state is None and seed is not None:
+            state = shown = torch.from_numpy(np.asarray(seed, np.float32))[None, None]
         else:
-            previous = model(l, r, previous, k=k)
-        predictions.append(previous[0, 0].numpy())
+            result = model.step(l, r, state, k=None if state is None else k)
+            state, shown = result.state, result.shown
+        predictions.append(shown[0, 0].numpy())
     return np.stack(predictions)
 
 

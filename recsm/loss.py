@@ -1,5 +1,5 @@
 """Training loss (paper section 4.2): per SCS, 0.5*L_small + 0.7*L_medium + 0.9*L_large plus the DOM
-output; total = sum_i lambda_i * loss_i. Every term is a smooth-L1 at full resolution over valid
+output (state and shown output averaged where the photometric term makes them differ); total = sum_i lambda_i * loss_i. Every term is a smooth-L1 at full resolution over valid
 pixels, and optionally over the occluded ones too.
 
 Occluded pixels (seen by the left camera only, the band at the left border included) have a true
@@ -47,7 +47,9 @@ def recsm_loss(cfg: RecSMConfig, out: Intermediates, gt: torch.Tensor, valid: to
             for w, name in zip(cfg.branch_loss_weights, BRANCH_NAMES)
             if name in stage.branches
         )
-        loss_i = loss_i + cfg.dom_loss_weight * term(stage.dom)
+        # The DOM output as the state the next frame takes and, where they differ, as a user sees it: half each.
+        dom = term(stage.dom) if stage.shown is None else 0.5 * (term(stage.dom) + term(stage.shown))
+        loss_i = loss_i + cfg.dom_loss_weight * dom
         total = total + cfg.scs_weight(index) * loss_i
     if out.keyframe is not None:
         total = total + keyframe_weight * term(out.keyframe)

@@ -4,6 +4,10 @@
 
 Each SCS has its own MREM (its own residual ranges) and all share one DOM. Every SCS emits a
 full-resolution disparity, so a model trained with K = 3 runs with k = 1 or 2 as well.
+
+d_n is the recursion's state. With `upsample_photometric` the disparity a user sees differs from it: the
+same step's estimate upsampled with the photometric term (dom.py); `step()` returns both. Without the term
+they are one tensor.
 """
 
 from __future__ import annotations
@@ -26,12 +30,19 @@ class SCSOutput:
     branches: dict[str, torch.Tensor]  # "small", "medium", "large": MREM estimates, full resolution
     mrem: torch.Tensor  # MREM output (= the large branch), full resolution
     dom: torch.Tensor  # the SCS output
+    shown: torch.Tensor | None = None  # what a user sees of it when that differs from dom (the photometric term)
 
 
 @dataclass
 class Intermediates:
     scs: list[SCSOutput]  # one per SCS that ran
     keyframe: torch.Tensor | None = None  # the keyframe head's coarse full-range estimate
+
+
+@dataclass
+class StepResult:
+    state: torch.Tensor  # [B,1,H,W] px: the disparity the next frame's step takes as prev_disp
+    shown: torch.Tensor  # [B,1,H,W] px: the disparity a user sees (state itself unless the config sets the photometric term)
 
 
 class RecSM(nn.Module):
@@ -64,26 +75,39 @@ class RecSM(nn.Module):
     # --- public API ---------------------------------------------------------------------------
     def forward(self, left: torch.Tensor, right: torch.Tensor, prev_disp: torch.Tensor, k: int | None = None,
                 tiled_correlation: bool = True):
-        """left/right [B,3,H,W] RGB 0..255, prev_disp [B,1,H,W] px -> [B,1,H,W] px.
+        """left/right [B,3,H,W] RGB 0..255, prev_disp [B,1,H,W] px -> the next state [B,1,H,W] px
+        (what a user sees too, unless the config sets the photometric term: step() gives both).
 
-        In training mode returns (disparity, Intermediates) for the loss. tiled_correlation=False
+        In training mode returns (state, Intermediates) for the loss. tiled_correlation=False
         for a graph traced with symbolic H, W: the correlation's tiles are sliced at sizes fixed
         when a graph is traced.
         """
         self._check_inputs(left, right, prev_disp)
-        disparity, stages = self._run(left, right, prev_disp, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
-        return (disparity, stages) if self.training else disparity
+        result, stages = self._run(left, right, prev_disp, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
+        return (result.state, stages) if self.training else result.state
 
     def keyframe(self, left: torch.Tensor, right: torch.Tensor, k: int | None = None, tiled_correlation: bool = True):
         """Full-range path for the first frame: needs only the images. Same return convention."""
         self._check_inputs(left, right, None)
-        disparity, stages = self._run(left, right, None, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
-        return (disparity, stages) if self.training else disparity
+        result, stages = self._run(left, right, None, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
+        return (result.state, stages) if self.training else result.state
+
+    def step(self, left: torch.Tensor, right: torch.Tensor, prev_disp: torch.Tensor | None = None, k: int | None = None,
+             tiled_correlation: bool = True) -> StepResult:
+        """The state to feed back and the disparity to show, from one run; prev_disp None runs the keyframe path."""
+        self._check_inputs(left, right, prev_disp)
+        return self._run(left, right, prev_disp, self._check_k(k), keep_branches=False, tiled=tiled_correlation)[0]
+
+    @property
+    def shows_state(self) -> bool:
+        """True when what a user sees is the state itself (no display-only term)."""
+        return not self.dom.upsample_photometric
 
     def forward_with_intermediates(self, left, right, prev_disp=None, k: int | None = None):
-        """(disparity, Intermediates) in any mode; prev_disp None runs the keyframe path."""
+        """(state, Intermediates) in any mode; prev_disp None runs the keyframe path."""
         self._check_inputs(left, right, prev_disp)
-        return self._run(left, right, prev_disp, self._check_k(k), keep_branches=True)
+        result, stages = self._run(left, right, prev_disp, self._check_k(k), keep_branches=True)
+        return result.state, stages
 
     # --- internals ----------------------------------------------------------------------------
     def _run(self, left, right, context, k: int, keep_branches: bool, tiled: bool = True):
@@ -101,16 +125,26 @@ class RecSM(nn.Module):
             context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
         dom_frame = self.dom.prepare(left_n, right_n)
+        split = not self.shows_state
+        shown = None
         for index, mrem in enumerate(self.mrems[:k]):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
             refined = self.dom.refine(out, dom_frame)
             last = index == k - 1
-            context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
+            if last and split:
+                context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
+            else:
+                context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
             if keep_branches:
-                # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled.
-                emitted = context if last else self.dom.add_residual(out, refined, dom_frame, sharp=True)
-                stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted))
-        return context, stages
+                # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled, state and shown.
+                if last:
+                    emitted, emitted_shown = context, shown
+                elif split:
+                    emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
+                else:
+                    emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True), None
+                stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted, shown=emitted_shown))
+        return StepResult(context, context if shown is None else shown), stages
 
     def _check_k(self, k: int | None) -> int:
         if k is None:

@@ -24,7 +24,7 @@ from recsm.data.aloe import aloe_clip, find_aloe
 from recsm.data.synthetic import EVAL_SEEDS, StereoClip, generate_clip
 
 from .precisions import ACCURACY_MARGIN_POINTS
-from .runtime import FrameGeometry
+from .runtime import FrameGeometry, shown_and_state
 
 GATE_SEEDS = EVAL_SEEDS[:4]
 
@@ -65,10 +65,10 @@ def _closed_loop(keyframe, step, clip: StereoClip, geometry: FrameGeometry) -> l
     for left, right in zip(clip.left, clip.right):
         l, r = geometry.image_to_graph(left, placement), geometry.image_to_graph(right, placement)
         if state is None:
-            state = keyframe.run(None, dict(zip(key_inputs, (l, r))))[0]
+            shown, state = shown_and_state(keyframe.run(None, dict(zip(key_inputs, (l, r)))))
         else:
-            state = step.run(None, dict(zip(step_inputs, (l, r, state))))[0]
-        predictions.append(geometry.disparity_from_graph(state, placement, h, w))
+            shown, state = shown_and_state(step.run(None, dict(zip(step_inputs, (l, r, state)))))
+        predictions.append(geometry.disparity_from_graph(shown, placement, h, w))
     return predictions
 
 

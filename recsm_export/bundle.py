@@ -68,9 +68,10 @@ def write_json(path: Path, data) -> None:
 
 def bundle_readme(manifest: dict) -> str:
     def what(graph: dict) -> str:
+        outputs = ", ".join(p["name"] for p in graph["outputs"])
         if graph.get("k") is None:
-            return "keyframe: (left, right) -> disp"
-        return "step K=%d: (left, right, prev_disp) -> disp" % graph["k"]
+            return f"keyframe: (left, right) -> {outputs}"
+        return "step K=%d: (left, right, prev_disp) -> %s" % (graph["k"], outputs)
 
     graphs = "\n".join(f"| `{g['file']}` | {what(g)} | {g['nodes_after']} |" for g in manifest["graphs"].values())
     inp = manifest["input"]
@@ -84,6 +85,11 @@ def bundle_readme(manifest: dict) -> str:
 
     sessions = "\n".join(session_row(e) for e in manifest.get("sessions", []))
     refused = [c for c in manifest.get("variants", {}).get("candidates", []) if not c["accepted"]]
+    separate = any(len(g["outputs"]) > 1 for g in manifest["graphs"].values())
+    state_text = ("\nThe graphs also output `state`, the recursion's own disparity: feed it, not `disp`, back as the next "
+                  "step's `prev_disp`\n(the runner does). `disp` is what to show: the same estimate with a photometric "
+                  "term that settles each\ndepth edge by the right view, kept out of the recursion because there it "
+                  "would amplify noise.") if separate else ""
     refused_text = "".join(f"\n- refused: {c['provider']} ({c['precision']}): {c['refused_because']}" for c in refused)
     return f"""# RecSM bundle
 
@@ -95,7 +101,7 @@ Weights: {trained}. Opset {manifest['opset']}. Input size: {size}.
 {graphs}
 
 Inputs: RGB (not BGR), float32 in 0..255, NCHW, rectified; normalisation happens inside the graphs.
-Output: left-view disparity in pixels.
+Output: left-view disparity in pixels.{state_text}
 
 ## Run it (numpy + onnxruntime only)
 

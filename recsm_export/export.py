@@ -60,6 +60,7 @@ def export_graph(
     dynamic: bool = False, metadata: dict[str, str] | None = None,
 ) -> ExportResult:
     started = time.perf_counter()
+    spec = spec.for_model(model)  # the outputs are the model's: a state output where it shows something else
     module = graph_module(model, spec, tiled_correlation=not dynamic)  # correlation tiles are sized at trace time
     dynamic_axes = None
     if dynamic:

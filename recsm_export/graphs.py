@@ -1,11 +1,14 @@
 """The torch modules that become ONNX graphs: one step graph per K and the keyframe graph.
 
 Graph inputs are RGB 0..255 float32 [1,3,H,W] and the previous disparity [1,1,H,W] in pixels;
-normalisation happens inside the model, so no application can get it wrong.
+normalisation happens inside the model, so no application can get it wrong. The first output, `disp`, is
+the disparity a user sees. When the model's shown output differs from its recursion's state (the
+photometric term, recsm/dom.py) a second output, `state`, is what the next step takes as prev_disp.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -20,6 +23,7 @@ class GraphSpec:
 
     name: str
     k: int | None
+    separate_state: bool = False  # a second output, the recursion's state, beside the shown disparity
 
     @property
     def file(self) -> str:
@@ -33,7 +37,9 @@ class GraphSpec:
     def input_names(self) -> tuple[str, ...]:
         return ("left", "right") if self.is_keyframe else ("left", "right", "prev_disp")
 
-    output_names: tuple[str, ...] = ("disp",)
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return ("disp", "state") if self.separate_state else ("disp",)
 
     def io_description(self, height, width) -> dict:
         image = {"shape": [1, 3, height, width], "dtype": "float32", "meaning": "RGB, 0..255, rectified"}
@@ -41,7 +47,15 @@ class GraphSpec:
         inputs = [{"name": "left", **image}, {"name": "right", **image}]
         if not self.is_keyframe:
             inputs.append({"name": "prev_disp", **disp, "meaning": "previous frame's disparity (the temporal context), pixels"})
-        return {"inputs": inputs, "outputs": [{"name": "disp", **disp}]}
+        outputs = [{"name": "disp", **disp}]
+        if self.separate_state:
+            outputs[0]["meaning"] = "left-view disparity in pixels, as shown"
+            outputs.append({"name": "state", **disp, "meaning": "the recursion's state: the next step's prev_disp, pixels"})
+        return {"inputs": inputs, "outputs": outputs}
+
+    def for_model(self, model: RecSM) -> "GraphSpec":
+        """This graph as `model` exports it: with a state output when what it shows is not its state."""
+        return dataclasses.replace(self, separate_state=not model.shows_state)
 
 
 def step_spec(k: int) -> GraphSpec:
@@ -57,7 +71,8 @@ class StepGraph(nn.Module):
         self.model, self.k, self.tiled = model, k, tiled_correlation
 
     def forward(self, left, right, prev_disp):
-        return self.model(left, right, prev_disp, k=self.k, tiled_correlation=self.tiled)
+        result = self.model.step(left, right, prev_disp, k=self.k, tiled_correlation=self.tiled)
+        return result.state if self.model.shows_state else (result.shown, result.state)
 
 
 class KeyframeGraph(nn.Module):
@@ -66,7 +81,8 @@ class KeyframeGraph(nn.Module):
         self.model, self.tiled = model, tiled_correlation
 
     def forward(self, left, right):
-        return self.model.keyframe(left, right, tiled_correlation=self.tiled)
+        result = self.model.step(left, right, None, tiled_correlation=self.tiled)
+        return result.state if self.model.shows_state else (result.shown, result.state)
 
 
 def graph_module(model: RecSM, spec: GraphSpec, tiled_correlation: bool = True) -> nn.Module:

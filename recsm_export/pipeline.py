@@ -134,13 +134,13 @@ def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
 
 def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options: ExportOptions) -> dict[str, str]:
     return {
-        "recsm.graph": "keyframe (left, right) -> disp" if spec.is_keyframe else f"step K={spec.k} (left, right, prev_disp) -> disp",
+        "recsm.graph": ("keyframe (left, right)" if spec.is_keyframe else f"step K={spec.k} (left, right, prev_disp)") + " -> " + ", ".join(spec.output_names),
         "recsm.preset": cfg.preset,
         "recsm.k": "" if spec.is_keyframe else str(spec.k),
         "recsm.residual_ranges": str([list(cfg.range_for(i)) for i in range(spec.k or cfg.num_scs)]),
         "recsm.max_disparity": str(cfg.max_disparity),
         "recsm.input": "left/right: RGB float32 0..255 NCHW (normalised inside); prev_disp: pixels",
-        "recsm.output": "disp: left-view disparity, pixels",
+        "recsm.output": "disp: left-view disparity, pixels" + ("; state: the next step's prev_disp, pixels" if spec.separate_state else ""),
         "recsm.weights": provenance["weights"],
         "recsm.size": "dynamic" if options.dynamic else f"{options.height}x{options.width}",
     }
@@ -168,7 +168,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     model, provenance = load_model(options)
     cfg = model.cfg
     check_options(options, cfg)
-    specs = [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]
+    specs = [spec.for_model(model) for spec in [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]]
     step_specs = [s for s in specs if not s.is_keyframe]
     bundle_io.recover_leftovers(Path(options.out), log)
     bundle_io.check_destination(Path(options.out))

@@ -175,6 +175,12 @@ def check_graph_ports(path: Path, name: str, graph: dict, session) -> None:
             raise BundleSchemaError(f"{path}: graph {name!r} declares {side} {declared}, its ONNX file has {actual}")
 
 
+def shown_and_state(outputs: list):
+    """A graph's outputs -> (the disparity shown, the recursion's state). A graph whose model shows what it
+    feeds back has one output, both; otherwise the first is shown and the second (`state`) is fed back."""
+    return outputs[0], outputs[-1]
+
+
 # --- the runner ---------------------------------------------------------------------------------
 
 
@@ -382,31 +388,37 @@ class GraphSessions:
         if len(step_ports["inputs"]) != 3 or len(key_ports["inputs"]) != 2:
             raise BundleSchemaError(f"{bundle_dir / MANIFEST}: a step graph takes (left, right, previous disparity) and the "
                                     "keyframe graph (left, right)")
+        if not 1 <= len(step_ports["outputs"]) <= 2 or len(key_ports["outputs"]) != len(step_ports["outputs"]):
+            raise BundleSchemaError(f"{bundle_dir / MANIFEST}: the step and keyframe graphs output the disparity (and, as a "
+                                    "second output, the recursion's state) alike")
         self.step_inputs = [p["name"] for p in step_ports["inputs"]]  # left, right, previous disparity
-        self.step_output = step_ports["outputs"][0]["name"]
+        self.step_outputs = [p["name"] for p in step_ports["outputs"]]  # shown disparity[, state]
         self.keyframe_inputs = [p["name"] for p in key_ports["inputs"]]
 
     def to_state(self, disparity: np.ndarray):
         """The recursion's state as the step graph takes it (an OrtValue on the device for GPU providers)."""
         return ort.OrtValue.ortvalue_from_numpy(disparity, "cuda", 0) if self.on_device else disparity
 
-    def run_keyframe(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
-        return self.keyframe.run(None, dict(zip(self.keyframe_inputs, (left, right))))[0]
+    def run_keyframe(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(disparity shown, the state on the host)."""
+        return shown_and_state(self.keyframe.run(None, dict(zip(self.keyframe_inputs, (left, right)))))
 
     def run_step(self, left: np.ndarray, right: np.ndarray, state) -> tuple[np.ndarray, object]:
-        """(disparity on the host, the new state)."""
+        """(disparity shown, on the host; the new state)."""
         if not self.on_device:
-            out = self.step.run(None, dict(zip(self.step_inputs, (left, right, state))))[0]
-            return out, out
+            return shown_and_state(self.step.run(None, dict(zip(self.step_inputs, (left, right, state)))))
         state = state if isinstance(state, ort.OrtValue) else self.to_state(state)
         binding = self.step.io_binding()
         binding.bind_cpu_input(self.step_inputs[0], left)
         binding.bind_cpu_input(self.step_inputs[1], right)
         binding.bind_ortvalue_input(self.step_inputs[2], state)
-        binding.bind_output(self.step_output, "cuda", 0)
+        if len(self.step_outputs) > 1:  # the shown disparity comes to the host, the state stays on the device
+            binding.bind_output(self.step_outputs[0], "cpu")
+        binding.bind_output(self.step_outputs[-1], "cuda", 0)
         self.step.run_with_iobinding(binding)
-        new_state = binding.get_outputs()[0]
-        return new_state.numpy(), new_state
+        outputs = binding.get_outputs()
+        new_state = outputs[-1]
+        return (outputs[0].numpy() if len(outputs) > 1 else new_state.numpy()), new_state
 
 
 class StreamRunner:
@@ -563,8 +575,8 @@ class StreamRunner:
                     self.policy.stepped(error)
                     self._state = state
         if reason is not None:
-            disparity = self.sessions.run_keyframe(left_g, right_g)
-            self._state = self.sessions.to_state(disparity)
+            disparity, state = self.sessions.run_keyframe(left_g, right_g)
+            self._state = self.sessions.to_state(state)
             self.stats.keyframes += 1
             self.stats.keyframe_reasons[reason] += 1
             self.stats.keyframe_frames.append((self.stats.frames, reason))

@@ -2,8 +2,9 @@
 
 Inputs are generated stereo frames (a scene with exact disparity), not only noise. Step graphs are
 compared open loop (the same context to both sides: the previous frame's ground truth) and closed
-loop: each side feeds its own previous output back for N frames, as a deployment does, so errors
-that compound through the recursion show.
+loop: each side feeds its own previous state back for N frames, as a deployment does, so errors
+that compound through the recursion show. A graph with a state output beside the shown disparity has
+both compared open loop and what it shows closed loop.
 
 Open loop, every pixel of every frame must be within atol. Closed loop the bounds are on the
 error's distribution, and they widen to what the model itself does with an error of the export's
@@ -31,6 +32,7 @@ from recsm.data.synthetic import StereoClip, generate_clip
 
 from .graphs import GraphSpec
 from .providers import SessionSettings, create_session
+from .runtime import shown_and_state
 
 VALIDATION_SEED = 424_242  # a generated scene used only for numerical validation
 CLOSED_LOOP_TAIL_FACTOR = 10.0  # bound on the 99.9th percentile, x atol
@@ -153,37 +155,47 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     closed_limits = (REDUCED_TAIL_FACTOR * tolerance, UNBOUNDED) if reduced else (CLOSED_LOOP_TAIL_FACTOR * atol, CLOSED_LOOP_MAX_FACTOR * atol)
     lefts = [_image(f) for f in clip.left]
     rights = [_image(f) for f in clip.right]
+
+    def both_outputs(pair) -> np.ndarray:
+        """(shown, state) stacked along the channel axis: one comparison covers both (one output: that one)."""
+        shown, state = pair
+        return shown if shown is state else np.concatenate([shown, state], axis=1)
+
+    def torch_run(left, right, prev: np.ndarray | None):
+        result = model.step(torch.from_numpy(left), torch.from_numpy(right), None if prev is None else torch.from_numpy(prev), k=spec.k)
+        return (result.state.numpy(),) * 2 if model.shows_state else (result.shown.numpy(), result.state.numpy())
+
+    def onnx_run(left, right, prev: np.ndarray | None):
+        feeds = {"left": left, "right": right} if prev is None else {"left": left, "right": right, "prev_disp": prev}
+        return shown_and_state(session.run(None, feeds))
+
     if spec.is_keyframe:
         for left, right in zip(lefts, rights):
-            onnx_out = session.run(None, {"left": left, "right": right})[0]
-            torch_out = model.keyframe(torch.from_numpy(left), torch.from_numpy(right)).numpy()
-            result.open_loop.append(OutputComparison.of(onnx_out, torch_out, tolerance, *open_limits))
+            comparison = OutputComparison.of(both_outputs(onnx_run(left, right, None)), both_outputs(torch_run(left, right, None)),
+                                             tolerance, *open_limits)
+            result.open_loop.append(comparison)
         return result
-
-    def torch_step(left, right, prev: np.ndarray) -> np.ndarray:
-        return model(torch.from_numpy(left), torch.from_numpy(right), torch.from_numpy(prev), k=spec.k).numpy()
-
-    def step_both(left, right, torch_prev: np.ndarray, onnx_prev: np.ndarray):
-        onnx_out = session.run(None, {"left": left, "right": right, "prev_disp": onnx_prev})[0]
-        return onnx_out, torch_step(left, right, torch_prev)
 
     for t in range(1, n):
         context = np.ascontiguousarray(clip.disparity[t - 1][None, None])
-        onnx_out, torch_out = step_both(lefts[t], rights[t], context, context)
-        result.open_loop.append(OutputComparison.of(onnx_out, torch_out, tolerance, *open_limits))
-    # Closed loop from a shared seed (torch's keyframe output), then each side on its own; beside it,
-    # torch from the seed perturbed by the export's own open-loop error: the model's sensitivity.
-    seed = model.keyframe(torch.from_numpy(lefts[0]), torch.from_numpy(rights[0])).numpy()
+        comparison = OutputComparison.of(both_outputs(onnx_run(lefts[t], rights[t], context)),
+                                         both_outputs(torch_run(lefts[t], rights[t], context)), tolerance, *open_limits)
+        result.open_loop.append(comparison)
+    # Closed loop from a shared seed (torch's keyframe state), then each side feeding its own state back,
+    # compared on what each shows; beside it, torch from the seed perturbed by the export's own open-loop
+    # error: the model's sensitivity.
+    seed = torch_run(lefts[0], rights[0], None)[1]
     if reduced:  # the error every step of the variant makes at most pixels, within its bound
         size = min(float(np.median([c.p99_abs for c in result.open_loop])), tolerance)
     else:  # capped: an export whose single steps are already far off must not buy itself a looser closed loop
         size = min(max([c.max_abs for c in result.open_loop] + [1e-5]), atol * REFERENCE_NOISE_CAP)
     noise = np.random.default_rng(SENSITIVITY_SEED).uniform(-size, size, seed.shape).astype(np.float32)
-    torch_prev = onnx_prev = seed
+    torch_state = onnx_state = seed
     perturbed = seed + noise
     for t in range(1, n):
-        onnx_prev, torch_prev = step_both(lefts[t], rights[t], torch_prev, onnx_prev)
-        perturbed = torch_step(lefts[t], rights[t], perturbed)
-        reference = OutputComparison.of(perturbed, torch_prev, tolerance)
-        result.closed_loop.append(OutputComparison.of(onnx_prev, torch_prev, tolerance, *closed_limits, reference=reference))
+        onnx_shown, onnx_state = onnx_run(lefts[t], rights[t], onnx_state)
+        torch_shown, torch_state = torch_run(lefts[t], rights[t], torch_state)
+        perturbed_shown, perturbed = torch_run(lefts[t], rights[t], perturbed)
+        reference = OutputComparison.of(perturbed_shown, torch_shown, tolerance)
+        result.closed_loop.append(OutputComparison.of(onnx_shown, torch_shown, tolerance, *closed_limits, reference=reference))
     return result

@@ -46,3 +46,16 @@ def test_occluded_weight_supervises_the_band_but_never_unknown_pixels():
     # A band pixel counts as much as a valid one at weight 1, and less below it.
     half = recsm_loss(cfg, _outputs(wrong_band), gt, valid, occluded_weight=0.5)
     assert loss(right) < half < loss(wrong_band)
+
+
+def test_where_the_shown_output_differs_from_the_state_both_are_supervised_half_each():
+    cfg = RecSMConfig.preset("tiny", num_scs=1)
+    gt, valid = _scene()
+    state, shown = gt + 3.0, gt + 1.0  # errors past smooth-L1's knee: 2.5 and 0.5 per pixel
+    branches = {name: gt for name in ("small", "medium", "large")}  # exact: only the DOM output counts
+
+    def loss(shown_output):
+        return recsm_loss(cfg, Intermediates(scs=[SCSOutput(branches=branches, mrem=gt, dom=state, shown=shown_output)]), gt, valid)
+
+    assert torch.allclose(loss(None), cfg.scs_weight(0) * cfg.dom_loss_weight * torch.tensor(2.5))
+    assert torch.allclose(loss(shown), cfg.scs_weight(0) * cfg.dom_loss_weight * torch.tensor(1.5))

@@ -102,14 +102,14 @@ def test_image_detail_tells_the_dom_where_inside_a_cell_an_edge_lies_and_starts_
 
 def assert_fixed_term_has_no_parameters_and_changes_the_output(cfg, field, clip):
     """A fixed term of the upsampler (cfg has it on): weights trained with or without it load into the other
-    (strict), and it changes the output. Returns (model with it, model without it)."""
+    (strict), and it changes the output a user sees. Returns (model with it, model without it)."""
     torch.manual_seed(0)
     with_term = RecSM(cfg).eval()
     without = RecSM(dataclasses.replace(cfg, **{field: 0.0})).eval()
     without.load_state_dict(with_term.state_dict())
     left, right, disp = stereo_batch(clip)
     with torch.no_grad():
-        assert (with_term(left, right, disp) - without(left, right, disp)).abs().max() > 1e-3
+        assert (with_term.step(left, right, disp).shown - without.step(left, right, disp).shown).abs().max() > 1e-3
     return with_term, without
 
 
@@ -124,18 +124,32 @@ def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_up
             dataclasses.replace(tiny_cfg, upsample_guidance=weight)
 
 
-def test_upsample_photometric_adds_no_parameters_and_is_refused_without_a_coarse_state(tiny_cfg, small_clip):
-    assert tiny_cfg.upsample_photometric == 0 and RecSMConfig.preset("lite").upsample_photometric == 0  # off: see design-notes
+def test_upsample_photometric_shapes_only_what_a_user_sees_and_is_refused_without_a_coarse_state(tiny_cfg, small_clip):
+    assert tiny_cfg.upsample_photometric == 0
     tiny_cfg = dataclasses.replace(tiny_cfg, upsample_photometric=32.0)
     matched, plain = assert_fixed_term_has_no_parameters_and_changes_the_output(tiny_cfg, "upsample_photometric", small_clip)
     left, right, disp = stereo_batch(small_clip)
+    assert not matched.shows_state and plain.shows_state
     with torch.no_grad():
-        # Only what leaves the step is scored: the context an SCS hands the next one is upsampled as before.
+        # The recursion is the model without the term, bit for bit, keyframe path included: only the shown output differs.
+        for prev in (disp, None):
+            for k in (1, 3):
+                mine, theirs = matched.step(left, right, prev, k=k), plain.step(left, right, prev, k=k)
+                torch.testing.assert_close(mine.state, theirs.state, rtol=0, atol=0)
+                torch.testing.assert_close(theirs.shown, theirs.state, rtol=0, atol=0)
+                # (An untrained keyframe head gives a near-flat map: little for the term to choose between.)
+                assert (mine.shown - mine.state).abs().max() > (1e-3 if prev is not None else 0)
+        torch.testing.assert_close(matched(left, right, disp), plain(left, right, disp), rtol=0, atol=0)
         _, with_term = matched.forward_with_intermediates(left, right, disp)
         _, without = plain.forward_with_intermediates(left, right, disp)
+    # Every SCS carries the shown output its K's graph would emit, beside the same state as without the term.
     assert len(with_term.scs) == 3
-    for scs_with, scs_without in zip(with_term.scs, without.scs):
+    for index, (scs_with, scs_without) in enumerate(zip(with_term.scs, without.scs)):
         torch.testing.assert_close(scs_with.mrem, scs_without.mrem, rtol=0, atol=0)
+        torch.testing.assert_close(scs_with.dom, scs_without.dom, rtol=0, atol=0)
+        assert scs_without.shown is None
+        with torch.no_grad():
+            torch.testing.assert_close(scs_with.shown, matched.step(left, right, disp, k=index + 1).shown)
     # At dom_stride 2 the DOM upsamples residuals, not the coarse estimate: nothing for the term to score.
     for refused in ({"recursion_state": "full"}, {"dom_upsample": "bilinear", "upsample_guidance": 0.0}, {"dom_stride": 2}):
         with pytest.raises(ValueError, match="upsample_photometric needs dom_upsample='convex', dom_stride=4 and recursion_state='coarse'"):
@@ -198,12 +212,12 @@ def test_a_coarse_state_forgets_context_detail_finer_than_the_dom_scale(tiny_cfg
     left, right, disp = stereo_batch(small_clip, 1)
     checker = torch.tensor([[1.0, -1.0], [-1.0, 1.0]]).repeat(32, 64).view(1, 1, 64, 128) * 0.5
     with torch.no_grad():
-        plain, detailed = model(left, right, disp), model(left, right, disp + checker)
-    gap = (plain - detailed).abs().max().item()
+        plain, detailed = model.step(left, right, disp), model.step(left, right, disp + checker)
+    gaps = [(plain.state - detailed.state).abs().max().item(), (plain.shown - detailed.shown).abs().max().item()]
     if state == "coarse":
-        assert gap < 1e-4
+        assert max(gaps) < 1e-4
     else:
-        assert gap > 0.1
+        assert min(gaps) > 0.1
 
 
 def test_an_unknown_recursion_state_is_refused():

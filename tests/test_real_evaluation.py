@@ -9,7 +9,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from recsm import RecSM
+from recsm import RecSM, StepResult
 from recsm.checkpoint import save_checkpoint
 from recsm.cli.evaluate import app as eval_app
 from recsm.data.synthetic import generate_clip
@@ -61,8 +61,9 @@ def test_stability_measures_respond_to_the_model(tiny_model, small_clip):
         def keyframe(self, left, right):
             return torch.full_like(left[:, :1], 10.0)
 
-        def forward(self, left, right, previous, k=None):
-            return 2 * previous - 10.0
+        def step(self, left, right, previous, k=None):
+            state = 2 * previous - 10.0
+            return StepResult(state, state)
 
     grown = perturbation_growth(Doubling(), small_clip, amplitude=0.01)
     assert grown["p99_last"] > 0.01 * 2 ** (len(small_clip) - 2)

@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -8,8 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from recsm import RecSM, RecSMConfig
+from recsm.checkpoint import save_checkpoint
 from recsm.data.synthetic import generate_clip
-from recsm_export.pipeline import load_model
+from recsm_export.pipeline import export_bundle, load_model
 from recsm_export.runtime import BundleChecksumError, StreamRunner
 
 from .conftest import tiny_options
@@ -74,6 +77,31 @@ def test_state_carries_over_and_matches_torch_closed_loop(tiny_bundle, clip, tmp
     other.reset(initial_disparity=np.full((64, 128), 30.0, np.float32))
     other.step(clip.left[0], clip.right[0])
     assert np.abs(other.step(clip.left[1], clip.right[1]) - two_steps_from_keyframe(tiny_bundle.bundle, clip)).max() > 0.5
+
+
+def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_path):
+    """With the photometric term the graphs output what to show and, apart, the state: the runner shows the
+    first and steps from the second, as torch's step() does."""
+    torch.manual_seed(0)
+    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), upsample_photometric=32.0)).eval()
+    save_checkpoint(model, tmp_path / "shown.safetensors")
+    report = export_bundle(tiny_options(tmp_path / "bundle", k=[2], random_init=False, checkpoint=tmp_path / "shown.safetensors"),
+                           log=lambda m: None)
+    for graph in report.manifest["graphs"].values():
+        assert [p["name"] for p in graph["outputs"]] == ["disp", "state"]
+    assert "feed it, not `disp`, back" in (report.bundle / "README.md").read_text()
+    runner = StreamRunner.open(report.bundle, consistency_ratio=1e9)  # an untrained model: no re-seeding by the policy
+    runner.reset(initial_disparity=clip.disparity[0])
+    to_t = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float()
+    state = torch.from_numpy(clip.disparity[0])[None, None]
+    for left, right in zip(clip.left, clip.right):
+        got = runner.step(left, right)
+        with torch.no_grad():
+            result = model.step(to_t(left), to_t(right), state, k=2)
+        np.testing.assert_allclose(got, result.shown[0, 0].numpy(), atol=1e-3)
+        assert (result.shown - result.state).abs().max() > 0.05  # shown and state differ: the runner fed back the right one
+        state = result.state
+    assert runner.stats.keyframes == 0 and runner.stats.frames == len(clip)
 
 
 def two_steps_from_keyframe(bundle, clip):
