@@ -205,11 +205,11 @@ _PRESETS: dict[str, RecSMConfig] = {
     # The recursion's state is the 1/4 estimate (recursion_state="coarse"): a ±0.01 px seed perturbation
     # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry a fixed
     # joint-bilateral term (upsample_guidance): it sharpens real edges without training. The photometric term
-    # (upsample_photometric) stays off: more accurate, but inside the recursion it amplifies a seed difference
-    # (docs/design-notes.md).
+    # (upsample_photometric) settles each depth edge of the shown output by the right view; the state stays
+    # without it, where it would amplify a seed difference (docs/design-notes.md).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                        upsample_guidance=2.0),
+                        upsample_guidance=2.0, upsample_photometric=32.0),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",

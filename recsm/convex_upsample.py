@@ -57,7 +57,7 @@ def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
     disparity [B, 1, h, w] the coarse estimate (pixels of the coarse scale; detached: the cost only ranks
     candidates), left/right [B, C, sub*h, sub*w] the normalised images at a matching scale `sub` times finer
     than the estimate (sub divides factor) -> [B, 9 * factor^2, h, w]. The cost is the mean absolute colour
-    difference between the left image and the right one sampled at x - d_n (the nearest pixel, borders
+    difference between the left image and the right one sampled at x - d_n (linear between columns, borders
     replicated), box-filtered window x window at the matching scale; every full-resolution pixel reads the
     matching pixel it lies in. The learned logits and the colour guidance can only say which neighbour looks
     alike; this says which neighbour's depth the right view confirms, so where a cell straddles a depth edge
@@ -74,15 +74,23 @@ def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
         candidates = F.interpolate(candidates, scale_factor=sub, mode="nearest")
     # One flat row index per (candidate, pixel), in that order, so the gathered colours line up with the left
     # image by a broadcast over the candidate axis (a broadcast over an inner axis is several times slower on
-    # ONNX Runtime). +0.5 then truncation is rounding to the nearest column; the row offset is added as an
-    # integer after it: added in fp32 to a column of a large image, it would eat the fraction that decides the rounding.
+    # ONNX Runtime). The row offset is added as an integer after the column is cut to one: added in fp32 to a
+    # column of a large image, it would eat the fraction. Linear between the two columns around x - d, so the
+    # cost, and with it the output, moves continuously with the disparity: a nearest column would let the
+    # last bit of a disparity (another runtime's rounding) switch a pixel's choice.
     device = disparity.device
-    x = torch.arange(width, dtype=candidates.dtype, device=device).view(1, 1, 1, width) + 0.5
+    x = torch.arange(width, dtype=candidates.dtype, device=device).view(1, 1, 1, width)
     row_start = (torch.arange(b, dtype=torch.int32, device=device).view(b, 1, 1, 1) * (height * width)
                  + torch.arange(height, dtype=torch.int32, device=device).view(1, 1, height, 1) * width)
-    index = ((x - candidates).clamp(0, width - 1).to(torch.int32) + row_start).reshape(-1)
+    position = (x - candidates).clamp(0, width - 1)
+    column = position.floor()
+    fraction = (position - column).unsqueeze(-1)
+    column = column.to(torch.int32)
     rows = right.permute(0, 2, 3, 1).reshape(b * height * width, channels)
-    picked = torch.index_select(rows, 0, index).view(b, 9, height, width, channels)
+    below = torch.index_select(rows, 0, (column + row_start).reshape(-1))
+    above = torch.index_select(rows, 0, ((column + 1).clamp(max=width - 1) + row_start).reshape(-1))
+    below, above = below.view(b, 9, height, width, channels), above.view(b, 9, height, width, channels)
+    picked = below + fraction * (above - below)
     cost = (picked - left.permute(0, 2, 3, 1).unsqueeze(1)).abs().sum(-1)  # [B, 9, H', W']
     if window > 1:
         cost = F.avg_pool2d(cost, window, 1, window // 2, count_include_pad=False)

@@ -162,7 +162,11 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
         return shown if shown is state else np.concatenate([shown, state], axis=1)
 
     def torch_run(left, right, prev: np.ndarray | None):
-        result = model.step(torch.from_numpy(left), torch.from_numpy(right), None if prev is None else torch.from_numpy(prev), k=spec.k)
+        """The keyframe path (prev None) runs every SCS, as the keyframe graph does; a step runs the graph's K."""
+        if prev is None:
+            result = model.step(torch.from_numpy(left), torch.from_numpy(right), None)
+        else:
+            result = model.step(torch.from_numpy(left), torch.from_numpy(right), torch.from_numpy(prev), k=spec.k)
         return (result.state.numpy(),) * 2 if model.shows_state else (result.shown.numpy(), result.state.numpy())
 
     def onnx_run(left, right, prev: np.ndarray | None):
@@ -184,7 +188,7 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     # Closed loop from a shared seed (torch's keyframe state), then each side feeding its own state back,
     # compared on what each shows; beside it, torch from the seed perturbed by the export's own open-loop
     # error: the model's sensitivity.
-    seed = torch_run(lefts[0], rights[0], None)[1]
+    seed = model.keyframe(torch.from_numpy(lefts[0]), torch.from_numpy(rights[0])).numpy()  # every SCS, as init.onnx
     if reduced:  # the error every step of the variant makes at most pixels, within its bound
         size = min(float(np.median([c.p99_abs for c in result.open_loop])), tolerance)
     else:  # capped: an export whose single steps are already far off must not buy itself a looser closed loop

@@ -85,13 +85,15 @@ def test_match_costs_equal_a_pixel_by_pixel_reading_of_their_definition():
     got = match_costs(disparity, left, right, factor, sub, weight, window=3)
     H, W = sub * h, sub * w
 
-    def cost(batch, n, y, x):  # box 3x3 (no padding) of each pixel's own neighbour n, sampled at the nearest column
+    def cost(batch, n, y, x):  # box 3x3 (no padding) of each pixel's own neighbour n, sampled linearly between columns
         total, count = 0.0, 0
         for yy in range(max(y - 1, 0), min(y + 2, H)):
             for xx in range(max(x - 1, 0), min(x + 2, W)):
                 cy, cx = min(max(yy // sub + n // 3 - 1, 0), h - 1), min(max(xx // sub + n % 3 - 1, 0), w - 1)
-                column = int(min(max(xx + 0.5 - float(disparity[batch, 0, cy, cx]) * sub, 0), W - 1))
-                total += float((left[batch, :, yy, xx] - right[batch, :, yy, column]).abs().mean())
+                position = min(max(xx - float(disparity[batch, 0, cy, cx]) * sub, 0), W - 1)
+                column, fraction = int(position), position - int(position)
+                sampled = (1 - fraction) * right[batch, :, yy, column] + fraction * right[batch, :, yy, min(column + 1, W - 1)]
+                total += float((left[batch, :, yy, xx] - sampled).abs().mean())
                 count += 1
         return -weight * total / count
 
@@ -105,6 +107,18 @@ def test_match_costs_equal_a_pixel_by_pixel_reading_of_their_definition():
                             pixel = ((cy * factor + i) * sub // factor, (cx * factor + j) * sub // factor)
                             expected[batch, n * factor * factor + i * factor + j, cy, cx] = cost(batch, n, *pixel)
     torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_match_costs_move_continuously_with_the_disparity():
+    """A rounding-sized change of the estimate (another runtime's last bit) changes the costs by as little: no
+    pixel switches to another column of the right view. Disparities sit at whole and half matching pixels,
+    where a nearest column or a floor would jump."""
+    torch.manual_seed(2)
+    left, right = torch.rand(1, 3, 8, 16) * 4, torch.rand(1, 3, 8, 16) * 4
+    for position in (1.0, 1.5, 2.0):
+        disparity = torch.full((1, 1, 4, 8), position / 2)  # matching pixels are half the coarse ones (sub=2)
+        costs = [match_costs(disparity + offset, left, right, factor=4, sub=2, weight=32.0) for offset in (-1e-5, 0.0, 1e-5)]
+        assert max((costs[0] - costs[1]).abs().max(), (costs[2] - costs[1]).abs().max()) < 1e-2
 
 
 def test_space_to_depth_is_pixel_unshuffle():
