@@ -1,6 +1,7 @@
 """Training loss (paper section 4.2): per SCS, 0.5*L_small + 0.7*L_medium + 0.9*L_large plus the DOM
-output (state and shown output averaged where the photometric term makes them differ); total = sum_i lambda_i * loss_i. Every term is a smooth-L1 at full resolution over valid
-pixels, and optionally over the occluded ones too.
+output (state and shown output averaged where the photometric term makes them differ); total =
+sum_i lambda_i * loss_i. Every term is a smooth-L1 at full resolution over valid pixels, and
+optionally over the occluded ones too.
 
 Occluded pixels (seen by the left camera only, the band at the left border included) have a true
 disparity in the generators (the left view's nearest surface) and in real ground truth such as

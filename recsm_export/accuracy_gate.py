@@ -3,7 +3,7 @@ ground truth is within ACCURACY_MARGIN_POINTS of the fp32 graphs' on the same fr
 
 Numerical validation (validate.py) says how far a variant is from torch; this says whether that
 distance costs a user anything. Both clip sets are run as a deployment runs them: the keyframe
-graph on frame 0, then the step graph fed its own output, frames placed into the graph's fixed
+graph on frame 0, then the step graph fed its own state, frames placed into the graph's fixed
 size as the runner places them (FrameGeometry, padded).
 
 - synthetic: the reserved evaluation seeds, generated at the bundle's size; D1 over frames 1..N-1
@@ -56,7 +56,7 @@ class AccuracyFigures:
 
 
 def _closed_loop(keyframe, step, clip: StereoClip, geometry: FrameGeometry) -> list[np.ndarray]:
-    """Predictions at the clip's size: keyframe session on frame 0, then the step session on its own output."""
+    """Predictions (what is shown) at the clip's size: keyframe session on frame 0, then the step session on its own state."""
     h, w = clip.left.shape[1:3]
     placement = geometry.place(h, w)
     key_inputs = [i.name for i in keyframe.get_inputs()]

@@ -46,7 +46,8 @@ class GraphSpec:
         disp = {"shape": [1, 1, height, width], "dtype": "float32", "meaning": "left-view disparity in pixels"}
         inputs = [{"name": "left", **image}, {"name": "right", **image}]
         if not self.is_keyframe:
-            inputs.append({"name": "prev_disp", **disp, "meaning": "previous frame's disparity (the temporal context), pixels"})
+            context = "the previous step's state output (not disp)" if self.separate_state else "previous frame's disparity"
+            inputs.append({"name": "prev_disp", **disp, "meaning": f"{context} (the temporal context), pixels"})
         outputs = [{"name": "disp", **disp}]
         if self.separate_state:
             outputs[0]["meaning"] = "left-view disparity in pixels, as shown"

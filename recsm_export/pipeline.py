@@ -139,7 +139,8 @@ def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options:
         "recsm.k": "" if spec.is_keyframe else str(spec.k),
         "recsm.residual_ranges": str([list(cfg.range_for(i)) for i in range(spec.k or cfg.num_scs)]),
         "recsm.max_disparity": str(cfg.max_disparity),
-        "recsm.input": "left/right: RGB float32 0..255 NCHW (normalised inside); prev_disp: pixels",
+        "recsm.input": "left/right: RGB float32 0..255 NCHW (normalised inside); prev_disp: pixels"
+                       + (", the previous step's state output" if spec.separate_state else ""),
         "recsm.output": "disp: left-view disparity, pixels" + ("; state: the next step's prev_disp, pixels" if spec.separate_state else ""),
         "recsm.weights": provenance["weights"],
         "recsm.size": "dynamic" if options.dynamic else f"{options.height}x{options.width}",
@@ -365,7 +366,8 @@ def build_manifest(options: ExportOptions, cfg: RecSMConfig, provenance: dict, b
                         "torch_over_onnxruntime": round(g.torch_over_onnxruntime, 3)} for g in profile.graphs],
         }
     return {
-        "schema_version": bundle_io.SCHEMA_VERSION,
+        # 1 where the graphs have one output: runners that read only 1 then still open the bundle.
+        "schema_version": bundle_io.SCHEMA_VERSION if any(len(g["outputs"]) > 1 for g in graphs.values()) else 1,
         # What to load.
         "opset": options.opset,
         "graphs": graphs,

@@ -10,12 +10,13 @@ computer has neither.
     runner.reset(initial_disparity=d0)            # seed from your own disparity
     runner.stats                                  # frames, keyframes and why, latency, provider
 
-The runner owns the state: the previous disparity at graph resolution. It re-seeds through the
+The runner owns the state: the previous step's disparity at graph resolution, or its `state` output
+where the graphs output one apart from the disparity shown (schema 2). It re-seeds through the
 keyframe graph on the first frame, after reset(), on a change of frame size, on a non-finite
 output, every `keyframe_every` frames if set, and when the recursion has lost track.
 
 Lost-track check: the photometric error of the right image warped onto the left by the new
-disparity (mean absolute RGB difference, 8-bit levels, over pixels whose match lies inside the
+disparity as shown (mean absolute RGB difference, 8-bit levels, over pixels whose match lies inside the
 image). It is compared with a running baseline of the same error since the last keyframe; a frame
 whose error exceeds `consistency_ratio` x baseline (default 2.0) and `consistency_floor` levels
 (default 6.0, so clean textureless scenes do not trigger on noise) is re-run through the keyframe
@@ -43,7 +44,11 @@ try:
 except ImportError:  # inside a bundle: runner.py sits beside its copy of providers.py
     import recsm_providers as _providers
 
-SCHEMA_VERSION = 1
+# 2: the graphs output the recursion's state apart from the disparity shown (runners that read only 1 would
+# feed the shown disparity back, so they must refuse such a bundle); a bundle whose graphs have one output is 1.
+SCHEMA_VERSION = 2
+READABLE_SCHEMAS = (1, 2)
+OUTPUT_NAMES = {1: (("disp",),), 2: (("disp", "state"),)}  # what each schema's graphs output, in order
 MANIFEST = "manifest.json"
 PROVIDERS_FILE = "recsm_providers.py"  # the bundle's copy of recsm_export/providers.py
 # Without a "sessions" list in the manifest (bundles from before it), the providers a bundle may
@@ -109,8 +114,9 @@ def load_manifest(bundle_dir: str | os.PathLike) -> dict:
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise BundleSchemaError(f"{manifest_path}: not valid JSON ({error})") from error
     version = manifest.get("schema_version") if isinstance(manifest, dict) else None
-    if version != SCHEMA_VERSION:
-        raise BundleSchemaError(f"{manifest_path}: schema version {version!r} is not supported (this runner reads {SCHEMA_VERSION})")
+    if version not in READABLE_SCHEMAS:
+        raise BundleSchemaError(f"{manifest_path}: schema version {version!r} is not supported (this runner reads "
+                                f"{', '.join(map(str, READABLE_SCHEMAS))})")
     files = manifest.get("files")
     if not isinstance(files, dict) or not files:
         raise BundleSchemaError(f"{manifest_path}: no 'files' table")
@@ -176,8 +182,9 @@ def check_graph_ports(path: Path, name: str, graph: dict, session) -> None:
 
 
 def shown_and_state(outputs: list):
-    """A graph's outputs -> (the disparity shown, the recursion's state). A graph whose model shows what it
-    feeds back has one output, both; otherwise the first is shown and the second (`state`) is fed back."""
+    """A graph's outputs, in order -> (the disparity shown, the recursion's state). A graph whose model shows
+    what it feeds back has one output (`disp`), both; otherwise `disp` is shown and `state` fed back (the
+    runner checks the names against the manifest's schema)."""
     return outputs[0], outputs[-1]
 
 
@@ -309,7 +316,9 @@ class FrameGeometry:
         d = disparity[0, 0, :sh, :sw]
         if (sh, sw) != (h, w):  # the frame was scaled to fit: back to its size, disparity rescaled
             d = _resize(d[..., None], h, w)[..., 0] * (w / sw)
-        return np.ascontiguousarray(d, dtype=np.float32)
+        # A copy: where the frame fills the graph this would be a view of the output, which a one-output
+        # bundle also keeps as its state; a caller editing what it got must not edit the recursion.
+        return np.array(d, dtype=np.float32, copy=True)
 
 
 class KeyframePolicy:
@@ -388,9 +397,13 @@ class GraphSessions:
         if len(step_ports["inputs"]) != 3 or len(key_ports["inputs"]) != 2:
             raise BundleSchemaError(f"{bundle_dir / MANIFEST}: a step graph takes (left, right, previous disparity) and the "
                                     "keyframe graph (left, right)")
-        if not 1 <= len(step_ports["outputs"]) <= 2 or len(key_ports["outputs"]) != len(step_ports["outputs"]):
-            raise BundleSchemaError(f"{bundle_dir / MANIFEST}: the step and keyframe graphs output the disparity (and, as a "
-                                    "second output, the recursion's state) alike")
+        # By name, not only by count: a state taken for the disparity (or the reverse) would run without an error.
+        expected = OUTPUT_NAMES[manifest["schema_version"]]
+        for name, ports in ((step_graph, step_ports), (init, key_ports)):
+            names = tuple(p["name"] for p in ports["outputs"])
+            if names not in expected:
+                raise BundleSchemaError(f"{bundle_dir / MANIFEST}: graph {name!r} outputs {list(names)}; a schema "
+                                        f"{manifest['schema_version']} bundle's graphs output {list(expected[0])}")
         self.step_inputs = [p["name"] for p in step_ports["inputs"]]  # left, right, previous disparity
         self.step_outputs = [p["name"] for p in step_ports["outputs"]]  # shown disparity[, state]
         self.keyframe_inputs = [p["name"] for p in key_ports["inputs"]]

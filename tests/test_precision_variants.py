@@ -1,12 +1,14 @@
 """Precision variants: built, validated, gated against ground truth, listed or refused with their figures,
 and picked by the runner."""
 
+import dataclasses
 import json
 
 import numpy as np
 import onnx
 import pytest
 
+from recsm import RecSM, load_checkpoint, save_checkpoint
 from recsm_export import precisions
 from recsm_export.pipeline import DEFAULT_CHECKPOINT, export_bundle
 from recsm_export.runtime import StreamRunner, load_manifest
@@ -36,10 +38,16 @@ def test_an_unknown_precision_is_refused_before_anything_is_written(tmp_path):
 @pytest.fixture(scope="module")
 def badly_calibrated(tmp_path_factory):
     """The shipped weights at a small size, int8 calibrated on constant grey images: ranges that clip
-    every real activation."""
-    out = tmp_path_factory.mktemp("variants") / "bundle"
+    every real activation. Without the photometric term on the shown output: at 64x128 it repairs most of
+    such a step's error in what is shown (+0.03 D1 points, where without it the gate sees +0.75)."""
+    folder = tmp_path_factory.mktemp("variants")
+    shipped = load_checkpoint(DEFAULT_CHECKPOINT)
+    plain = RecSM(dataclasses.replace(shipped.cfg, upsample_photometric=0.0))
+    plain.load_state_dict(shipped.state_dict())
+    checkpoint = save_checkpoint(plain, folder / "without-term.safetensors")
+    out = folder / "bundle"
     logs = []
-    report = export_bundle(tiny_options(out, k=[1], random_init=False, checkpoint=DEFAULT_CHECKPOINT, preset="lite",
+    report = export_bundle(tiny_options(out, k=[1], random_init=False, checkpoint=checkpoint, preset="lite",
                                         precisions=["fp32", "int8", "fp16"], calibration="constant", gate_frames=3,
                                         providers=["cpu"]), log=logs.append)
     return report, logs

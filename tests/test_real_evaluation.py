@@ -69,6 +69,33 @@ def test_stability_measures_respond_to_the_model(tiny_model, small_clip):
     assert grown["p99_last"] > 0.01 * 2 ** (len(small_clip) - 2)
 
 
+class ShowsMoreThanItsState(torch.nn.Module):
+    """A step that keeps its state and shows it plus 1 px: a loop that fed back what it shows would climb."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.cfg = cfg
+
+    def keyframe(self, left, right):
+        return torch.full_like(left[:, :1], 10.0)
+
+    def step(self, left, right, previous, k=None):
+        state = self.keyframe(left, right) if previous is None else previous
+        return StepResult(state, state + 1.0)
+
+
+def test_closed_loops_feed_back_the_state_and_score_what_is_shown(tiny_cfg, small_clip):
+    model = ShowsMoreThanItsState(tiny_cfg)
+    predictions = run_closed_loop(model, small_clip, k=3)
+    np.testing.assert_allclose(predictions, 11.0)  # shown every frame, the keyframe's included; the state stays 10
+    seeded = run_closed_loop(model, small_clip, k=3, seed=np.full(small_clip.disparity.shape[1:], 5.0, np.float32))
+    assert seeded[0].max() == 5.0 and np.all(seeded[1:] == 6.0)  # frame 0 is the seed itself
+    static = static_convergence(model, small_clip, k=3, steps=3)
+    assert static["change_p99_per_step"] == [0.0] * 3
+    growth = perturbation_growth(model, small_clip, k=3, amplitude=0.01)
+    assert 0 < growth["p99_last"] <= 0.01  # shown = state + 1 carries the seed's noise unchanged
+
+
 def test_comparison_figure_is_written_whole(tmp_path, small_clip):
     path = comparison_figure(small_clip, small_clip.disparity, small_clip.disparity * 0, tmp_path / "fig.png",
                              scores={"recsm": [0.0] * len(small_clip), "sgbm": [1.0] * len(small_clip)})

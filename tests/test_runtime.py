@@ -102,6 +102,17 @@ def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_
         assert (result.shown - result.state).abs().max() > 0.05  # shown and state differ: the runner fed back the right one
         state = result.state
     assert runner.stats.keyframes == 0 and runner.stats.frames == len(clip)
+    # The keyframe graph too: its state, not its disp, is what the first step starts from.
+    assert report.manifest["schema_version"] == 2  # runners that read only schema 1 refuse it
+    runner = StreamRunner.open(report.bundle, consistency_ratio=1e9)
+    state = None
+    for left, right in zip(clip.left[:3], clip.right[:3]):
+        got = runner.step(left, right)
+        with torch.no_grad():
+            result = model.step(to_t(left), to_t(right), state, k=None if state is None else 2)  # the keyframe runs every SCS
+        np.testing.assert_allclose(got, result.shown[0, 0].numpy(), atol=1e-3)
+        state = result.state
+    assert runner.stats.keyframes == 1
 
 
 def two_steps_from_keyframe(bundle, clip):
