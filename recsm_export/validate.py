@@ -4,7 +4,7 @@ Inputs are generated stereo frames (a scene with exact disparity), not only nois
 compared open loop (the same context to both sides: the previous frame's ground truth) and closed
 loop: each side feeds its own previous state back for N frames, as a deployment does, so errors
 that compound through the recursion show. A graph with a state output beside the shown disparity has
-both compared open loop and what it shows closed loop.
+each output compared open loop on its own bounds, and what it shows closed loop.
 
 Open loop, every pixel of every frame must be within atol. Closed loop the bounds are on the
 error's distribution, and they widen to what the model itself does with an error of the export's
@@ -101,19 +101,21 @@ class GraphValidation:
     width: int
     provider: str = "CPUExecutionProvider"
     precision: str = "fp32"
-    open_loop: list[OutputComparison] = field(default_factory=list)
+    open_loop: list[OutputComparison] = field(default_factory=list)  # the disparity shown
     closed_loop: list[OutputComparison] = field(default_factory=list)
+    open_loop_state: list[OutputComparison] = field(default_factory=list)  # the state output, where the graph has one
 
     @property
     def passed(self) -> bool:
-        return all(c.passed for c in self.open_loop + self.closed_loop)
+        return all(c.passed for c in self.open_loop + self.open_loop_state + self.closed_loop)
 
     @property
     def worst_max_abs(self) -> float:
-        return max(c.max_abs for c in self.open_loop + self.closed_loop)
+        return max(c.max_abs for c in self.open_loop + self.open_loop_state + self.closed_loop)
 
     def first_failure(self) -> str | None:
-        for mode, rows in (("open loop", self.open_loop), ("closed loop", self.closed_loop)):
+        for mode, rows in (("open loop", self.open_loop), ("open loop (state output)", self.open_loop_state),
+                           ("closed loop", self.closed_loop)):
             for frame, c in enumerate(rows):
                 if not c.passed:
                     max_limit = "finite" if c.max_limit >= UNBOUNDED else f"{c.max_limit:.3g}"
@@ -126,7 +128,8 @@ class GraphValidation:
         return {"file": self.file, "height": self.height, "width": self.width, "provider": self.provider,
                 "precision": self.precision, "passed": self.passed,
                 "worst_max_abs": self.worst_max_abs,
-                "open_loop": [asdict(c) for c in self.open_loop], "closed_loop": [asdict(c) for c in self.closed_loop]}
+                "open_loop": [asdict(c) for c in self.open_loop], "open_loop_state": [asdict(c) for c in self.open_loop_state],
+                "closed_loop": [asdict(c) for c in self.closed_loop]}
 
 
 def validation_clip(height: int, width: int, frames: int) -> StereoClip:
@@ -145,6 +148,7 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     the variant for the report (default: the settings' compute precision); with `reduced_p99` (px) the
     bounds are a reduced precision's instead of atol's."""
     model.eval()
+    spec = spec.for_model(model)  # the outputs are the model's, whatever the caller's spec says
     session = create_session(path, settings)
     n, h, w = clip.disparity.shape
     result = GraphValidation(path.name, h, w, settings.provider, precision or settings.precision)
@@ -155,11 +159,6 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     closed_limits = (REDUCED_TAIL_FACTOR * tolerance, UNBOUNDED) if reduced else (CLOSED_LOOP_TAIL_FACTOR * atol, CLOSED_LOOP_MAX_FACTOR * atol)
     lefts = [_image(f) for f in clip.left]
     rights = [_image(f) for f in clip.right]
-
-    def both_outputs(pair) -> np.ndarray:
-        """(shown, state) stacked along the channel axis: one comparison covers both (one output: that one)."""
-        shown, state = pair
-        return shown if shown is state else np.concatenate([shown, state], axis=1)
 
     def torch_run(left, right, prev: np.ndarray | None):
         """The keyframe path (prev None) runs every SCS, as the keyframe graph does; a step runs the graph's K."""
@@ -173,18 +172,20 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
         feeds = {"left": left, "right": right} if prev is None else {"left": left, "right": right, "prev_disp": prev}
         return shown_and_state(session.run(None, feeds))
 
+    def open_loop(left, right, prev: np.ndarray | None) -> None:
+        """Each output on its own bounds: a diluted percentile or a failure nobody can attribute helps no one."""
+        (onnx_shown, onnx_state), (torch_shown, torch_state) = onnx_run(left, right, prev), torch_run(left, right, prev)
+        result.open_loop.append(OutputComparison.of(onnx_shown, torch_shown, tolerance, *open_limits))
+        if spec.separate_state:
+            result.open_loop_state.append(OutputComparison.of(onnx_state, torch_state, tolerance, *open_limits))
+
     if spec.is_keyframe:
         for left, right in zip(lefts, rights):
-            comparison = OutputComparison.of(both_outputs(onnx_run(left, right, None)), both_outputs(torch_run(left, right, None)),
-                                             tolerance, *open_limits)
-            result.open_loop.append(comparison)
+            open_loop(left, right, None)
         return result
 
     for t in range(1, n):
-        context = np.ascontiguousarray(clip.disparity[t - 1][None, None])
-        comparison = OutputComparison.of(both_outputs(onnx_run(lefts[t], rights[t], context)),
-                                         both_outputs(torch_run(lefts[t], rights[t], context)), tolerance, *open_limits)
-        result.open_loop.append(comparison)
+        open_loop(lefts[t], rights[t], np.ascontiguousarray(clip.disparity[t - 1][None, None]))
     # Closed loop from a shared seed (torch's keyframe state), then each side feeding its own state back,
     # compared on what each shows; beside it, torch from the seed perturbed by the export's own open-loop
     # error: the model's sensitivity.

@@ -201,6 +201,32 @@ def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tin
     assert not result.passed and "closed loop frame 1" in result.first_failure()
 
 
+def test_a_wrong_state_output_fails_validation_and_is_named(tmp_path, monkeypatch):
+    """A graph whose shown disparity is right but whose state output is off fails open loop, named as the state."""
+    from recsm_export import validate
+    from recsm_export.graphs import step_spec
+
+    torch.manual_seed(0)
+    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), upsample_photometric=32.0)).eval()
+    checkpoint = save_checkpoint(model, tmp_path / "shown.safetensors")
+    report = export_bundle(tiny_options(tmp_path / "bundle", k=[1], frames=2, random_init=False, checkpoint=checkpoint),
+                           log=lambda m: None)
+    exact = validate.create_session
+
+    class StateOff:  # disp exact, state 0.2 px too far
+        def __init__(self, path, settings):
+            self.session = exact(path, settings)
+
+        def run(self, names, feeds):
+            shown, state = self.session.run(names, feeds)
+            return [shown, state + 0.2]
+
+    monkeypatch.setattr(validate, "create_session", StateOff)
+    result = validate.validate_graph(model, step_spec(1), report.bundle / "recsm_k1.onnx", validate.validation_clip(64, 128, 3), 0.05)
+    assert all(c.passed for c in result.open_loop) and not any(c.passed for c in result.open_loop_state)
+    assert "open loop (state output) frame 0" in result.first_failure()
+
+
 def test_a_model_with_image_detail_exports_and_validates(tmp_path):
     torch.manual_seed(0)
     model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), dom_image_detail=True)).eval()

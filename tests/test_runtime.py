@@ -89,6 +89,9 @@ def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_
                            log=lambda m: None)
     for graph in report.manifest["graphs"].values():
         assert [p["name"] for p in graph["outputs"]] == ["disp", "state"]
+    # Validation held each output to its own bounds, open loop: the state as well as what is shown.
+    for validation in report.validations:
+        assert len(validation.open_loop_state) == len(validation.open_loop) > 0
     assert "feed it, not `disp`, back" in (report.bundle / "README.md").read_text()
     runner = StreamRunner.open(report.bundle, consistency_ratio=1e9)  # an untrained model: no re-seeding by the policy
     runner.reset(initial_disparity=clip.disparity[0])
