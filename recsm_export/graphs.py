@@ -66,14 +66,18 @@ def step_spec(k: int) -> GraphSpec:
 KEYFRAME_SPEC = GraphSpec(name="init", k=None)
 
 
+def graph_outputs(model: RecSM, result):
+    """A step's result as the graph outputs it, in GraphSpec.output_names' order: (disp, state), or the state alone."""
+    return result.state if model.shows_state else (result.shown, result.state)
+
+
 class StepGraph(nn.Module):
     def __init__(self, model: RecSM, k: int, tiled_correlation: bool = True):
         super().__init__()
         self.model, self.k, self.tiled = model, k, tiled_correlation
 
     def forward(self, left, right, prev_disp):
-        result = self.model.step(left, right, prev_disp, k=self.k, tiled_correlation=self.tiled)
-        return result.state if self.model.shows_state else (result.shown, result.state)
+        return graph_outputs(self.model, self.model.step(left, right, prev_disp, k=self.k, tiled_correlation=self.tiled))
 
 
 class KeyframeGraph(nn.Module):
@@ -82,8 +86,7 @@ class KeyframeGraph(nn.Module):
         self.model, self.tiled = model, tiled_correlation
 
     def forward(self, left, right):
-        result = self.model.step(left, right, None, tiled_correlation=self.tiled)
-        return result.state if self.model.shows_state else (result.shown, result.state)
+        return graph_outputs(self.model, self.model.step(left, right, None, tiled_correlation=self.tiled))
 
 
 def graph_module(model: RecSM, spec: GraphSpec, tiled_correlation: bool = True) -> nn.Module:

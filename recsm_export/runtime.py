@@ -48,7 +48,7 @@ except ImportError:  # inside a bundle: runner.py sits beside its copy of provid
 # feed the shown disparity back, so they must refuse such a bundle); a bundle whose graphs have one output is 1.
 SCHEMA_VERSION = 2
 READABLE_SCHEMAS = (1, 2)
-OUTPUT_NAMES = {1: (("disp",),), 2: (("disp", "state"),)}  # what each schema's graphs output, in order
+OUTPUT_NAMES = {1: ("disp",), 2: ("disp", "state")}  # what each schema's graphs output, in order
 MANIFEST = "manifest.json"
 PROVIDERS_FILE = "recsm_providers.py"  # the bundle's copy of recsm_export/providers.py
 # Without a "sessions" list in the manifest (bundles from before it), the providers a bundle may
@@ -401,9 +401,9 @@ class GraphSessions:
         expected = OUTPUT_NAMES[manifest["schema_version"]]
         for name, ports in ((step_graph, step_ports), (init, key_ports)):
             names = tuple(p["name"] for p in ports["outputs"])
-            if names not in expected:
+            if names != expected:
                 raise BundleSchemaError(f"{bundle_dir / MANIFEST}: graph {name!r} outputs {list(names)}; a schema "
-                                        f"{manifest['schema_version']} bundle's graphs output {list(expected[0])}")
+                                        f"{manifest['schema_version']} bundle's graphs output {list(expected)}")
         self.step_inputs = [p["name"] for p in step_ports["inputs"]]  # left, right, previous disparity
         self.step_outputs = [p["name"] for p in step_ports["outputs"]]  # shown disparity[, state]
         self.keyframe_inputs = [p["name"] for p in key_ports["inputs"]]
@@ -429,9 +429,8 @@ class GraphSessions:
             binding.bind_output(self.step_outputs[0], "cpu")
         binding.bind_output(self.step_outputs[-1], "cuda", 0)
         self.step.run_with_iobinding(binding)
-        outputs = binding.get_outputs()
-        new_state = outputs[-1]
-        return (outputs[0].numpy() if len(outputs) > 1 else new_state.numpy()), new_state
+        outputs = binding.get_outputs()  # [state] or [disp on the host, state]
+        return outputs[0].numpy(), outputs[-1]
 
 
 class StreamRunner:

@@ -189,7 +189,7 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     # Closed loop from a shared seed (torch's keyframe state), then each side feeding its own state back,
     # compared on what each shows; beside it, torch from the seed perturbed by the export's own open-loop
     # error: the model's sensitivity.
-    seed = model.keyframe(torch.from_numpy(lefts[0]), torch.from_numpy(rights[0])).numpy()  # every SCS, as init.onnx
+    seed = torch_run(lefts[0], rights[0], None)[1]
     if reduced:  # the error every step of the variant makes at most pixels, within its bound
         size = min(float(np.median([c.p99_abs for c in result.open_loop])), tolerance)
     else:  # capped: an export whose single steps are already far off must not buy itself a looser closed loop
