@@ -47,6 +47,31 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
     assert after.item() < before.item()
 
 
+def test_context_iterations_feed_the_second_frame_the_keyframe_output_iterated_on_the_first(tmp_path, tiny_cfg):
+    source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
+    batch = source.sample(np.random.default_rng(0), 2, (32, 64), 3)
+    model = RecSM(tiny_cfg).train()
+    calls, step = [], model.step
+
+    def counting_step(left, right, prev_disp=None, k=None, **kwargs):
+        calls.append((left, prev_disp))
+        return step(left, right, prev_disp, k=k, **kwargs)
+
+    model.step = counting_step
+    drawn = np.random.default_rng(1)
+    drawn.random()  # the second frame's choice of context
+    iterations = int(drawn.integers(0, 5))
+    assert iterations > 0  # the seed is chosen so that the run iterates
+    loss = sequence_loss(model, batch, 3, np.random.default_rng(1), own_output_probability=1.0, context_iterations=4)
+    assert len(calls) == iterations
+    assert all(torch.equal(left, batch.left[0]) for left, _ in calls)  # the first frame, again and again
+    assert all(not prev.requires_grad for _, prev in calls)  # no gradient through the iterations
+    loss.backward()
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
+    with pytest.raises(ValueError, match="--context-iterations"):
+        train(tiny_train_config(tmp_path / "bad", 1, context_iterations=-1))
+
+
 def test_resume_continues_exactly(tmp_path):
     straight = train(tiny_train_config(tmp_path / "a", 4), log=lambda m: None)
     train(tiny_train_config(tmp_path / "b", 4), log=lambda m: None, stop_after=2)

@@ -47,6 +47,7 @@ def run(
     settle_weight: float = typer.Option(0.0, help="weight of |step(c) - c| on still sequences, c the model's own output"),
     consistency_weight: float = typer.Option(0.0, help="weight of the contraction term |step(c + noise) - step(c)|"),
     consistency_noise: float = typer.Option(0.5, help="amplitude (px) of the noise added to the context for that term"),
+    context_iterations: int = typer.Option(0, help="the second frame's own-output context first runs 0..N more steps on the first frame (no gradient): states a long stream reaches"),
     occluded_weight: float = typer.Option(0.0, help="weight of occluded pixels (left view only, the left border's band included) relative to valid ones; 0 leaves them unsupervised"),
     peak_lr: float = typer.Option(4e-4, help="the learning rate's plateau (the paper's 4e-4); lower for a gentle fine-tune"),
 ) -> None:
@@ -62,7 +63,7 @@ def run(
         texture_bank=str(texture_bank) if texture_bank else None, camera_effects=camera_effects,
         static_probability=static_probability, road_photo_fraction=road_photo_fraction, settle_weight=settle_weight,
         consistency_weight=consistency_weight, consistency_noise=consistency_noise, peak_lr=peak_lr,
-        occluded_weight=occluded_weight,
+        occluded_weight=occluded_weight, context_iterations=context_iterations,
     )
     columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.3f}"),
                TextColumn("{task.fields[speed]:.2f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn())

@@ -75,6 +75,10 @@ class TrainConfig:
     # Contraction: weight of |step(c + noise) - step(c)| on the last frame of each sequence, and the noise (px).
     consistency_weight: float = 0.0
     consistency_noise: float = 0.5
+    # Own-output contexts of the second frame: the keyframe's output first runs through a uniform 0..N more steps
+    # on the first frame (no gradient), so the step learns to correct the states a long stream reaches, not only
+    # states one step old (on still sequences: the iterates a parked camera produces).
+    context_iterations: int = 0
     # Weight of occluded pixels (left view only, the left border's band included) relative to valid ones.
     occluded_weight: float = 0.0
     peak_lr: float = PaperSchedule.peak_lr  # the schedule's plateau; lower keeps a fine-tune near the weights it starts from
@@ -115,16 +119,26 @@ def context_noise(context: torch.Tensor, amplitude: float) -> torch.Tensor:
     return context + pixel + smooth
 
 
+def iterate_context(model: RecSM, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor, k: int, steps: int) -> torch.Tensor:
+    """`steps` more steps of the recursion on one frame, without gradient: the state a stream reaches."""
+    with torch.no_grad():
+        for _ in range(steps):
+            context = model.step(left, right, context, k=k).state
+    return context
+
+
 def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_output_probability: float,
                   consistency_weight: float = 0.0, consistency_noise: float = 0.5, settle_weight: float = 0.0,
-                  occluded_weight: float = 0.0) -> torch.Tensor:
+                  occluded_weight: float = 0.0, context_iterations: int = 0) -> torch.Tensor:
     """Unroll one batch of sequences and sum the per-frame losses (averaged over frames).
 
     With consistency_weight > 0 the last step also runs from its context plus noise, and the
     distance between the two outputs is penalised: the step learns to be contractive, so tiny
     differences in the previous disparity die out over a stream instead of growing. With
     settle_weight > 0, on still sequences a step from the model's own output is pulled towards
-    that output: a scene that does not change should give a disparity that does not change."""
+    that output: a scene that does not change should give a disparity that does not change. With
+    context_iterations N > 0 the second frame's own-output context is first iterated a uniform 0..N more
+    steps on the first frame, without gradient."""
     cfg = model.cfg
     total, previous = 0.0, None
     frames = batch.left.shape[0]
@@ -140,6 +154,8 @@ def sequence_loss(model: RecSM, batch, k: int, rng: np.random.Generator, own_out
                 context = degrade_disparity(batch.disparity[0])
             else:
                 context, own_context = previous.detach(), True
+                if t == 1 and context_iterations > 0:
+                    context = iterate_context(model, batch.left[0], batch.right[0], context, k, int(rng.integers(0, context_iterations + 1)))
             previous, out = model(left, right, context, k=k)
             if settle_weight > 0 and own_context and batch.still is not None and bool(batch.still.any()):
                 settle = torch.nn.functional.smooth_l1_loss(previous[batch.still], context[batch.still], beta=0.1)
@@ -246,6 +262,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     model = RecSM(model_cfg)
     if not cfg.peak_lr > 0:
         raise ValueError(f"--peak-lr must be positive, got {cfg.peak_lr}")
+    if cfg.context_iterations < 0:
+        raise ValueError(f"--context-iterations must be 0 or more, got {cfg.context_iterations}")
     if not cfg.occluded_weight >= 0:
         raise ValueError(f"--occluded-weight must be 0 or more, got {cfg.occluded_weight}")
     if cfg.init_from and cfg.resume:
@@ -295,7 +313,7 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             group["lr"] = schedule.lr(step)
         batch = source.sample(rng, cfg.batch_size, cfg.crop, cfg.sequence_length)
         loss = sequence_loss(model, batch, cfg.k, rng, cfg.own_output_probability, cfg.consistency_weight, cfg.consistency_noise,
-                             cfg.settle_weight, cfg.occluded_weight)
+                             cfg.settle_weight, cfg.occluded_weight, cfg.context_iterations)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at step {step}; lower the learning rate or check the data")
         optimizer.zero_grad(set_to_none=True)
