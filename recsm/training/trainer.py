@@ -75,7 +75,7 @@ class TrainConfig:
     # Contraction: weight of |step(c + noise) - step(c)| on the last frame of each sequence, and the noise (px).
     consistency_weight: float = 0.0
     consistency_noise: float = 0.5
-    # Own-output contexts of the second frame: the keyframe's output first runs through a uniform 0..N more steps
+    # Own-output contexts of the second frame: the first frame's output first runs through a uniform 0..N more steps
     # on the first frame (no gradient), so the step learns to correct the states a long stream reaches, not only
     # states one step old (on still sequences: the iterates a parked camera produces).
     context_iterations: int = 0
@@ -120,7 +120,8 @@ def context_noise(context: torch.Tensor, amplitude: float) -> torch.Tensor:
 
 
 def iterate_context(model: RecSM, left: torch.Tensor, right: torch.Tensor, context: torch.Tensor, k: int, steps: int) -> torch.Tensor:
-    """`steps` more steps of the recursion on one frame, without gradient: the state a stream reaches."""
+    """`steps` more steps of the recursion on one frame, without gradient: the state a stream reaches.
+    In training mode, as the trainer's other own-output contexts are made (batch statistics)."""
     with torch.no_grad():
         for _ in range(steps):
             context = model.step(left, right, context, k=k).state
