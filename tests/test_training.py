@@ -47,17 +47,23 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
     assert after.item() < before.item()
 
 
-def test_context_iterations_feed_the_second_frame_the_keyframe_output_iterated_on_the_first(tmp_path, tiny_cfg):
+def test_context_iterations_feed_the_second_frame_its_own_output_iterated_on_the_first(tmp_path, tiny_cfg):
     source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
     batch = source.sample(np.random.default_rng(0), 2, (32, 64), 3)
     model = RecSM(tiny_cfg).train()
-    calls, step = [], model.step
+    calls, states, contexts, step, forward = [], [], [], model.step, model.forward
 
     def counting_step(left, right, prev_disp=None, k=None, **kwargs):
         calls.append((left, prev_disp))
-        return step(left, right, prev_disp, k=k, **kwargs)
+        result = step(left, right, prev_disp, k=k, **kwargs)
+        states.append(result.state)
+        return result
 
-    model.step = counting_step
+    def recording_forward(left, right, prev_disp, k=None, **kwargs):
+        contexts.append(prev_disp)
+        return forward(left, right, prev_disp, k=k, **kwargs)
+
+    model.step, model.forward = counting_step, recording_forward
     drawn = np.random.default_rng(1)
     drawn.random()  # the second frame's choice of context
     iterations = int(drawn.integers(0, 5))
@@ -66,6 +72,7 @@ def test_context_iterations_feed_the_second_frame_the_keyframe_output_iterated_o
     assert len(calls) == iterations
     assert all(torch.equal(left, batch.left[0]) for left, _ in calls)  # the first frame, again and again
     assert all(not prev.requires_grad for _, prev in calls)  # no gradient through the iterations
+    assert torch.equal(contexts[0], states[-1])  # the second frame steps from the last iterate
     loss.backward()
     assert all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
     with pytest.raises(ValueError, match="--context-iterations"):
