@@ -32,15 +32,19 @@ import cv2
 import numpy as np
 
 # Seeds reserved for the final evaluation (recsm-eval's default) and for validation during training
-# (the periodic check that picks nothing but is watched). Training never generates either set.
+# (the periodic check that picks nothing but is watched). Training never generates any held-out set.
 EVAL_SEEDS: tuple[int, ...] = tuple(range(900_001, 900_009))
 VALIDATION_SEEDS: tuple[int, ...] = tuple(range(800_001, 800_005))
 SAMPLE_SEED = 700_001  # the clip shipped in artifacts/sample (recsm-clip's default); also never trained on
+# Seeds of the dev clips training decisions are made on (`recsm-compare`, `dev_set.py`): flying and road.
+DEV_FLYING_SEEDS = range(650_001, 660_001)
+DEV_ROAD_SEEDS = range(670_001, 680_001)
 KITTI_WIDTH = 1242.0
 
 
 def is_held_out_seed(seed: int) -> bool:
-    return int(seed) in EVAL_SEEDS or int(seed) in VALIDATION_SEEDS or int(seed) == SAMPLE_SEED
+    seed = int(seed)
+    return seed in EVAL_SEEDS or seed in VALIDATION_SEEDS or seed == SAMPLE_SEED or seed in DEV_FLYING_SEEDS or seed in DEV_ROAD_SEEDS
 
 
 @dataclass
