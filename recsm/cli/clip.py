@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 import typer
 
 from ..data.clip_writer import write_clip_folders, write_side_by_side_video
@@ -41,12 +40,9 @@ def run(
     else:
         raise typer.BadParameter(f"unknown generator {generator!r}; use 'flying' or 'road'")
     if camera_effects:
-        from ..data.camera import capture, draw_rig
+        from ..data.camera import seen_by_rig
 
-        rng = np.random.default_rng([seed, 11])
-        left_sensor, right_sensor = draw_rig(rng)
-        clip.left = np.stack([capture(f, left_sensor, rng) for f in clip.left])
-        clip.right = np.stack([capture(f, right_sensor, rng) for f in clip.right])
+        clip = seen_by_rig(clip)
     write_clip_folders(clip, out, images=images)
     write_side_by_side_video(clip, out / "stereo.mkv")
     typer.echo(f"wrote {frames} frames of {generator} seed {seed} at {height}x{width} to {out}")

@@ -1,5 +1,5 @@
-"""recsm-compare: checkpoints side by side on the held-out generated dev clips, each against the
-first clip by clip (paired differences with their standard error), with still-frame and
+"""recsm-compare: checkpoints side by side on the held-out generated dev clips, each one against the
+first checkpoint clip by clip (paired differences with their standard error), with still-frame and
 seed-perturbation figures: what a training run is judged by before it ships."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from rich.progress import Progress
 from rich.table import Table
 
 from ..checkpoint import CheckpointError, load_checkpoint
-from ..dev_set import Comparison, DevSetConfig, PairedDifference, build_dev_clips, compare, score_checkpoint
+from ..dev_set import Comparison, DevSetConfig, PairedDifference, compare, score_checkpoints
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -25,7 +25,8 @@ def _difference(value: PairedDifference | None, first: bool) -> str:
         return "-"
     if first:
         return "reference"
-    return f"{value.mean:+.2f} ± {value.standard_error:.2f} ({value.worse_clips}/{value.better_clips})"
+    error = "" if value.standard_error is None else f" ± {value.standard_error:.2f}"
+    return f"{value.mean:+.2f}{error} ({value.worse_clips}/{value.better_clips})"
 
 
 def _spread(values) -> str:
@@ -38,8 +39,8 @@ def render_table(comparison: Comparison) -> Table:
     cfg = comparison.cfg
     table = Table(title=f"dev clips ({cfg.flying_clips} flying, {cfg.road_clips} road, {cfg.frames} frames of "
                         f"{cfg.height}x{cfg.width}), D1 % of frames 1..N-1, closed loop",
-                  caption="vs first: points ± standard error (clips worse/better); still: p99 |d10-d9| px of a frame "
-                          "given 10 times; seed: p99 gap after a ±0.01 px seed change; median/max over the clips")
+                  caption="vs first: points ± standard error (clips worse/better); still: p99 |d10-d9| px, a frame's keyframe "
+                          "output stepped 10 times on it; seed: p99 gap after a ±0.01 px seed change; median/max over the clips")
     for column in ("checkpoint", "flying D1 %", "vs first", "road D1 %", "vs first", "still p99", "seed p99"):
         table.add_column(column, justify="right")
     for index, score in enumerate(comparison.scores):
@@ -50,69 +51,83 @@ def render_table(comparison: Comparison) -> Table:
     return table
 
 
-def comparison_json(comparison: Comparison) -> dict:
+def comparison_json(comparison: Comparison, inputs: dict) -> dict:
     from dataclasses import asdict
 
-    return {"dev_set": asdict(comparison.cfg),
+    return {"dev_set": asdict(comparison.cfg), **inputs,
             "checkpoints": [{**score.to_json(),
                              "flying_vs_first": asdict(f) if f else None, "road_vs_first": asdict(r) if r else None}
                             for score, f, r in zip(comparison.scores, comparison.flying, comparison.road)]}
 
 
+def fail(message: str) -> None:
+    console.print(f"[red]error:[/red] {message}")
+    raise typer.Exit(1)
+
+
 @app.command()
 def run(
     checkpoints: List[Path] = typer.Argument(..., help="weights to compare; the first is the reference"),
-    texture_bank: Optional[Path] = typer.Option(None, help="the bank training used (built there if missing); needed for flying clips"),
+    texture_bank: Optional[Path] = typer.Option(None, help="the bank training used (DIR/bank.json); needed for flying clips"),
     flying_clips: int = typer.Option(DevSetConfig.flying_clips),
     road_clips: int = typer.Option(DevSetConfig.road_clips),
     frames: int = typer.Option(DevSetConfig.frames),
     height: int = typer.Option(DevSetConfig.height),
     width: int = typer.Option(DevSetConfig.width),
-    stability_clips: int = typer.Option(DevSetConfig.stability_clips, help="flying clips also measured for stability"),
-    camera_effects: bool = typer.Option(DevSetConfig.camera_effects, help="record each flying clip through a drawn camera rig"),
+    stability_clips: Optional[int] = typer.Option(None, help=f"flying clips also measured for stability (default: "
+                                                              f"{DevSetConfig.stability_clips}, at most --flying-clips)"),
+    camera_effects: bool = typer.Option(DevSetConfig.camera_effects, help="see each flying clip through a camera rig drawn from its seed"),
     threads: int = typer.Option(0, help="torch threads (0: default)"),
     out: Optional[Path] = typer.Option(None, help="write the per-clip figures and the differences here (JSON)"),
 ) -> None:
+    import time
+
     import torch
 
-    from ..data.texture_bank import TextureBank, ensure_texture_bank
+    from ..data.texture_bank import TextureBank, file_sha256
 
     if threads:
         torch.set_num_threads(threads)
+    if stability_clips is None:
+        stability_clips = min(DevSetConfig.stability_clips, max(flying_clips, 0))
     try:
-        cfg = DevSetConfig(flying_clips, road_clips, frames, height, width, stability_clips, camera_effects)
+        cfg = DevSetConfig(flying_clips=flying_clips, road_clips=road_clips, frames=frames, height=height, width=width,
+                           stability_clips=stability_clips, camera_effects=camera_effects)
     except ValueError as error:
-        raise typer.BadParameter(str(error))
-    models = {}
-    for path in checkpoints:  # all of them load before the long part starts
+        raise typer.BadParameter(str(error).replace("stability clips", "--stability-clips"))
+    if len({path.resolve() for path in checkpoints}) < len(checkpoints):
+        fail("a checkpoint is named twice")
+    models, inputs = {}, {"checkpoint_sha256": {}, "texture_bank": None}
+    for path in checkpoints:  # all of them load and are checked before the long part starts
         try:
             models[str(path)] = load_checkpoint(path)
-        except CheckpointError as error:
-            console.print(f"[red]error:[/red] {error}")
-            raise typer.Exit(1)
-    if len(models) < len(checkpoints):
-        console.print("[red]error:[/red] a checkpoint is named twice")
-        raise typer.Exit(1)
+            cfg.check_model(models[str(path)], str(path))
+        except (CheckpointError, ValueError) as error:
+            fail(str(error))
+        inputs["checkpoint_sha256"][str(path)] = file_sha256(path)
     bank = None
     if cfg.flying_clips:
         if texture_bank is None:
-            console.print("[red]error:[/red] flying dev clips need the texture bank training used: pass --texture-bank DIR "
-                          "(or --flying-clips 0)")
-            raise typer.Exit(1)
-        bank = TextureBank.load(ensure_texture_bank(texture_bank, log=console.print))
+            fail("flying dev clips need the texture bank training used: pass --texture-bank DIR "
+                 "(or --flying-clips 0 for road clips only)")
+        try:  # never built here: clips from a bank other than training's would not be the dev clips
+            bank = TextureBank.load(texture_bank)
+        except (FileNotFoundError, ValueError) as error:
+            fail(str(error))
+        inputs["texture_bank"] = {"folder": str(texture_bank), "bank_json_sha256": file_sha256(texture_bank / "bank.json")}
+    started = time.perf_counter()
     with Progress(console=console, transient=True) as progress:
-        task = progress.add_task("generating dev clips", total=None)
-        clips = build_dev_clips(cfg, bank)
-        per_model = cfg.flying_clips + cfg.road_clips + cfg.stability_clips
-        progress.update(task, description="scoring", total=per_model * len(models), completed=0)
-        scores = [score_checkpoint(name, model, clips, cfg, progress=lambda: progress.advance(task))
-                  for name, model in models.items()]
+        task = progress.add_task("dev clips", total=cfg.flying_clips + cfg.road_clips)
+        scores = score_checkpoints(models, cfg, bank, progress=lambda: progress.advance(task))
+    inputs["seconds"] = round(time.perf_counter() - started, 1)
     comparison = compare(scores, cfg)
     console.print(render_table(comparison))
+    console.print(f"{inputs['seconds']:.0f} s for {len(models)} checkpoints"
+                  + (f"; texture bank {texture_bank} (bank.json sha256 {inputs['texture_bank']['bank_json_sha256'][:12]}…)" if bank else ""))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(json.dumps(comparison_json(comparison), indent=1))
+        tmp.write_text(json.dumps(comparison_json(comparison, inputs), indent=1, allow_nan=False))
         tmp.replace(out)
         console.print(f"report written to {out}")
 

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .synthetic import StereoClip
+
 
 @dataclass(frozen=True)
 class CameraSettings:
@@ -83,3 +85,13 @@ def capture(image: np.ndarray, sensor: ViewSensor, rng: np.random.Generator) -> 
         if ok:
             out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)[..., ::-1]
     return np.ascontiguousarray(out)
+
+
+def seen_by_rig(clip: StereoClip) -> StereoClip:
+    """The clip as a stereo rig drawn from its seed records it; the same seed gives the same rig and noise
+    (`recsm-clip` and the dev clips share this, so `recsm-clip --seed S` shows dev clip S)."""
+    rng = np.random.default_rng([clip.seed, 11])
+    left_sensor, right_sensor = draw_rig(rng)
+    left = np.stack([capture(frame, left_sensor, rng) for frame in clip.left])
+    right = np.stack([capture(frame, right_sensor, rng) for frame in clip.right])
+    return StereoClip(left, right, clip.disparity, clip.valid, clip.seed, {**clip.meta, "camera": True})

@@ -242,7 +242,7 @@ class TextureBank:
         folder = Path(folder)
         manifest_path = folder / "bank.json"
         if not manifest_path.is_file():
-            raise FileNotFoundError(f"{folder}: not a texture bank (no bank.json); build one with recsm-textures")
+            raise FileNotFoundError(f"{folder}: not a texture bank (no bank.json); build one with recsm-train or recsm-clip --texture-bank DIR")
         manifest = json.loads(manifest_path.read_text())
         if manifest.get("format") != BANK_FORMAT:
             raise ValueError(f"{manifest_path}: unknown texture bank format {manifest.get('format')!r}")
