@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import List, Optional
+from typing import List, NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -60,7 +60,7 @@ def comparison_json(comparison: Comparison, inputs: dict) -> dict:
                             for score, f, r in zip(comparison.scores, comparison.flying, comparison.road)]}
 
 
-def fail(message: str) -> None:
+def fail(message: str) -> NoReturn:
     console.print(f"[red]error:[/red] {message}")
     raise typer.Exit(1)
 
