@@ -15,6 +15,7 @@ from rich.table import Table
 
 from ..checkpoint import CheckpointError, load_checkpoint
 from ..dev_set import Comparison, DevSetConfig, PairedDifference, compare, score_checkpoints
+from ..staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -126,9 +127,7 @@ def run(
                   + (f"; texture bank {texture_bank} (bank.json sha256 {inputs['texture_bank']['bank_json_sha256'][:12]}…)" if bank else ""))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(json.dumps(comparison_json(comparison, inputs), indent=1, allow_nan=False))
-        tmp.replace(out)
+        write_file_atomically(out, json.dumps(comparison_json(comparison, inputs), indent=1, allow_nan=False).encode())
         console.print(f"report written to {out}")
 
 

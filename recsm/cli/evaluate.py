@@ -16,6 +16,7 @@ from ..checkpoint import CheckpointError, load_checkpoint
 from ..data.aloe import aloe_clip, find_aloe
 from ..data.synthetic import EVAL_SEEDS, generate_clip
 from ..evaluation import evaluate_clips, real_clip_report
+from ..staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -129,9 +130,7 @@ def run(
         console.print(render_stability_table(report["stability"]))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(json.dumps(report, indent=1))
-        tmp.replace(out)
+        write_file_atomically(out, json.dumps(report, indent=1).encode())
         console.print(f"report written to {out}")
 
 
