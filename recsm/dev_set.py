@@ -63,7 +63,7 @@ class DevSetConfig:
 def dev_clips(cfg: DevSetConfig, bank: TextureBank | None):
     """Yields ("flying" | "road", clip), one at a time; the same clips for the same settings and bank."""
     if cfg.flying_clips and bank is None:
-        raise ValueError("flying dev clips need the texture bank training used")
+        raise ValueError("flying dev clips need a texture bank")
     for seed in DEV_FLYING_SEEDS[: cfg.flying_clips]:
         clip = generate_flying_clip(seed, cfg.height, cfg.width, cfg.frames, bank)
         yield "flying", seen_by_rig(clip) if cfg.camera_effects else clip

@@ -102,6 +102,54 @@ def test_bank_never_deletes_a_folder_it_did_not_make(tmp_path, small_bank):
     assert (target / "thesis.tex").read_text() == "x"
 
 
+def test_a_bank_built_beside_another_holds_none_of_its_photographs(tmp_path):
+    """The held-out-texture dev bank: a photograph of the training bank stays out, even re-encoded and resized."""
+    rng = np.random.default_rng(5)
+    photos = [_photo(rng, 220, 300) for _ in range(4)]
+    training_sources, all_sources = tmp_path / "train-src", tmp_path / "all-src"
+    training_sources.mkdir()
+    all_sources.mkdir()
+    for index, photo in enumerate(photos):
+        cv2.imwrite(str(all_sources / f"p{index}.png"), photo)
+    for index in (0, 1):
+        cv2.imwrite(str(training_sources / f"p{index}.png"), photos[index])
+    cv2.imwrite(str(all_sources / "p1-smaller.jpg"), cv2.resize(photos[1], (240, 176), interpolation=cv2.INTER_AREA))
+    build_texture_bank(tmp_path / "train", [training_sources])
+
+    report = build_texture_bank(tmp_path / "dev", [all_sources], exclude_banks=[tmp_path / "train"])
+
+    assert sorted(Path(e.source).name for e in report.entries) == ["p2.png", "p3.png"]
+    refused = {Path(source).name: why for source, why in report.refused}
+    assert set(refused) == {"p0.png", "p1.png", "p1-smaller.jpg"}
+    assert all("excluded bank" in why for why in refused.values())
+    with pytest.raises(FileNotFoundError, match="not a texture bank"):
+        build_texture_bank(tmp_path / "other", [all_sources], exclude_banks=[all_sources])
+    with pytest.raises(ValueError, match="its own photographs"):
+        build_texture_bank(tmp_path / "train", [all_sources], exclude_banks=[tmp_path / "train"])
+    assert len(TextureBank.load(tmp_path / "train")) == 2  # untouched
+
+
+def test_textures_cli_builds_a_bank_and_names_bad_input(tmp_path):
+    from typer.testing import CliRunner
+
+    from recsm.cli.textures import app
+
+    sources = tmp_path / "src"
+    sources.mkdir()
+    rng = np.random.default_rng(6)
+    for index in range(3):
+        cv2.imwrite(str(sources / f"p{index}.png"), _photo(rng, 200, 260))
+    cv2.imwrite(str(sources / "flat.png"), np.full((200, 260, 3), 128, np.uint8))
+    result = CliRunner().invoke(app, [str(tmp_path / "bank"), "--source", str(sources)])
+    assert result.exit_code == 0, result.output
+    assert "3 photographs" in result.output and "1 too smooth" in result.output
+    assert len(TextureBank.load(tmp_path / "bank")) == 3
+
+    missing = CliRunner().invoke(app, [str(tmp_path / "bank2"), "--source", str(tmp_path / "nowhere")])
+    assert missing.exit_code == 1 and "texture source not found" in missing.output
+    assert not (tmp_path / "bank2").exists()
+
+
 # --- flying-objects generator ------------------------------------------------------------------
 
 def _warp_error(left, right, disparity, valid):

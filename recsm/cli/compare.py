@@ -69,7 +69,7 @@ def fail(message: str) -> NoReturn:
 @app.command()
 def run(
     checkpoints: List[Path] = typer.Argument(..., help="weights to compare; the first is the reference"),
-    texture_bank: Optional[Path] = typer.Option(None, help="the bank training used (DIR/bank.json); needed for flying clips"),
+    texture_bank: Optional[Path] = typer.Option(None, help="texture bank of the flying clips (DIR/bank.json): training's, or one built by recsm-textures --exclude-bank for unseen photographs"),
     flying_clips: int = typer.Option(DevSetConfig.flying_clips),
     road_clips: int = typer.Option(DevSetConfig.road_clips),
     frames: int = typer.Option(DevSetConfig.frames),
@@ -109,9 +109,9 @@ def run(
     bank = None
     if cfg.flying_clips:
         if texture_bank is None:
-            fail("flying dev clips need the texture bank training used: pass --texture-bank DIR "
+            fail("flying dev clips need a texture bank: pass --texture-bank DIR (training's, or one made by recsm-textures) "
                  "(or --flying-clips 0 for road clips only)")
-        try:  # never built here: clips from a bank other than training's would not be the dev clips
+        try:  # never built here: which photographs paint the dev clips is the user's choice, recorded by sha256
             bank = TextureBank.load(texture_bank)
         except (FileNotFoundError, ValueError) as error:
             fail(str(error))

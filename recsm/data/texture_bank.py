@@ -148,12 +148,15 @@ def detail_score(image: np.ndarray) -> float:
 
 
 def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] | None = None, max_side: int = 1280,
-                       min_side: int = 96, min_detail: float = 2.0) -> BankReport:
+                       min_side: int = 96, min_detail: float = 2.0,
+                       exclude_banks: list[str | os.PathLike] = ()) -> BankReport:
     """Collect photographs from `sources` (files or folders; default: default_sources()) into `out`.
 
     Refused: evaluation views (by hash), stereo-pair views (by name), unreadable, too small or
-    too smooth images (detail_score below min_detail: gradients, flat illustrations), and
-    duplicates of an image already taken. Raises when nothing is left.
+    too smooth images (detail_score below min_detail: gradients, flat illustrations), duplicates
+    of an image already taken, and every photograph of the banks in `exclude_banks` (by the
+    source file's hash and by the pixels' dHash): a bank disjoint from training's, so a dev set
+    textured from it shows photographs no model trained on. Raises when nothing is left.
     An existing bank at `out` is replaced only once the new one is complete.
     """
     out = Path(out)
@@ -161,15 +164,42 @@ def build_texture_bank(out: str | os.PathLike, sources: list[str | os.PathLike] 
     missing = [str(r) for r in roots if not r.exists()]
     if missing:
         raise FileNotFoundError(f"texture source not found: {', '.join(missing)}")
+    if any(Path(folder).resolve() == out.resolve() for folder in exclude_banks):
+        raise ValueError(f"{out}: a bank cannot be rebuilt leaving out its own photographs; name another folder to write")
+    excluded = [_BankPhotographs.read(Path(folder)) for folder in exclude_banks]
     is_bank = lambda folder: (folder / "bank.json").is_file()
     check_replaceable(out, is_bank, "a texture bank (no bank.json)")
     with staging_directory(out) as staging:
-        report = _collect(roots, staging, out, max_side, min_side, min_detail)
+        report = _collect(roots, staging, out, max_side, min_side, min_detail, excluded)
         commit(staging, out, is_bank, "a texture bank (no bank.json)")
     return report
 
 
-def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_side: int, min_detail: float) -> BankReport:
+@dataclass(frozen=True)
+class _BankPhotographs:
+    """What identifies the photographs of an existing bank: its sources' file hashes and its pixels' dHashes."""
+
+    folder: Path
+    sha256: frozenset[str]
+    dhashes: tuple[int, ...]
+
+    @classmethod
+    def read(cls, folder: Path) -> "_BankPhotographs":
+        manifest = _read_manifest(folder)
+        dhashes = []
+        for entry in manifest["entries"]:
+            image = cv2.imread(str(folder / entry["file"]), cv2.IMREAD_COLOR)
+            if image is None:
+                raise ValueError(f"{folder / entry['file']}: missing or unreadable texture")
+            dhashes.append(difference_hash(image))
+        return cls(folder, frozenset(entry["sha256"] for entry in manifest["entries"]), tuple(dhashes))
+
+    def holds(self, sha: str, code: int) -> bool:
+        return sha in self.sha256 or any(bin(code ^ other).count("1") <= SAME_PICTURE_BITS for other in self.dhashes)
+
+
+def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_side: int, min_detail: float,
+             excluded: list[_BankPhotographs]) -> BankReport:
     """Write the accepted photographs and bank.json into `staging`."""
     report = BankReport(out=str(out))
     seen_hashes: list[int] = []
@@ -183,6 +213,10 @@ def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_sid
         error = _evaluation_view_error(path, sha, code)
         if error is not None:
             report.refused.append((str(path), str(error)))
+            continue
+        holder = next((bank for bank in excluded if bank.holds(sha, code)), None)
+        if holder is not None:
+            report.refused.append((str(path), f"in the excluded bank {holder.folder}"))
             continue
         if _named_as_pair_view(path.name):
             report.refused.append((str(path), "named as one view of a stereo pair"))
@@ -214,6 +248,17 @@ def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_sid
     return report
 
 
+def _read_manifest(folder: Path) -> dict:
+    manifest_path = folder / "bank.json"
+    if not manifest_path.is_file():
+        raise FileNotFoundError(f"{folder}: not a texture bank (no bank.json); build one with recsm-textures DIR "
+                                "(recsm-train and recsm-clip --texture-bank DIR build one there too)")
+    manifest = json.loads(manifest_path.read_text())
+    if manifest.get("format") != BANK_FORMAT:
+        raise ValueError(f"{manifest_path}: unknown texture bank format {manifest.get('format')!r}")
+    return manifest
+
+
 def ensure_texture_bank(folder: str | os.PathLike | None, log=print) -> Path:
     """The bank at `folder`, built there from the installed packages' photographs if it has none."""
     if not folder:
@@ -240,12 +285,7 @@ class TextureBank:
     @classmethod
     def load(cls, folder: str | os.PathLike) -> "TextureBank":
         folder = Path(folder)
-        manifest_path = folder / "bank.json"
-        if not manifest_path.is_file():
-            raise FileNotFoundError(f"{folder}: not a texture bank (no bank.json); build one with recsm-train or recsm-clip --texture-bank DIR")
-        manifest = json.loads(manifest_path.read_text())
-        if manifest.get("format") != BANK_FORMAT:
-            raise ValueError(f"{manifest_path}: unknown texture bank format {manifest.get('format')!r}")
+        manifest = _read_manifest(folder)
         images, names = [], []
         for entry in manifest["entries"]:
             image = cv2.imread(str(folder / entry["file"]), cv2.IMREAD_COLOR)
