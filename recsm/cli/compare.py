@@ -10,6 +10,7 @@ from typing import List, NoReturn, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import Progress
 from rich.table import Table
 
@@ -62,7 +63,8 @@ def comparison_json(comparison: Comparison, inputs: dict) -> dict:
 
 
 def fail(message: str) -> NoReturn:
-    console.print(f"[red]error:[/red] {message}")
+    # soft_wrap: a path in the message stays on one line to copy; escape: brackets in it are not markup.
+    console.print(f"[red]error:[/red] {escape(message)}", soft_wrap=True)
     raise typer.Exit(1)
 
 
