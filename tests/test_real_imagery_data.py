@@ -124,6 +124,8 @@ def test_a_bank_built_beside_another_holds_none_of_its_photographs(tmp_path):
     assert all("excluded bank" in why for why in refused.values())
     with pytest.raises(FileNotFoundError, match="not a texture bank"):
         build_texture_bank(tmp_path / "other", [all_sources], exclude_banks=[all_sources])
+    with pytest.raises(ValueError, match=r"that the excluded banks do not hold \(2 are theirs\)"):
+        build_texture_bank(tmp_path / "nothing-new", [training_sources], exclude_banks=[tmp_path / "train"])
     with pytest.raises(ValueError, match="its own photographs"):
         build_texture_bank(tmp_path / "train", [all_sources], exclude_banks=[tmp_path / "train"])
     assert len(TextureBank.load(tmp_path / "train")) == 2  # untouched

@@ -241,6 +241,10 @@ def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_sid
         seen_hashes.append(code)
         report.entries.append(BankEntry(name, str(path), sha, image.shape[0], image.shape[1]))
     if not report.entries:
+        in_excluded = sum("in the excluded bank" in why for _, why in report.refused)
+        if in_excluded:
+            raise ValueError(f"no usable photograph in {', '.join(map(str, roots))} that the excluded banks do not hold "
+                             f"({in_excluded} are theirs): name other photographs with --source, or install another wallpaper package")
         raise ValueError(f"no usable photograph in {', '.join(map(str, roots))}; install opencv-doc, scikit-image or a wallpaper package")
     manifest = {"format": BANK_FORMAT, "max_side": max_side, "entries": [asdict(e) for e in report.entries],
                 "refused": [{"source": s, "why": why} for s, why in report.refused]}
