@@ -78,6 +78,15 @@ def difference_hash(image: np.ndarray) -> int:
     return int(sum(1 << i for i, bit in enumerate(bits) if bit))
 
 
+def _dhash_distance(a: int, b: int) -> int:
+    return bin(a ^ b).count("1")
+
+
+def _same_picture(code: int, others) -> bool:
+    """Whether dHash `code` is within SAME_PICTURE_BITS of any of `others`."""
+    return any(_dhash_distance(code, other) <= SAME_PICTURE_BITS for other in others)
+
+
 def _evaluation_view_error(path: Path, sha: str, code: int | None) -> EvaluationViewError | None:
     for view in EVALUATION_VIEWS:
         if sha == view.sha256:
@@ -85,7 +94,7 @@ def _evaluation_view_error(path: Path, sha: str, code: int | None) -> Evaluation
     if code is None:
         return None
     for view in EVALUATION_VIEWS:
-        distance = bin(code ^ view.dhash).count("1")
+        distance = _dhash_distance(code, view.dhash)
         if distance <= SAME_PICTURE_BITS:
             return EvaluationViewError(
                 f"{path}: looks like the evaluation view {view.name} (dHash {distance} bits apart); evaluation data is never a texture")
@@ -185,23 +194,19 @@ class _BankPhotographs:
 
     @classmethod
     def read(cls, folder: Path) -> "_BankPhotographs":
-        manifest = _read_manifest(folder)
-        dhashes = []
-        for entry in manifest["entries"]:
-            image = cv2.imread(str(folder / entry["file"]), cv2.IMREAD_COLOR)
-            if image is None:
-                raise ValueError(f"{folder / entry['file']}: missing or unreadable texture")
-            dhashes.append(difference_hash(image))
-        return cls(folder, frozenset(entry["sha256"] for entry in manifest["entries"]), tuple(dhashes))
+        entries = list(_stored_images(folder))
+        return cls(folder, frozenset(entry["sha256"] for entry, _ in entries),
+                   tuple(difference_hash(image) for _, image in entries))
 
     def holds(self, sha: str, code: int) -> bool:
-        return sha in self.sha256 or any(bin(code ^ other).count("1") <= SAME_PICTURE_BITS for other in self.dhashes)
+        return sha in self.sha256 or _same_picture(code, self.dhashes)
 
 
 def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_side: int, min_detail: float,
              excluded: list[_BankPhotographs]) -> BankReport:
     """Write the accepted photographs and bank.json into `staging`."""
     report = BankReport(out=str(out))
+    in_excluded = 0
     seen_hashes: list[int] = []
     seen_sha: set[str] = set()
     for path in _candidate_files(roots):
@@ -217,11 +222,12 @@ def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_sid
         holder = next((bank for bank in excluded if bank.holds(sha, code)), None)
         if holder is not None:
             report.refused.append((str(path), f"in the excluded bank {holder.folder}"))
+            in_excluded += 1
             continue
         if _named_as_pair_view(path.name):
             report.refused.append((str(path), "named as one view of a stereo pair"))
             continue
-        if sha in seen_sha or any(bin(code ^ other).count("1") <= SAME_PICTURE_BITS for other in seen_hashes):
+        if sha in seen_sha or _same_picture(code, seen_hashes):
             report.refused.append((str(path), "duplicate of an image already in the bank"))
             continue
         h, w = image.shape[:2]
@@ -241,7 +247,6 @@ def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_sid
         seen_hashes.append(code)
         report.entries.append(BankEntry(name, str(path), sha, image.shape[0], image.shape[1]))
     if not report.entries:
-        in_excluded = sum("in the excluded bank" in why for _, why in report.refused)
         if in_excluded:
             raise ValueError(f"no usable photograph in {', '.join(map(str, roots))} that the excluded banks do not hold "
                              f"({in_excluded} are theirs): name other photographs with --source, or install another wallpaper package")
@@ -261,6 +266,15 @@ def _read_manifest(folder: Path) -> dict:
     if manifest.get("format") != BANK_FORMAT:
         raise ValueError(f"{manifest_path}: unknown texture bank format {manifest.get('format')!r}")
     return manifest
+
+
+def _stored_images(folder: Path):
+    """Yields (bank.json entry, BGR image) for every photograph stored in the bank at `folder`."""
+    for entry in _read_manifest(folder)["entries"]:
+        image = cv2.imread(str(folder / entry["file"]), cv2.IMREAD_COLOR)
+        if image is None:
+            raise ValueError(f"{folder / entry['file']}: missing or unreadable texture")
+        yield entry, image
 
 
 def ensure_texture_bank(folder: str | os.PathLike | None, log=print) -> Path:
@@ -288,13 +302,8 @@ class TextureBank:
 
     @classmethod
     def load(cls, folder: str | os.PathLike) -> "TextureBank":
-        folder = Path(folder)
-        manifest = _read_manifest(folder)
         images, names = [], []
-        for entry in manifest["entries"]:
-            image = cv2.imread(str(folder / entry["file"]), cv2.IMREAD_COLOR)
-            if image is None:
-                raise ValueError(f"{folder / entry['file']}: missing or unreadable texture")
+        for entry, image in _stored_images(Path(folder)):
             images.append(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
             names.append(entry["source"])
         return cls(images, names)
