@@ -76,6 +76,12 @@ class RecSMConfig:
     # drawn again from the image by the upsampler every step, so the recursion cannot accumulate it.
     recursion_state: str = "full"
     keyframe_channels: int = 32
+    # The keyframe path's passes of the step over its own frame after the first, at inference (in training
+    # the head and the step are trained apart). Each brings the keyframe head's coarse estimate nearer the
+    # step's fixed point, where a stream would otherwise take as many frames to get; they share the frame's
+    # features and volumes. Off in the presets: a step that amplifies rounding at some pixels does so over the
+    # passes too, and the export's keyframe check refuses them (docs/design-notes.md).
+    keyframe_steps: int = 0
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
     scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
@@ -88,6 +94,8 @@ class RecSMConfig:
             raise ValueError(f"residual_ranges must be rows of 3 positive ints, got {self.residual_ranges}")
         if not self.aggregation_channels or any(not isinstance(c, int) or c < 1 for c in self.aggregation_channels):
             raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
+        if not isinstance(self.keyframe_steps, int) or self.keyframe_steps < 0:
+            raise ValueError(f"keyframe_steps must be an int >= 0, got {self.keyframe_steps!r}")
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):
@@ -206,7 +214,8 @@ _PRESETS: dict[str, RecSMConfig] = {
     # then dies out where the full-resolution state let it grow. The convex upsampler's weights carry a fixed
     # joint-bilateral term (upsample_guidance): it sharpens real edges without training. The photometric term
     # (upsample_photometric) settles each depth edge of the shown output by the right view; the state stays
-    # without it, where it would amplify a seed difference (docs/design-notes.md).
+    # without it, where it would amplify a seed difference (docs/design-notes.md). No keyframe passes: they
+    # help on the dev clips, but inherit the step's sensitivity, and the export's check refuses them.
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
                         upsample_guidance=2.0, upsample_photometric=32.0),

@@ -5,6 +5,9 @@
 Each SCS has its own MREM (its own residual ranges) and all share one DOM. Every SCS emits a
 full-resolution disparity, so a model trained with K = 3 runs with k = 1 or 2 as well.
 
+The keyframe path (no d_{n-1}) starts from the keyframe head's full-range estimate and, at inference, runs
+cfg.keyframe_steps more passes of the stack over its own frame, sharing the frame's features.
+
 d_n is the recursion's state. With `upsample_photometric` the disparity a user sees differs from it: the
 same step's estimate upsampled with the photometric term (dom.py); `step()` returns both. Without the term
 they are one tensor.
@@ -87,16 +90,19 @@ class RecSM(nn.Module):
         return (result.state, stages) if self.training else result.state
 
     def keyframe(self, left: torch.Tensor, right: torch.Tensor, k: int | None = None, tiled_correlation: bool = True):
-        """Full-range path for the first frame: needs only the images. Same return convention."""
+        """Full-range path for the first frame: needs only the images. Same return convention. At inference
+        it runs cfg.keyframe_steps more passes of the step over the frame; in training mode the head's path alone."""
         self._check_inputs(left, right, None)
         result, stages = self._run(left, right, None, self._check_k(k), keep_branches=self.training, tiled=tiled_correlation)
         return (result.state, stages) if self.training else result.state
 
     def step(self, left: torch.Tensor, right: torch.Tensor, prev_disp: torch.Tensor | None = None, k: int | None = None,
-             tiled_correlation: bool = True) -> StepResult:
-        """The state to feed back and the disparity to show, from one run; prev_disp None runs the keyframe path."""
+             tiled_correlation: bool = True, keyframe_steps: int | None = None) -> StepResult:
+        """The state to feed back and the disparity to show, from one run; prev_disp None runs the keyframe path,
+        with `keyframe_steps` passes of the step after the head's estimate (None: cfg.keyframe_steps)."""
         self._check_inputs(left, right, prev_disp)
-        return self._run(left, right, prev_disp, self._check_k(k), keep_branches=False, tiled=tiled_correlation)[0]
+        return self._run(left, right, prev_disp, self._check_k(k), keep_branches=False, tiled=tiled_correlation,
+                         keyframe_steps=keyframe_steps)[0]
 
     @property
     def shows_state(self) -> bool:
@@ -110,7 +116,7 @@ class RecSM(nn.Module):
         return result.state, stages
 
     # --- internals ----------------------------------------------------------------------------
-    def _run(self, left, right, context, k: int, keep_branches: bool, tiled: bool = True):
+    def _run(self, left, right, context, k: int, keep_branches: bool, tiled: bool = True, keyframe_steps: int | None = None):
         left_n = (left - self.mean) / self.std
         right_n = (right - self.mean) / self.std
         # One pass through the shared backbone for both views.
@@ -121,29 +127,37 @@ class RecSM(nn.Module):
         volumes = {name: row_correlation(f[:batch], f[batch:], self.correlation_bands[name], tiled)
                    for name, f in both.items()}
         stages = Intermediates(scs=[])
+        passes = 1
         if context is None:
             context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
+            if keyframe_steps is not None and not (isinstance(keyframe_steps, int) and keyframe_steps >= 0):
+                raise ValueError(f"keyframe_steps must be an int >= 0, got {keyframe_steps!r}")
+            if not self.training:
+                passes += self.cfg.keyframe_steps if keyframe_steps is None else keyframe_steps
         dom_frame = self.dom.prepare(left_n, right_n)
         split = not self.shows_state
         shown = None
-        for index, mrem in enumerate(self.mrems[:k]):
-            out = mrem(left_f, volumes, context, keep_branches=keep_branches)
-            refined = self.dom.refine(out, dom_frame)
-            last = index == k - 1
-            if last and split:
-                context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
-            else:
-                context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
-            if keep_branches:
-                # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled, state and shown.
-                if last:
-                    emitted, emitted_shown = context, shown
-                elif split:
-                    emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
+        # Each pass is what step(left, right, state) computes on this frame; the intermediates are the last pass's.
+        for final_pass in [False] * (passes - 1) + [True]:
+            keep = keep_branches and final_pass
+            for index, mrem in enumerate(self.mrems[:k]):
+                out = mrem(left_f, volumes, context, keep_branches=keep)
+                refined = self.dom.refine(out, dom_frame)
+                last = index == k - 1
+                if last and split and final_pass:
+                    context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
                 else:
-                    emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True), None
-                stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted, shown=emitted_shown))
+                    context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
+                if keep:
+                    # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled, state and shown.
+                    if last:
+                        emitted, emitted_shown = context, shown
+                    elif split:
+                        emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
+                    else:
+                        emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True), None
+                    stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted, shown=emitted_shown))
         return StepResult(context, context if shown is None else shown), stages
 
     def _check_k(self, k: int | None) -> int:

@@ -45,17 +45,21 @@ def perturbation_growth(model: RecSM, clip: StereoClip, k: int | None = None, am
 
 
 @torch.no_grad()
-def static_convergence(model: RecSM, clip: StereoClip, frame: int = 0, k: int | None = None, steps: int = 10) -> dict:
-    """The keyframe output of one frame, then `steps` steps on that same frame; changes and D1 of what is shown."""
+def static_convergence(model: RecSM, clip: StereoClip, frame: int = 0, k: int | None = None, steps: int = 10,
+                       from_head: bool = False) -> dict:
+    """The keyframe output of one frame, then `steps` steps on that same frame; changes and D1 of what is shown.
+
+    from_head starts from the keyframe head's path without the config's keyframe passes (which are themselves
+    steps on the frame): the step's own convergence, as a camera that stops after moving sees it."""
     model.eval()
     left, right = to_tensor(clip.left[frame]), to_tensor(clip.right[frame])
     gt, valid = clip.disparity[frame], clip.valid[frame]
-    current = model.step(left, right, None)
+    current = model.step(left, right, None, keyframe_steps=0 if from_head else None)
     change_p99, d1 = [], []
     for _ in range(steps):
         following = model.step(left, right, current.state, k=k)
         change_p99.append(float(np.percentile((following.shown - current.shown).abs().flatten().numpy(), 99)))
         d1.append(metrics.d1(following.shown[0, 0].numpy(), gt, valid))
         current = following
-    return {"frame": frame, "steps": steps, "change_p99_per_step": change_p99, "d1_per_step": d1,
+    return {"frame": frame, "steps": steps, "from_head": from_head, "change_p99_per_step": change_p99, "d1_per_step": d1,
             "change_p99_last": change_p99[-1], "d1_first": d1[0], "d1_last": d1[-1]}

@@ -15,6 +15,9 @@ ops that ORT runs blocked:
   zero channels appended to the Concat and zero input weights appended to the Conv. Needs a static
   spatial size (the zeros are a constant), so a graph exported with symbolic H, W keeps this Conv.
 
+The padding makes a zero-channel constant and a padded weight per call of a module; identical ones are
+merged (merge_duplicate_initializers), or a module that runs several times carries them once per call.
+
 Both rewrites are exact up to float rounding, and validation runs on the rewritten graph. Other
 providers (CUDA, TensorRT) run the rewritten graph correctly too; `--no-cpu-layout` keeps the
 graph as exported.
@@ -22,6 +25,7 @@ graph as exported.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -44,10 +48,11 @@ class LayoutResult:
     convs_left_unaligned: int  # misaligned Concat -> Conv kept because the spatial size is symbolic
     seconds: float
     error: str | None = None  # the rewrite failed and the graph was kept as it was
+    constants_merged: int = 0  # padded weights and zero channels identical to another call's
 
     def to_dict(self) -> dict:
         return {"leaky_relus_rewritten": self.leaky_relus_rewritten, "convs_padded": self.convs_padded,
-                "convs_left_unaligned": self.convs_left_unaligned, "error": self.error}
+                "convs_left_unaligned": self.convs_left_unaligned, "constants_merged": self.constants_merged, "error": self.error}
 
 
 def _static_shapes(model: onnx.ModelProto) -> dict[str, list[int]]:
@@ -84,7 +89,7 @@ def _rewrite(path: Path, started: float) -> LayoutResult:
     uses.update(output.name for output in graph.output)
     initializers = {tensor.name: tensor for tensor in graph.initializer}
     nodes: list[onnx.NodeProto] = []
-    leaky, padded, unaligned = 0, 0, 0
+    leaky, padded, unaligned, merged = 0, 0, 0, 0
     for node in graph.node:
         source = producer.get(node.input[0]) if node.input else None
         if node.op_type == "LeakyRelu" and source is not None and source.op_type == "Add":
@@ -112,10 +117,49 @@ def _rewrite(path: Path, started: float) -> LayoutResult:
         kept = [tensor for tensor in graph.initializer if tensor.name in used]
         del graph.initializer[:]
         graph.initializer.extend(kept)
+        merged = merge_duplicate_initializers(model)
         del graph.value_info[:]  # shapes changed; ORT and the checker infer them again
         onnx.save(model, str(path))
         check_graph(path)
-    return LayoutResult(path.name, leaky, padded, unaligned, time.perf_counter() - started)
+    return LayoutResult(path.name, leaky, padded, unaligned, time.perf_counter() - started, constants_merged=merged)
+
+
+def merge_duplicate_initializers(model: onnx.ModelProto) -> int:
+    """Every initializer with the same type, shape and bytes as an earlier one is dropped and its uses read
+    the earlier one; returns how many were dropped. The padding above makes one zero-channel constant and one
+    padded weight per call, so a module that runs several times in a graph (each SCS's branches, the keyframe
+    passes) would carry them once per call: the K=3 step's zero channels alone are 1.7 MB each at 384x1248.
+    Initializers a caller can see or override (graph inputs and outputs) are left alone, and so is a graph
+    with subgraphs, whose nodes could name them too."""
+    graph = model.graph
+    if any(attribute.type in (onnx.AttributeProto.GRAPH, onnx.AttributeProto.GRAPHS)
+           for node in graph.node for attribute in node.attribute):
+        return 0
+    visible = {v.name for v in graph.input} | {v.name for v in graph.output}
+    first: dict[tuple, str] = {}
+    replaced: dict[str, str] = {}
+    for initializer in graph.initializer:
+        if initializer.name in visible:
+            continue
+        content = numpy_helper.to_array(initializer).tobytes()
+        key = (initializer.data_type, tuple(initializer.dims), hashlib.sha256(content).digest())
+        if key in first:
+            replaced[initializer.name] = first[key]
+        else:
+            first[key] = initializer.name
+    if not replaced:
+        return 0
+    for node in graph.node:
+        for index, name in enumerate(node.input):
+            if name in replaced:
+                node.input[index] = replaced[name]
+    kept = [i for i in graph.initializer if i.name not in replaced]
+    del graph.initializer[:]
+    graph.initializer.extend(kept)
+    kept_info = [v for v in graph.value_info if v.name not in replaced]
+    del graph.value_info[:]
+    graph.value_info.extend(kept_info)
+    return len(replaced)
 
 
 def _leaky_relu_as_blocked_ops(node: onnx.NodeProto, channels: int, graph: onnx.GraphProto) -> list[onnx.NodeProto]:

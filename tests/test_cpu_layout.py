@@ -46,8 +46,10 @@ def test_rewrites_leave_every_output_unchanged(tmp_path):
         np.testing.assert_allclose(new, old, rtol=1e-5, atol=1e-5)
     graph = onnx.load(str(path)).graph
     assert "LeakyRelu" not in {n.op_type for n in graph.node}
+    # Both convs share one weight, so their padded copies are identical: merged into one, as are their zero channels.
     widths = sorted(onnx.numpy_helper.to_array(t).shape[1] for t in graph.initializer if t.name.endswith("aligned_weights"))
-    assert widths == [32, 32]
+    assert widths == [32] and result.constants_merged == 2
+    assert sum(t.name.endswith("zero_channels") for t in graph.initializer) == 1
     assert "w_cat" not in {t.name for t in graph.initializer}  # the unpadded weights are no longer used
 
 

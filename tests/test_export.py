@@ -238,3 +238,48 @@ def test_a_model_with_image_detail_exports_and_validates(tmp_path):
                            log=lambda m: None)
     assert all(v.passed for v in report.validations)
     assert report.manifest["model"]["trained"] is True
+
+
+def test_identical_constants_are_merged_and_the_graph_computes_the_same(tmp_path):
+    from onnx import TensorProto, helper, numpy_helper
+
+    from recsm_export.cpu_layout import merge_duplicate_initializers
+
+    values = np.arange(6, dtype=np.float32).reshape(2, 3)
+    inits = [numpy_helper.from_array(values, "a"), numpy_helper.from_array(values.copy(), "b"),
+             numpy_helper.from_array(values + 1, "c"), numpy_helper.from_array(values.copy(), "shown")]
+    nodes = [helper.make_node("Add", ["x", "a"], ["y"]), helper.make_node("Mul", ["y", "b"], ["z"]),
+             helper.make_node("Sub", ["z", "c"], ["out"]), helper.make_node("Identity", ["a"], ["copy"])]
+    tensor = lambda name: helper.make_tensor_value_info(name, TensorProto.FLOAT, [2, 3])  # noqa: E731
+    graph = helper.make_graph(nodes, "g", [tensor("x")], [tensor("out"), tensor("copy"), tensor("shown")], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    import onnxruntime as ort
+
+    x = {"x": np.full((2, 3), 0.5, np.float32)}
+    before = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, x)
+    # "b" is "a" again; "c" differs; "shown" is a graph output, which a caller sees: kept.
+    assert merge_duplicate_initializers(model) == 1
+    assert sorted(i.name for i in model.graph.initializer) == ["a", "c", "shown"]
+    onnx.checker.check_model(model)
+    after = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, x)
+    for old, new in zip(before, after):
+        np.testing.assert_array_equal(old, new)
+
+
+def test_keyframe_passes_export_as_one_graph_without_copies_of_its_constants(tmp_path, tiny_bundle, small_clip):
+    from recsm_export.runtime import StreamRunner
+
+    torch.manual_seed(0)
+    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), keyframe_steps=2)).eval()
+    checkpoint = save_checkpoint(model, tmp_path / "warm.safetensors")
+    report = export_bundle(tiny_options(tmp_path / "bundle", k=[1], frames=2, random_init=False, checkpoint=checkpoint),
+                           log=lambda m: None)
+    assert all(v.passed for v in report.validations)  # the keyframe graph, passes included, is torch's
+    constant_bytes = lambda path: sum(len(i.raw_data) for i in onnx.load(str(path)).graph.initializer)  # noqa: E731
+    assert constant_bytes(report.bundle / "init.onnx") < 1.1 * constant_bytes(tiny_bundle.bundle / "init.onnx")
+    init = report.manifest["graphs"]["init"]
+    assert init["cpu_layout"]["constants_merged"] > 0  # each pass's padded weights and zero channels, once
+    runner = StreamRunner.open(report.bundle, k=1, consistency_ratio=1e9)  # untrained: no re-seeding by the policy
+    with torch.no_grad():
+        expected = model.step(*(torch.from_numpy(v).permute(2, 0, 1)[None].float() for v in (small_clip.left[0], small_clip.right[0])))
+    np.testing.assert_allclose(runner.step(small_clip.left[0], small_clip.right[0]), expected.shown[0, 0].numpy(), atol=2e-3)

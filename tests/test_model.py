@@ -6,6 +6,7 @@ import torch
 
 from recsm import RecSM, RecSMConfig
 from recsm.loss import recsm_loss
+from recsm.stability import static_convergence
 
 from .conftest import stereo_batch
 
@@ -26,6 +27,40 @@ def test_keyframe_needs_only_images(tiny_model, small_clip):
     assert out.shape == (1, 1, 64, 128)
     assert torch.isfinite(out).all()
     assert out.max() <= tiny_model.cfg.max_disparity + 1
+
+
+@pytest.mark.parametrize("photometric", [0.0, 32.0])
+def test_keyframe_steps_are_steps_of_the_frame_on_its_own_state_and_only_at_inference(tiny_cfg, small_clip, photometric):
+    torch.manual_seed(0)
+    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_photometric=photometric)).eval()
+    warm = RecSM(dataclasses.replace(plain.cfg, keyframe_steps=2)).eval()
+    warm.load_state_dict(plain.state_dict())
+    left, right, disp = stereo_batch(small_clip)
+    with torch.no_grad():
+        expected = plain.step(left, right, None)
+        for _ in range(2):
+            expected = plain.step(left, right, expected.state)
+        got = warm.step(left, right, None)
+        torch.testing.assert_close(got.state, expected.state, rtol=0, atol=1e-4)
+        torch.testing.assert_close(got.shown, expected.shown, rtol=0, atol=1e-4)
+        torch.testing.assert_close(warm.keyframe(left, right), got.state)
+        # Not a no-op: two more passes move the untrained head's estimate.
+        assert (got.state - plain.step(left, right, None).state).abs().max() > 1e-3
+        # A step from a given state is untouched, and the passes can be asked for per call.
+        torch.testing.assert_close(warm.step(left, right, disp).shown, plain.step(left, right, disp).shown, rtol=0, atol=0)
+        torch.testing.assert_close(warm.step(left, right, None, keyframe_steps=0).shown, plain.step(left, right, None).shown,
+                                   rtol=0, atol=0)
+        with pytest.raises(ValueError, match="keyframe_steps must be an int >= 0, got -1"):
+            warm.step(left, right, None, keyframe_steps=-1)
+    # The step's own convergence on a still frame is measured from the head's estimate, as without the passes.
+    assert static_convergence(warm, small_clip, steps=2, from_head=True)["change_p99_per_step"] == \
+        static_convergence(plain, small_clip, steps=2)["change_p99_per_step"]
+    # Training trains the head's path: the passes are not unrolled into the loss.
+    warm.train(), plain.train()
+    torch.testing.assert_close(warm.keyframe(left, right)[0], plain.keyframe(left, right)[0], rtol=0, atol=0)
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError, match="keyframe_steps must be an int >= 0"):
+            dataclasses.replace(tiny_cfg, keyframe_steps=bad)
 
 
 def test_residual_schedule_is_the_papers_and_repeats_beyond_three():

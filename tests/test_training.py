@@ -88,6 +88,8 @@ def test_resume_continues_exactly(tmp_path):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_guidance=0.0), log=lambda m: None)
     with pytest.raises(CheckpointError, match=r"'upsample_photometric' is 0.0 there, 32.0 here .*resume with --upsample-photometric 0"):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_photometric=32.0), log=lambda m: None)
+    with pytest.raises(CheckpointError, match=r"'keyframe_steps' is 0 there, 8 here .*resume with --keyframe-steps 0"):
+        train(tiny_train_config(tmp_path / "b", 4, resume=True, keyframe_steps=8), log=lambda m: None)
     resumed = train(tiny_train_config(tmp_path / "b", 4, resume=True), log=lambda m: None)
     assert straight.steps_done == resumed.steps_done == 4
     a = load_checkpoint(straight.checkpoint).state_dict()

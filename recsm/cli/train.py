@@ -22,6 +22,7 @@ def run(
     preset: str = typer.Option("lite", help=f"model preset: {', '.join(RecSMConfig.preset_names())}"),
     upsample_guidance: Optional[float] = typer.Option(None, help="weight of the convex upsampler's fixed joint-bilateral term (0: off); default: the preset's"),
     upsample_photometric: Optional[float] = typer.Option(None, help="weight of the photometric term in the output's convex upsampling (0: off); default: the preset's"),
+    keyframe_steps: Optional[int] = typer.Option(None, help="passes of the step the keyframe path adds at inference (the validation's keyframes); default: the preset's"),
     k: int = typer.Option(3, help="number of stacked SCS blocks to train"),
     data: str = typer.Option("synthetic", help="'synthetic' (generated clips) or 'kitti'"),
     data_root: Optional[Path] = typer.Option(None, help="KITTI training folder (with --data kitti)"),
@@ -54,7 +55,7 @@ def run(
     if preset not in RecSMConfig.preset_names():
         raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}")
     cfg = TrainConfig(
-        preset=preset, upsample_guidance=upsample_guidance, upsample_photometric=upsample_photometric, k=k, data=data, data_root=str(data_root) if data_root else None, steps=steps,
+        preset=preset, upsample_guidance=upsample_guidance, upsample_photometric=upsample_photometric, keyframe_steps=keyframe_steps, k=k, data=data, data_root=str(data_root) if data_root else None, steps=steps,
         batch_size=batch_size, crop=tuple(crop), out=str(out), resume=resume, seed=seed,
         init_from=str(init_from) if init_from else None,
         reinitialise=tuple(reinitialise or ()), train_only=tuple(train_only or ()),

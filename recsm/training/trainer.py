@@ -41,6 +41,8 @@ class TrainConfig:
     upsample_guidance: float | None = None
     # Overrides the preset's RecSMConfig.upsample_photometric (the photometric term at the output); None keeps it.
     upsample_photometric: float | None = None
+    # Overrides the preset's RecSMConfig.keyframe_steps (inference only: here, the validation's keyframes); None keeps it.
+    keyframe_steps: int | None = None
     k: int = 3
     data: str = "synthetic"  # "synthetic" or "kitti"
     data_root: str | None = None
@@ -226,7 +228,8 @@ def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
             stored = RecSMConfig.from_json(metadata["recsm_config"])
             if stored != model.cfg:
                 field_name, want, have = first_config_difference(model.cfg, stored)
-                option = {"upsample_guidance": "--upsample-guidance", "upsample_photometric": "--upsample-photometric"}.get(field_name)
+                option = {"upsample_guidance": "--upsample-guidance", "upsample_photometric": "--upsample-photometric",
+                          "keyframe_steps": "--keyframe-steps"}.get(field_name)
                 hint = f" (the state was trained with it at 0: resume with {option} 0)" if option and have == 0 else ""
                 raise CheckpointError(f"{path}: training state was made for a different model config: {field_name!r} is {have!r} "
                                       f"there, {want!r} here{hint}")
@@ -258,7 +261,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     overrides = {name: value for name, value in (("upsample_guidance", cfg.upsample_guidance),
-                                                 ("upsample_photometric", cfg.upsample_photometric)) if value is not None}
+                                                 ("upsample_photometric", cfg.upsample_photometric),
+                                                 ("keyframe_steps", cfg.keyframe_steps)) if value is not None}
     model_cfg = RecSMConfig.preset(cfg.preset, num_scs=cfg.k, **overrides)
     model = RecSM(model_cfg)
     if not cfg.peak_lr > 0:
