@@ -54,7 +54,7 @@ def static_convergence(model: RecSM, clip: StereoClip, frame: int = 0, k: int | 
     model.eval()
     left, right = to_tensor(clip.left[frame]), to_tensor(clip.right[frame])
     gt, valid = clip.disparity[frame], clip.valid[frame]
-    current = model.step(left, right, None, keyframe_steps=0 if from_head else None)
+    current = model.step(left, right, None, keyframe_steps=0) if from_head else model.step(left, right, None)
     change_p99, d1 = [], []
     for _ in range(steps):
         following = model.step(left, right, current.state, k=k)
