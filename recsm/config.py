@@ -20,6 +20,12 @@ IMAGE_MEAN = (0.485, 0.456, 0.406)
 IMAGE_STD = (0.229, 0.224, 0.225)
 
 
+def check_keyframe_steps(value: Any) -> None:
+    """The keyframe path's passes of the step (RecSMConfig.keyframe_steps, or a per-call override): an int >= 0."""
+    if not isinstance(value, int) or value < 0:
+        raise ValueError(f"keyframe_steps must be an int >= 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class BackboneConfig:
     """Feature pyramid: a residual CNN with stages at 1/4, 1/8, 1/16 (and 1/32 for ResNet-50) + FPN."""
@@ -94,8 +100,7 @@ class RecSMConfig:
             raise ValueError(f"residual_ranges must be rows of 3 positive ints, got {self.residual_ranges}")
         if not self.aggregation_channels or any(not isinstance(c, int) or c < 1 for c in self.aggregation_channels):
             raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
-        if not isinstance(self.keyframe_steps, int) or self.keyframe_steps < 0:
-            raise ValueError(f"keyframe_steps must be an int >= 0, got {self.keyframe_steps!r}")
+        check_keyframe_steps(self.keyframe_steps)
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig, check_keyframe_steps
 from .correlation import CorrelationBand, row_correlation
 from .dom import DOM
 from .extractor import FeaturePyramid
@@ -131,8 +131,8 @@ class RecSM(nn.Module):
         if context is None:
             context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
-            if keyframe_steps is not None and not (isinstance(keyframe_steps, int) and keyframe_steps >= 0):
-                raise ValueError(f"keyframe_steps must be an int >= 0, got {keyframe_steps!r}")
+            if keyframe_steps is not None:
+                check_keyframe_steps(keyframe_steps)
             if not self.training:
                 passes += self.cfg.keyframe_steps if keyframe_steps is None else keyframe_steps
         dom_frame = self.dom.prepare(left_n, right_n)
