@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from recsm import CheckpointError, RecSM, load_checkpoint
+from recsm.checkpoint import read_checkpoint_metadata
 from recsm.data.kitti import KittiFolder, KittiSource
 from recsm.disparity_io import write_kitti_png
 from recsm.training.schedule import PaperSchedule
@@ -186,3 +187,36 @@ def test_each_validated_step_keeps_its_weights_and_peak_lr_sets_the_plateau(tmp_
     assert max(row["lr"] for row in log) == pytest.approx(1e-4)
     with pytest.raises(ValueError, match="--peak-lr must be positive"):
         train(tiny_train_config(tmp_path / "bad", 1, peak_lr=0.0), log=lambda m: None)
+
+
+def test_weight_average_is_the_mean_of_the_sampled_steps_and_resumes_exactly(tmp_path):
+    # Validation every step keeps each step's weights, so the mean can be recomputed here.
+    settings = dict(eval_every=1, checkpoint_every=1, average_from=2, average_every=2)
+    straight = train(tiny_train_config(tmp_path / "a", 6, **settings), log=lambda m: None)
+    assert straight.average_checkpoint == tmp_path / "a" / "model_average.safetensors"
+    sampled = [load_checkpoint(tmp_path / "a" / f"model_step{s}.safetensors").state_dict() for s in (2, 4, 6)]
+    average = load_checkpoint(straight.average_checkpoint).state_dict()
+    last = load_checkpoint(straight.checkpoint).state_dict()
+    assert any(not torch.equal(average[n], last[n]) for n in average if average[n].is_floating_point())
+    for name, value in average.items():
+        if value.is_floating_point():  # parameters and batch-norm statistics alike
+            torch.testing.assert_close(value, torch.stack([s[name] for s in sampled]).mean(0), msg=name)
+    # Before the first sampled step there is no average; each validation after it keeps one.
+    assert not (tmp_path / "a" / "model_average_step1.safetensors").exists()
+    assert (tmp_path / "a" / "model_average_step3.safetensors").exists()
+    assert read_checkpoint_metadata(straight.average_checkpoint)["averaged_steps"] == "3"
+    log = [json.loads(line) for line in (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()]
+    assert "validation_average" not in log[0] and "validation_average" in log[-1]
+
+    train(tiny_train_config(tmp_path / "b", 6, **settings), log=lambda m: None, stop_after=3)
+    resumed = train(tiny_train_config(tmp_path / "b", 6, resume=True, **settings), log=lambda m: None)
+    b = load_checkpoint(resumed.average_checkpoint).state_dict()
+    for name in average:
+        torch.testing.assert_close(average[name], b[name], rtol=0, atol=0, msg=name)
+
+    no_average = train(tiny_train_config(tmp_path / "c", 1), log=lambda m: None)
+    assert no_average.average_checkpoint is None and not (tmp_path / "c" / "model_average.safetensors").exists()
+    with pytest.raises(ValueError, match=r"--average-from must lie in 0\.\.5"):
+        train(tiny_train_config(tmp_path / "d", 6, average_from=6), log=lambda m: None)
+    with pytest.raises(ValueError, match="--average-every must be 1 or more"):
+        train(tiny_train_config(tmp_path / "d", 6, average_from=1, average_every=0), log=lambda m: None)

@@ -51,6 +51,8 @@ def run(
     context_iterations: int = typer.Option(0, help="the second frame's own-output context first runs 0..N more steps on the first frame (no gradient): states a long stream reaches"),
     occluded_weight: float = typer.Option(0.0, help="weight of occluded pixels (left view only, the left border's band included) relative to valid ones; 0 leaves them unsupervised"),
     peak_lr: float = typer.Option(4e-4, help="the learning rate's plateau (the paper's 4e-4); lower for a gentle fine-tune"),
+    average_from: Optional[int] = typer.Option(None, help="from this step on, keep a running mean of the weights (OUT/model_average.safetensors)"),
+    average_every: int = typer.Option(25, help="steps between the weights that enter the mean (with --average-from)"),
 ) -> None:
     if preset not in RecSMConfig.preset_names():
         raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}")
@@ -65,6 +67,7 @@ def run(
         static_probability=static_probability, road_photo_fraction=road_photo_fraction, settle_weight=settle_weight,
         consistency_weight=consistency_weight, consistency_noise=consistency_noise, peak_lr=peak_lr,
         occluded_weight=occluded_weight, context_iterations=context_iterations,
+        average_from=average_from, average_every=average_every,
     )
     columns = (TextColumn("training"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.3f}"),
                TextColumn("{task.fields[speed]:.2f} steps/s"), TimeElapsedColumn(), TimeRemainingColumn())
@@ -86,6 +89,8 @@ def run(
             console.print(f"[red]error:[/red] {error}")
             raise typer.Exit(1)
     console.print(f"done: {result.steps_done} steps in {result.seconds:.0f} s, final loss {result.final_loss:.3f}; weights at {result.checkpoint}")
+    if result.average_checkpoint is not None:
+        console.print(f"weight average at {result.average_checkpoint}")
 
 
 def main() -> None:

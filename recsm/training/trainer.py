@@ -9,6 +9,12 @@ Checkpoints: `model.safetensors` (weights + config, what load_checkpoint reads) 
 `train_state.safetensors` (weights, Adam state, step, RNG state) for --resume; both written
 atomically, so a killed run leaves the previous complete pair. At every validation the weights are
 also kept as `model_stepN.safetensors`, so the best validated step can be chosen after the run.
+
+With `average_from`, a running mean of the weights (parameters and batch-norm statistics) taken every
+`average_every` steps from that step on is written beside them as `model_average.safetensors`
+(and `model_average_stepN.safetensors` at validations). Checkpoints of one fine-tune differ by about a
+dev point from one validation to the next (run 24); a mean of many (stochastic weight averaging) is the
+usual answer to such step-to-step noise.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from safetensors import safe_open
+from torch.optim.swa_utils import AveragedModel
 
 from ..checkpoint import CheckpointError, first_config_difference, in_module, load_matching_weights, save_checkpoint, save_safetensors_atomically
 from ..config import RecSMConfig
@@ -84,6 +91,9 @@ class TrainConfig:
     # Weight of occluded pixels (left view only, the left border's band included) relative to valid ones.
     occluded_weight: float = 0.0
     peak_lr: float = PaperSchedule.peak_lr  # the schedule's plateau; lower keeps a fine-tune near the weights it starts from
+    # Weight average: from this step on (None: off), the weights after every `average_every`-th step enter a running mean.
+    average_from: int | None = None
+    average_every: int = 25
 
 
 @dataclass
@@ -93,6 +103,7 @@ class TrainResult:
     seconds: float
     checkpoint: Path
     history: list[dict] = field(default_factory=list)
+    average_checkpoint: Path | None = None  # the weight average's file, when one was kept
 
 
 def build_source(cfg: TrainConfig):
@@ -200,8 +211,11 @@ def validate(model: RecSM, clips, k: int) -> dict:
     return {key: float(np.mean([r[key] for r in results])) for key in results[0]}
 
 
-def save_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, step: int, rng: np.random.Generator, train_cfg: TrainConfig, history: list) -> None:
+def save_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, step: int, rng: np.random.Generator, train_cfg: TrainConfig,
+                     history: list, average: AveragedModel | None = None) -> None:
     tensors = {f"model/{n}": t.detach().contiguous() for n, t in model.state_dict().items()}
+    if average is not None:
+        tensors.update({f"average/{n}": t.detach().clone().contiguous() for n, t in average.state_dict().items()})
     names = {id(p): n for n, p in model.named_parameters()}
     for group in optimizer.param_groups:
         for p in group["params"]:
@@ -219,7 +233,9 @@ def save_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
     save_safetensors_atomically(tensors, metadata, path)
 
 
-def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, rng: np.random.Generator) -> tuple[int, list]:
+def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer, rng: np.random.Generator,
+                     average: AveragedModel | None = None) -> tuple[int, list]:
+    """Restores model, optimizer and RNG (and the weight average, when the state has one and `average` is given)."""
     try:
         with safe_open(str(path), framework="pt") as f:
             metadata = f.metadata() or {}
@@ -244,6 +260,8 @@ def load_train_state(path: Path, model: RecSM, optimizer: torch.optim.Optimizer,
         if key.startswith("adam/"):
             name, state_key = key[len("adam/"):].rsplit("/", 1)
             optimizer.state[params[name]][state_key] = value
+    if average is not None and any(key.startswith("average/") for key in tensors):
+        average.load_state_dict({k[len("average/"):]: v for k, v in tensors.items() if k.startswith("average/")})
     torch.set_rng_state(tensors["rng/torch"])
     rng.bit_generator.state = json.loads(metadata["numpy_rng"])
     return int(metadata["step"]), json.loads(metadata.get("history", "[]"))
@@ -271,6 +289,10 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         raise ValueError(f"--context-iterations must be 0 or more, got {cfg.context_iterations}")
     if not cfg.occluded_weight >= 0:
         raise ValueError(f"--occluded-weight must be 0 or more, got {cfg.occluded_weight}")
+    if cfg.average_from is not None and not 0 <= cfg.average_from < cfg.steps:
+        raise ValueError(f"--average-from must lie in 0..{cfg.steps - 1} (the run's steps), got {cfg.average_from}")
+    if cfg.average_every < 1:
+        raise ValueError(f"--average-every must be 1 or more, got {cfg.average_every}")
     if cfg.init_from and cfg.resume:
         raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
     if cfg.reinitialise and not cfg.init_from:
@@ -292,11 +314,14 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
     optimizer = torch.optim.Adam(parameters, lr=schedule.start_lr, betas=(0.9, 0.999))
     state_path = out / "train_state.safetensors"
     step, history = 0, []
+    # A copy of the model whose weights and batch-norm statistics are the running mean (torch's SWA helper).
+    average = AveragedModel(model, use_buffers=True) if cfg.average_from is not None else None
     if cfg.resume:
         if not state_path.exists():
             raise FileNotFoundError(f"--resume: no training state at {state_path}")
-        step, history = load_train_state(state_path, model, optimizer, rng)
+        step, history = load_train_state(state_path, model, optimizer, rng, average)
         log(f"resumed at step {step}")
+    average_path = out / "model_average.safetensors"
     if cfg.flying_fraction > 0 or cfg.road_photo_fraction > 0:
         from ..data.texture_bank import ensure_texture_bank
 
@@ -326,6 +351,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         torch.nn.utils.clip_grad_norm_(parameters, 1.0)
         optimizer.step()
         step += 1
+        if average is not None and step >= cfg.average_from and (step - cfg.average_from) % cfg.average_every == 0:
+            average.update_parameters(model)
         loss_value = float(loss.item())
         recent.append(loss_value)
         record = {"step": step, "loss": loss_value, "lr": schedule.lr(step - 1), "elapsed_s": round(time.time() - started, 1)}
@@ -337,14 +364,29 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
                 log(f"step {step}: validation (flying) {record['validation_flying']}")
             # The weights behind each validation figure stay: the best one can be picked afterwards.
             save_checkpoint(model, out / f"model_step{step}.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
+            if average is not None and int(average.n_averaged) > 0:
+                record["validation_average"] = validate(average.module, validation_clips, cfg.k)
+                if flying_validation:
+                    record["validation_average_flying"] = validate(average.module, flying_validation, cfg.k)
+                log(f"step {step}: validation of the weight average ({int(average.n_averaged)} steps) {record['validation_average']}")
+                save_average(average, out / f"model_average_step{step}.safetensors", step, cfg)
         with open(log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
         history.append({"step": step, "loss": float(np.mean(recent[-50:]))})
         if progress is not None:
             progress(step, cfg.steps, float(np.mean(recent[-20:])))
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-            save_train_state(state_path, model, optimizer, step, rng, cfg, history)
+            save_train_state(state_path, model, optimizer, step, rng, cfg, history, average)
             save_checkpoint(model, out / "model.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
+            if average is not None and int(average.n_averaged) > 0:
+                save_average(average, average_path, step, cfg)
         if stop_after is not None and step >= stop_after:
             break
-    return TrainResult(step, loss_value, time.time() - started, out / "model.safetensors", history)
+    averaged = average is not None and int(average.n_averaged) > 0
+    return TrainResult(step, loss_value, time.time() - started, out / "model.safetensors", history, average_path if averaged else None)
+
+
+def save_average(average: AveragedModel, path: Path, step: int, cfg: TrainConfig) -> None:
+    """The weight average as an ordinary checkpoint (what load_checkpoint reads), naming the steps it holds."""
+    save_checkpoint(average.module, path, {"train_step": str(step), "train_config": json.dumps(asdict(cfg)),
+                                           "averaged_steps": str(int(average.n_averaged))})
