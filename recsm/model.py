@@ -101,6 +101,8 @@ class RecSM(nn.Module):
         """The state to feed back and the disparity to show, from one run; prev_disp None runs the keyframe path,
         with `keyframe_steps` passes of the step after the head's estimate (None: cfg.keyframe_steps)."""
         self._check_inputs(left, right, prev_disp)
+        if keyframe_steps is not None:
+            check_keyframe_steps(keyframe_steps)  # checked on every call, though only the keyframe path uses it
         return self._run(left, right, prev_disp, self._check_k(k), keep_branches=False, tiled=tiled_correlation,
                          keyframe_steps=keyframe_steps)[0]
 
@@ -131,8 +133,6 @@ class RecSM(nn.Module):
         if context is None:
             context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
-            if keyframe_steps is not None:
-                check_keyframe_steps(keyframe_steps)
             if not self.training:
                 passes += self.cfg.keyframe_steps if keyframe_steps is None else keyframe_steps
         dom_frame = self.dom.prepare(left_n, right_n)

@@ -50,8 +50,10 @@ def test_keyframe_steps_are_steps_of_the_frame_on_its_own_state_and_only_at_infe
         torch.testing.assert_close(warm.step(left, right, disp).shown, plain.step(left, right, disp).shown, rtol=0, atol=0)
         torch.testing.assert_close(warm.step(left, right, None, keyframe_steps=0).shown, plain.step(left, right, None).shown,
                                    rtol=0, atol=0)
-        with pytest.raises(ValueError, match="keyframe_steps must be an int >= 0, got -1"):
-            warm.step(left, right, None, keyframe_steps=-1)
+        # A bad override is refused on either path, not ignored where a state is given.
+        for state in (None, disp):
+            with pytest.raises(ValueError, match="keyframe_steps must be an int >= 0, got -1"):
+                warm.step(left, right, state, keyframe_steps=-1)
     # The step's own convergence on a still frame is measured from the head's estimate, as without the passes.
     assert static_convergence(warm, small_clip, steps=2, from_head=True)["change_p99_per_step"] == \
         static_convergence(plain, small_clip, steps=2)["change_p99_per_step"]
