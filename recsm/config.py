@@ -88,10 +88,6 @@ class RecSMConfig:
     # features and volumes. Off in the presets: a step that amplifies rounding at some pixels does so over the
     # passes too, and the export's keyframe check refuses them (docs/design-notes.md).
     keyframe_steps: int = 0
-    # Every step also runs the keyframe head's full-range search at 1/16, and a learned gate per 1/16 pixel moves
-    # SCS 1's coarsest estimate towards it where the previous state matches worse (reseed.py): a wrong region of
-    # the state is corrected in a frame rather than a few pixels per frame.
-    reseed: bool = False
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
     scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
@@ -250,5 +246,3 @@ _PRESETS: dict[str, RecSMConfig] = {
 # lite plus the full-resolution image detail for the DOM and its upsampler (dom.py): 4 % more per K=3 step
 # at 384x1248 (measured without the guidance); not shipped (docs/design-notes.md). Runs 15-16 trained it without the guidance.
 _PRESETS["lite-detail"] = dataclasses.replace(_PRESETS["lite"], preset="lite-detail", dom_image_detail=True)
-# lite plus the reseed gate (reseed.py) in SCS 1; not shipped (artifacts/README.md, run 27).
-_PRESETS["lite-reseed"] = dataclasses.replace(_PRESETS["lite"], preset="lite-reseed", reseed=True)

@@ -39,11 +39,8 @@ class KeyframeHead(nn.Module):
 
     def forward(self, left_small: torch.Tensor, volume_small: RowVolume) -> torch.Tensor:
         """1/16 left features and row_correlation volume -> full-resolution coarse disparity in pixels."""
-        return upsample_disparity(self.coarse(left_small, volume_small), self.STRIDE)
-
-    def coarse(self, left_small: torch.Tensor, volume_small: RowVolume) -> torch.Tensor:
-        """The same estimate at 1/16, in pixels of that scale."""
         center = torch.zeros_like(left_small[:, :1]) + self.center
         cost = residual_cost_volume(volume_small, center, self.radius)
         logits = self.logits(self.aggregate(torch.cat([cost, left_small], dim=1)))
-        return soft_argmin(logits, self.candidates)
+        disparity = soft_argmin(logits, self.candidates)
+        return upsample_disparity(disparity, self.STRIDE)

@@ -26,7 +26,6 @@ from .dom import DOM
 from .extractor import FeaturePyramid
 from .keyframe import KeyframeHead
 from .mrem import MREM
-from .resample import upsample_disparity
 
 
 @dataclass
@@ -57,7 +56,7 @@ class RecSM(nn.Module):
         channels = self.features.channels
         self.mrems = nn.ModuleList(
             MREM(channels, cfg.range_for(i), cfg.aggregation_width(i), cfg.aggregation_layers, cfg.attention_channels,
-                 coarse_state=cfg.recursion_state == "coarse", reseed=cfg.reseed and i == 0)
+                 coarse_state=cfg.recursion_state == "coarse")
             for i in range(cfg.num_scs)
         )
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.dom_photometric, cfg.max_disparity, cfg.dom_upsample,
@@ -131,10 +130,8 @@ class RecSM(nn.Module):
                    for name, f in both.items()}
         stages = Intermediates(scs=[])
         passes = 1
-        # The head's full-range estimate at 1/16: the keyframe's seed, and with cfg.reseed SCS 1's second hypothesis.
-        candidate = self.keyframe_head.coarse(left_f["small"], volumes["small"]) if context is None or self.cfg.reseed else None
         if context is None:
-            context = upsample_disparity(candidate, self.keyframe_head.STRIDE)
+            context = self.keyframe_head(left_f["small"], volumes["small"])
             stages.keyframe = context
             if not self.training:
                 passes += self.cfg.keyframe_steps if keyframe_steps is None else keyframe_steps
@@ -145,7 +142,7 @@ class RecSM(nn.Module):
         for final_pass in [False] * (passes - 1) + [True]:
             keep = keep_branches and final_pass
             for index, mrem in enumerate(self.mrems[:k]):
-                out = mrem(left_f, volumes, context, keep_branches=keep, candidate=candidate if mrem.reseed is not None else None)
+                out = mrem(left_f, volumes, context, keep_branches=keep)
                 refined = self.dom.refine(out, dom_frame)
                 last = index == k - 1
                 if last and split and final_pass:

@@ -22,7 +22,6 @@ from .config import BRANCH_NAMES, BRANCH_STRIDES
 from .correlation import RowVolume, residual_cost_volume, residual_offsets
 from .extractor import conv_bn_relu, near_zero_
 from .resample import downsample_disparity, upsample_disparity
-from .reseed import ReseedGate
 from .soft_argmin import soft_argmin
 
 
@@ -87,7 +86,7 @@ class MREMOutput:
 
 class MREM(nn.Module):
     def __init__(self, feature_channels: int, ranges: tuple[int, int, int], channels: int, layers: int, attention_channels: int,
-                 coarse_state: bool = False, reseed: bool = False):
+                 coarse_state: bool = False):
         super().__init__()
         self.coarse_state = coarse_state
         self.branches = nn.ModuleDict(
@@ -96,20 +95,14 @@ class MREM(nn.Module):
                 for name, radius in zip(BRANCH_NAMES, ranges)
             }
         )
-        self.reseed = ReseedGate(ranges[0]) if reseed else None
 
     def forward(
-        self, left: dict[str, torch.Tensor], volumes: dict[str, RowVolume], context: torch.Tensor, keep_branches: bool = False,
-        candidate: torch.Tensor | None = None,
+        self, left: dict[str, torch.Tensor], volumes: dict[str, RowVolume], context: torch.Tensor, keep_branches: bool = False
     ) -> MREMOutput:
-        """left features and row_correlation volumes per branch name; context full resolution, pixels;
-        candidate the keyframe head's estimate at the coarsest branch's scale, for the reseed gate (needed
-        when the MREM has one).
+        """left features and row_correlation volumes per branch name; context full resolution, pixels.
 
         Nothing is computed at full resolution here unless keep_branches: the caller decides where
         the residual meets the context (an intermediate SCS adds the DOM's residual first)."""
-        if (candidate is None) != (self.reseed is None):
-            raise ValueError("an MREM with a reseed gate needs the head's candidate, and only such an MREM takes one")
         residual = None  # accumulated residual at the current branch's scale
         branches: dict[str, torch.Tensor] = {}
         previous_stride = None
@@ -118,9 +111,6 @@ class MREM(nn.Module):
             context_here = contexts[stride]
             if residual is not None:
                 residual = upsample_disparity(residual, previous_stride // stride)
-            elif candidate is not None:
-                # The coarsest branch searches around the previous state moved towards the head's, where the gate opens.
-                residual = self.reseed(volumes[name], context_here, candidate)
             estimate = context_here if residual is None else context_here + residual
             epsilon = self.branches[name](left[name], volumes[name], estimate, context_here)
             residual = epsilon if residual is None else residual + epsilon
