@@ -7,7 +7,8 @@ The bare loop feeds the step graph pre-padded frames and its own previous output
 else (no decoding, no consistency check, no writing): the ceiling recsm-run is measured against.
 Beside it, the CPU time per frame of the work recsm-run adds on other threads (decoding the source,
 writing each disparity as a KITTI PNG), as a share of the cores at the bare loop's rate: on a
-machine whose cores the model already fills, that share is what recsm-run cannot hide.
+machine whose cores the model already fills, that share is what recsm-run cannot hide. And the
+runner's own work per frame on the stepping thread, which adds to every frame's time.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 
 from recsm.disparity_io import write_kitti_png
 from recsm_export.providers import SessionSettings, create_session
-from recsm_export.runtime import StreamRunner, load_manifest, shown_and_state
+from recsm_export.runtime import FrameGeometry, StreamRunner, _photometric_error, load_manifest, shown_and_state
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
 
@@ -45,8 +46,7 @@ def bare_loop(bundle: Path, manifest: dict, frames: list, k: int, threads: int) 
 
     def prepare(image):
         h, w = image.shape[:2]
-        padded = np.pad(image.astype(np.float32), ((0, gh - h), (0, gw - w), (0, 0)), mode="edge")
-        return np.ascontiguousarray(padded.transpose(2, 0, 1)[None])
+        return FrameGeometry.image_to_graph(image, (h, w, gh, gw))
 
     feeds = [(prepare(l), prepare(r)) for l, r in frames]
     started = time.perf_counter()  # like recsm-run's clock: the keyframe graph on frame 0, then steps
@@ -91,6 +91,25 @@ def io_cpu_ms(bundle: Path, video: Path, frames: list, k: int, threads: int) -> 
     return {"decode_cpu_ms": decode_ms, "png_cpu_ms": write_ms}
 
 
+def runner_ms(manifest: dict, frames: list, k: int, rounds: int = 3) -> float:
+    """Milliseconds per frame of what StreamRunner.step does on its own thread besides session.run: both
+    views into the graph's layout, the lost-track check and cutting the output out (the best of `rounds`)."""
+    graph = manifest["graphs"][f"recsm_k{k}"]
+    geometry = FrameGeometry(graph["inputs"][0]["shape"], manifest["input"]["padding_multiple"])
+    best = float("inf")
+    for _ in range(rounds):
+        started = time.perf_counter()
+        for left, right in frames:
+            h, w = left.shape[:2]
+            placement = geometry.place(h, w)
+            left_g, right_g = geometry.image_to_graph(left, placement), geometry.image_to_graph(right, placement)
+            disparity = np.zeros((1, 1) + left_g.shape[2:], np.float32)
+            _photometric_error(left_g, right_g, disparity)
+            geometry.disparity_from_graph(disparity, placement, h, w)
+        best = min(best, 1e3 * (time.perf_counter() - started) / len(frames))
+    return best
+
+
 def io_bound(io: dict, bare_fps: float, cores: int) -> dict:
     """The reader's and writer's CPU per frame as a share of what the cores offer per bare-loop frame,
     and the ratio recsm-run / bare loop that leaves if the model's threads keep every core busy
@@ -128,11 +147,13 @@ def main() -> None:
     io = io_cpu_ms(args.bundle, args.video, frames, k, args.threads)
     cores = args.threads or os.cpu_count() or 1
     bound = io_bound(io, bare_fps, cores)
+    own_ms = runner_ms(manifest, frames, k)
     at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
     result = {
         "bundle": str(args.bundle), "video": str(args.video), "frames": len(frames), "k": k,
         "recsm_run_fps": e2e_fps, "bare_session_run_fps": bare_fps, "ratio": throughput["ratio"],
         "ratio_range": [throughput["ratio_min"], throughput["ratio_max"]], "pairs": args.pairs, **io, **bound,
+        "runner_ms": own_ms, "runner_share_of_bare_frame": own_ms * bare_fps / 1e3,
         "rss_mb_after_50": at_50, f"rss_mb_after_{args.memory_frames}": at_n, "rss_growth_mb": at_n - at_50,
     }
     print("| measure | value |\n|---|---:|")
@@ -144,6 +165,8 @@ def main() -> None:
     print(f"| writing the KITTI PNG, CPU ms per frame | {io['png_cpu_ms']:.1f} |")
     print(f"| both, as a share of {cores} cores at the bare loop's rate (ratio ceiling 1 / (1 + share)) | "
           f"{100 * bound['io_share_of_cores']:.0f} % ({bound['ratio_ceiling']:.2f}) |")
+    print(f"| the runner's own work besides session.run (both views into the graph's layout, lost-track check, output), "
+          f"ms per frame, and as a share of a bare-loop frame | {own_ms:.1f} ({100 * own_ms * bare_fps / 1e3:.0f} %) |")
     print(f"| RSS after 50 frames, MB | {at_50:.1f} |")
     print(f"| RSS after {args.memory_frames} frames, MB | {at_n:.1f} |")
     print(f"| growth, MB (must be < 5) | {at_n - at_50:.2f} |")

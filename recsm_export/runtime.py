@@ -296,11 +296,15 @@ class FrameGeometry:
     @staticmethod
     def image_to_graph(frame: np.ndarray, placement) -> np.ndarray:
         sh, sw, gh, gw = placement
-        image = frame.astype(np.float32)
-        if image.shape[:2] != (sh, sw):
-            image = _resize(image, sh, sw)
-        image = np.pad(image, ((0, gh - sh), (0, gw - sw), (0, 0)), mode="edge")
-        return np.ascontiguousarray(image.transpose(2, 0, 1)[None])
+        if frame.shape[:2] != (sh, sw):
+            frame = _resize(frame.astype(np.float32), sh, sw)
+        # One pass into the graph's layout (converting, transposing and padding in separate copies cost
+        # several times as much, per frame and view); the padding replicates the last column and row.
+        image = np.empty((1, 3, gh, gw), np.float32)
+        image[0, :, :sh, :sw] = frame.transpose(2, 0, 1)
+        image[0, :, :sh, sw:] = image[0, :, :sh, sw - 1 : sw]
+        image[0, :, sh:, :] = image[0, :, sh - 1 : sh, :]
+        return image
 
     @staticmethod
     def disparity_to_graph(disparity: np.ndarray, placement) -> np.ndarray:
@@ -658,7 +662,10 @@ def _photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarra
     inside = (x0 >= 0) & (x0 + 1 <= w - 1)
     if not inside.any():
         return float("inf")
-    x0 = np.clip(x0, 0, w - 2).astype(np.int64)
-    rows = np.arange(h)[:, None]
-    warped = r[:, rows, x0] * (1 - frac) + r[:, rows, x0 + 1] * frac
+    x0 = np.clip(x0, 0, w - 2).astype(np.intp)
+    # Flat indices into each channel's plane of the rows read: one take per neighbour (half the time of
+    # indexing by rows and columns).
+    flat = x0 + (np.arange(h, dtype=np.intp) * w)[:, None]
+    planes = r.reshape(r.shape[0], -1)
+    warped = planes.take(flat, axis=1) * (1 - frac) + planes.take(flat + 1, axis=1) * frac
     return float(np.abs(l - warped).mean(axis=0)[inside].mean())
