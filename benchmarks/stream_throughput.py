@@ -25,7 +25,7 @@ import numpy as np
 
 from recsm.disparity_io import write_kitti_png
 from recsm_export.providers import SessionSettings, create_session
-from recsm_export.runtime import FrameGeometry, StreamRunner, _photometric_error, load_manifest, shown_and_state
+from recsm_export.runtime import FrameGeometry, StreamRunner, photometric_error, load_manifest, shown_and_state
 from recsm_export.stream_job import RunOptions, run_stream
 from recsm_export.streams import open_source
 
@@ -104,7 +104,7 @@ def runner_ms(manifest: dict, frames: list, k: int, rounds: int = 3) -> float:
             placement = geometry.place(h, w)
             left_g, right_g = geometry.image_to_graph(left, placement), geometry.image_to_graph(right, placement)
             disparity = np.zeros((1, 1) + left_g.shape[2:], np.float32)
-            _photometric_error(left_g, right_g, disparity)
+            photometric_error(left_g, right_g, disparity)
             geometry.disparity_from_graph(disparity, placement, h, w)
         best = min(best, 1e3 * (time.perf_counter() - started) / len(frames))
     return best

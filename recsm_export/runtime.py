@@ -298,8 +298,8 @@ class FrameGeometry:
         sh, sw, gh, gw = placement
         if frame.shape[:2] != (sh, sw):
             frame = _resize(frame.astype(np.float32), sh, sw)
-        # One pass into the graph's layout (converting, transposing and padding in separate copies cost
-        # several times as much, per frame and view); the padding replicates the last column and row.
+        # One pass into the graph's layout (converting, transposing and padding in separate copies cost up to
+        # several times as much per frame and view); the padding replicates the last column and row.
         image = np.empty((1, 3, gh, gw), np.float32)
         image[0, :, :sh, :sw] = frame.transpose(2, 0, 1)
         image[0, :, :sh, sw:] = image[0, :, :sh, sw - 1 : sw]
@@ -583,7 +583,7 @@ class StreamRunner:
             if not np.all(np.isfinite(disparity)):
                 reason = "non-finite output"
             else:
-                error = _photometric_error(left_g, right_g, disparity)
+                error = photometric_error(left_g, right_g, disparity)
                 self.stats.last_photometric_error = error
                 if self.policy.lost_track(error):
                     reason = "lost track"
@@ -596,7 +596,7 @@ class StreamRunner:
             self.stats.keyframes += 1
             self.stats.keyframe_reasons[reason] += 1
             self.stats.keyframe_frames.append((self.stats.frames, reason))
-            self.policy.restarted(_photometric_error(left_g, right_g, disparity))
+            self.policy.restarted(photometric_error(left_g, right_g, disparity))
             self.stats.last_photometric_error = self.policy.baseline_error
         self.policy.done((h, w))
         out = self.geometry.disparity_from_graph(disparity, placement, h, w)
@@ -649,7 +649,7 @@ def _is_grayscale(frame: np.ndarray) -> bool:
     return bool(np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 1], sample[..., 2]))
 
 
-def _photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> float:
+def photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> float:
     """Mean |left - right warped by disparity| (8-bit levels) over pixels whose match is inside.
 
     Evaluated on every second row and column: a quarter of the cost, the same signal."""
