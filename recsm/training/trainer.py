@@ -363,8 +363,8 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
                 record["validation_flying"] = validate(model, flying_validation, cfg.k)
                 log(f"step {step}: validation (flying) {record['validation_flying']}")
             # The weights behind each validation figure stay: the best one can be picked afterwards.
-            save_checkpoint(model, out / f"model_step{step}.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
-            if average is not None and int(average.n_averaged) > 0:
+            save_checkpoint(model, out / f"model_step{step}.safetensors", checkpoint_metadata(step, cfg))
+            if has_average(average):
                 record["validation_average"] = validate(average.module, validation_clips, cfg.k)
                 if flying_validation:
                     record["validation_average_flying"] = validate(average.module, flying_validation, cfg.k)
@@ -377,16 +377,25 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
             progress(step, cfg.steps, float(np.mean(recent[-20:])))
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             save_train_state(state_path, model, optimizer, step, rng, cfg, history, average)
-            save_checkpoint(model, out / "model.safetensors", {"train_step": str(step), "train_config": json.dumps(asdict(cfg))})
-            if average is not None and int(average.n_averaged) > 0:
+            save_checkpoint(model, out / "model.safetensors", checkpoint_metadata(step, cfg))
+            if has_average(average):
                 save_average(average, average_path, step, cfg)
         if stop_after is not None and step >= stop_after:
             break
-    averaged = average is not None and int(average.n_averaged) > 0
-    return TrainResult(step, loss_value, time.time() - started, out / "model.safetensors", history, average_path if averaged else None)
+    return TrainResult(step, loss_value, time.time() - started, out / "model.safetensors", history,
+                       average_path if has_average(average) else None)
+
+
+def checkpoint_metadata(step: int, cfg: TrainConfig) -> dict[str, str]:
+    """What every checkpoint of a run records beside its weights: the step and the run's settings."""
+    return {"train_step": str(step), "train_config": json.dumps(asdict(cfg))}
+
+
+def has_average(average: AveragedModel | None) -> bool:
+    """True once the weight average has taken a step of this run (before that its weights are no mean)."""
+    return average is not None and int(average.n_averaged) > 0
 
 
 def save_average(average: AveragedModel, path: Path, step: int, cfg: TrainConfig) -> None:
     """The weight average as an ordinary checkpoint (what load_checkpoint reads), naming the steps it holds."""
-    save_checkpoint(average.module, path, {"train_step": str(step), "train_config": json.dumps(asdict(cfg)),
-                                           "averaged_steps": str(int(average.n_averaged))})
+    save_checkpoint(average.module, path, {**checkpoint_metadata(step, cfg), "averaged_steps": str(int(average.n_averaged))})
