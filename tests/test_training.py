@@ -220,3 +220,9 @@ def test_weight_average_is_the_mean_of_the_sampled_steps_and_resumes_exactly(tmp
         train(tiny_train_config(tmp_path / "d", 6, average_from=6), log=lambda m: None)
     with pytest.raises(ValueError, match="--average-every must be 1 or more"):
         train(tiny_train_config(tmp_path / "d", 6, average_from=1, average_every=0), log=lambda m: None)
+
+
+def test_a_crop_larger_than_the_generated_clips_is_refused_before_the_pool_is_made(tmp_path):
+    with pytest.raises(ValueError, match=r"--crop 64 96 is larger than the generated clips \(--clip-size 48 96\)"):
+        train(tiny_train_config(tmp_path / "run", 1, crop=(64, 96)), log=lambda m: None)
+    assert not (tmp_path / "run" / "clip_cache").exists()
