@@ -291,11 +291,11 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         raise ValueError(f"--occluded-weight must be 0 or more, got {cfg.occluded_weight}")
     if cfg.average_from is not None and not 0 <= cfg.average_from < cfg.steps:
         raise ValueError(f"--average-from must lie in 0..{cfg.steps - 1} (the run's steps), got {cfg.average_from}")
+    if cfg.average_every < 1:
+        raise ValueError(f"--average-every must be 1 or more, got {cfg.average_every}")
     if cfg.data == "synthetic" and (cfg.crop[0] > cfg.clip_size[0] or cfg.crop[1] > cfg.clip_size[1]):
         # Said before the pool is generated, not minutes later at the first batch.
         raise ValueError(f"--crop {cfg.crop[0]} {cfg.crop[1]} is larger than the generated clips (--clip-size {cfg.clip_size[0]} {cfg.clip_size[1]})")
-    if cfg.average_every < 1:
-        raise ValueError(f"--average-every must be 1 or more, got {cfg.average_every}")
     if cfg.init_from and cfg.resume:
         raise ValueError("--init-from starts a new run; it cannot be combined with --resume")
     if cfg.reinitialise and not cfg.init_from:
