@@ -18,11 +18,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from recsm.config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from recsm.correlation import all_pairs_correlation, residual_offsets
-from recsm.extractor import FeaturePyramid, conv_bn_relu
-from recsm.resample import upsample_disparity
-from recsm.soft_argmin import soft_argmin
+from recsm.model.config import IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from recsm.model.correlation import all_pairs_correlation, residual_offsets
+from recsm.model.extractor import FeaturePyramid, conv_bn_relu
+from recsm.model.resample import upsample_disparity
+from recsm.model.soft_argmin import soft_argmin
 
 STRIDE = 4
 

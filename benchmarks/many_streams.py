@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from recsm_export.many_streams import ManyStreamsRequest, run_many
-from recsm_export.runtime import StreamRunner
-from recsm_export.source_list import read_sources
-from recsm_export.stream_job import RunOptions, run_stream
-from recsm_export.streams import open_source
+from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+from recsm_export.fleet.source_list import read_sources
+from recsm_export.runtime.runner import StreamRunner
+from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.sources import open_source
 
 
 def single_streams(bundle: Path, specs, out: Path, threads: int) -> tuple[float, int, float]:

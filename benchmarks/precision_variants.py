@@ -11,12 +11,12 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from recsm_export.export import as_feeds, example_inputs
-from recsm_export.graphs import step_spec
-from recsm_export.providers import SessionSettings, create_session, short_name, status
-from recsm_export.runtime import StreamRunner, load_manifest
-from recsm_export.stream_job import RunOptions, run_stream
-from recsm_export.streams import open_source
+from recsm_export.export.graphs import step_spec
+from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
+from recsm_export.runtime.providers import SessionSettings, create_session, short_name, status
+from recsm_export.runtime.runner import StreamRunner, load_manifest
+from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.sources import open_source
 
 
 def variant_key(entry: dict) -> str:
@@ -26,20 +26,21 @@ def variant_key(entry: dict) -> str:
 def variant_timers(bundle: Path, threads: int, k: int = 3) -> tuple[dict, list[dict], list[dict]]:
     """(timer name -> callable running the K graph once, the listed sessions usable here, the refused candidates)."""
     manifest = load_manifest(bundle)
-    graph = manifest["graphs"][step_spec(k).name]
-    height, width = graph["inputs"][0]["shape"][2:]
+    graph = manifest.graphs[step_spec(k).name]
+    height, width = graph.inputs[0].shape[2:]
     feeds = as_feeds(step_spec(k), example_inputs(step_spec(k), height, width, seed=1))
     timers, rows = {}, []
-    for entry in manifest["sessions"]:
-        if not status(entry["provider"]).available:
+    for entry in manifest.sessions:
+        if not status(entry.provider).available:
             continue
-        path = bundle / entry["files"].get(step_spec(k).name, graph["file"])
-        session = create_session(path, SessionSettings(entry["provider"], entry["hint"], threads))
-        timers[variant_key(entry)] = lambda session=session: session.run(None, feeds)
-        accuracy = entry["accuracy"].get(path.name, {})
-        rows.append({"key": variant_key(entry), "provider": entry["provider"], "precision": entry["precision"], "file": path.name,
+        path = bundle / entry.files.get(step_spec(k).name, graph.file)
+        session = create_session(path, SessionSettings(entry.provider, entry.hint, threads))
+        key = variant_key({"provider": entry.provider, "precision": entry.precision})
+        timers[key] = lambda session=session: session.run(None, feeds)
+        accuracy = entry.accuracy.get(path.name, {})
+        rows.append({"key": key, "provider": entry.provider, "precision": entry.precision, "file": path.name,
                      "gate_synthetic_d1_percent": accuracy.get("synthetic_d1_percent"), "gate_aloe_d1_percent": accuracy.get("aloe_d1_percent")})
-    refused = [row for row in manifest["variants"]["candidates"] if not row["accepted"]]
+    refused = [row for row in manifest.variants["candidates"] if not row["accepted"]]
     return timers, rows, refused
 
 

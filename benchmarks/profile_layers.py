@@ -21,10 +21,10 @@ from pathlib import Path
 import torch
 
 from recsm import RecSM, RecSMConfig, load_checkpoint
-from recsm_export.export import as_feeds, example_inputs
-from recsm_export.graphs import KEYFRAME_SPEC, step_spec
-from recsm_export.pipeline import export_unvalidated
-from recsm_export.providers import SessionSettings, create_session
+from recsm_export.export.graphs import KEYFRAME_SPEC, step_spec
+from recsm_export.export.pipeline import export_unvalidated
+from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
+from recsm_export.runtime.providers import SessionSettings, create_session
 
 
 def module_of(node_name: str, depth: int) -> str:

@@ -37,19 +37,19 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from flops import count_flops  # noqa: E402
 from full_range_reference import REFERENCES  # noqa: E402
 from precision_variants import end_to_end, variant_timers  # noqa: E402
 from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
-from recsm.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
-from recsm_export.cpu_layout import align_for_blocked_layout  # noqa: E402
-from recsm_export.export import as_feeds, example_inputs  # noqa: E402
-from recsm_export.flops import count_flops  # noqa: E402
-from recsm_export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
-from recsm_export.pipeline import export_unvalidated  # noqa: E402
-from recsm_export.providers import SessionSettings, create_session, short_name  # noqa: E402
-from recsm_export.simplify import simplify_graph  # noqa: E402
+from recsm.evaluation.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
+from recsm_export.export.cpu_layout import align_for_blocked_layout  # noqa: E402
+from recsm_export.export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
+from recsm_export.export.pipeline import export_unvalidated  # noqa: E402
+from recsm_export.export.simplify import simplify_graph  # noqa: E402
+from recsm_export.export.torch_to_onnx import as_feeds, example_inputs  # noqa: E402
+from recsm_export.runtime.providers import SessionSettings, create_session, short_name  # noqa: E402
 
 RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
 MAIN = (384, 1248)
@@ -177,11 +177,11 @@ def ratio_cell(ratio: dict) -> str:
 def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, pairs: int) -> dict:
     from stream_throughput import io_bound, io_cpu_ms, memory_growth, paired_throughput
 
-    from recsm_export.runtime import load_manifest
-    from recsm_export.streams import open_source
+    from recsm_export.runtime.runner import load_manifest
+    from recsm_export.stream.sources import open_source
 
     manifest = load_manifest(bundle)
-    k = max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
+    k = max(manifest.step_graphs)
     frames = [(l, r) for _, l, r in open_source(video)]
     throughput = paired_throughput(bundle, manifest, video, frames, k, threads, pairs)
     io = io_cpu_ms(bundle, video, frames, k, threads)

@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
-from recsm.disparity_io import write_kitti_png
-from recsm_export.providers import SessionSettings, create_session
-from recsm_export.runtime import FrameGeometry, StreamRunner, photometric_error, load_manifest, shown_and_state
-from recsm_export.stream_job import RunOptions, run_stream
-from recsm_export.streams import open_source
+from recsm.data.disparity_io import write_kitti_png
+from recsm_export.runtime import FrameGeometry, Manifest, StreamRunner, load_manifest, photometric_error, shown_and_state
+from recsm_export.runtime.providers import SessionSettings, create_session
+from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.sources import open_source
 
 
 def rss_mb() -> float:
@@ -37,12 +37,12 @@ def rss_mb() -> float:
     return pages * resource.getpagesize() / 1e6
 
 
-def bare_loop(bundle: Path, manifest: dict, frames: list, k: int, threads: int) -> float:
-    graph = manifest["graphs"][f"recsm_k{k}"]
-    _, _, gh, gw = graph["inputs"][0]["shape"]
+def bare_loop(bundle: Path, manifest: Manifest, frames: list, k: int, threads: int) -> float:
+    graph = manifest.graphs[f"recsm_k{k}"]
+    _, _, gh, gw = graph.inputs[0].shape
     settings = SessionSettings(threads=threads)
-    step = create_session(bundle / graph["file"], settings)
-    init = create_session(bundle / manifest["graphs"]["init"]["file"], settings)
+    step = create_session(bundle / graph.file, settings)
+    init = create_session(bundle / manifest.keyframe_graph.file, settings)
 
     def prepare(image):
         h, w = image.shape[:2]
@@ -63,7 +63,7 @@ def end_to_end(bundle: Path, video: Path, k: int, threads: int) -> tuple[float, 
     return result.fps, result.frames
 
 
-def paired_throughput(bundle: Path, manifest: dict, video: Path, frames: list, k: int, threads: int, pairs: int) -> dict:
+def paired_throughput(bundle: Path, manifest: Manifest, video: Path, frames: list, k: int, threads: int, pairs: int) -> dict:
     """recsm-run and the bare loop alternately, `pairs` times: the sample clip is a few seconds long and
     this machine's speed drifts, so the ratio is taken within each pair and reported as the median."""
     e2e, bare = [], []
@@ -91,11 +91,11 @@ def io_cpu_ms(bundle: Path, video: Path, frames: list, k: int, threads: int) -> 
     return {"decode_cpu_ms": decode_ms, "png_cpu_ms": write_ms}
 
 
-def runner_ms(manifest: dict, frames: list, k: int, rounds: int = 3) -> float:
+def runner_ms(manifest: Manifest, frames: list, k: int, rounds: int = 3) -> float:
     """Milliseconds per frame of what StreamRunner.step does on its own thread besides session.run: both
     views into the graph's layout, the lost-track check and cutting the output out (the best of `rounds`)."""
-    graph = manifest["graphs"][f"recsm_k{k}"]
-    geometry = FrameGeometry(graph["inputs"][0]["shape"], manifest["input"]["padding_multiple"])
+    graph = manifest.graphs[f"recsm_k{k}"]
+    geometry = FrameGeometry(graph.inputs[0].shape, manifest.input.padding_multiple)
     best = float("inf")
     for _ in range(rounds):
         started = time.perf_counter()
@@ -140,7 +140,7 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=5, help="recsm-run / bare loop pairs (ratio taken within each)")
     args = parser.parse_args()
     manifest = load_manifest(args.bundle)
-    k = args.k or max(g["k"] for g in manifest["graphs"].values() if g.get("k"))
+    k = args.k or max(manifest.step_graphs)
     frames = [(l, r) for _, l, r in open_source(args.video)]
     throughput = paired_throughput(args.bundle, manifest, args.video, frames, k, args.threads, args.pairs)
     e2e_fps, bare_fps = throughput["recsm_run_fps"], throughput["bare_fps"]

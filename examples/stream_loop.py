@@ -12,7 +12,7 @@ import sys
 import cv2
 import numpy as np
 
-from recsm_export.runtime import StreamRunner  # inside a bundle: from runner import StreamRunner
+from recsm_export.runtime.runner import StreamRunner  # inside a bundle: from runner import StreamRunner
 
 
 def main(bundle: str, video: str) -> None:

@@ -1,21 +1,23 @@
 """RecSM: recursive video stereo matching (PyTorch).
 
-The model API needs torch; `recsm.metrics`, `recsm.disparity_io` and `recsm.data.synthetic` do
-not, so the names below are imported on first use (PEP 562) rather than at package import.
+Folders: `model/` the network (paper section 3), `data/` generated and real clips, `training/` recsm-train,
+`evaluation/` metrics, closed-loop evaluation, stability and dev-set comparison; `cli/` the commands.
+The model API needs torch; `recsm.evaluation.metrics`, `recsm.data.disparity_io` and `recsm.data.synthetic`
+do not, so the names below are imported on first use (PEP 562) rather than at package import.
 """
 
 from importlib import import_module
 
 _EXPORTS = {
-    "BackboneConfig": "recsm.config",
-    "RecSMConfig": "recsm.config",
-    "RecSM": "recsm.model",
-    "Intermediates": "recsm.model",
-    "SCSOutput": "recsm.model",
-    "StepResult": "recsm.model",
-    "CheckpointError": "recsm.checkpoint",
-    "load_checkpoint": "recsm.checkpoint",
-    "save_checkpoint": "recsm.checkpoint",
+    "BackboneConfig": "recsm.model.config",
+    "RecSMConfig": "recsm.model.config",
+    "RecSM": "recsm.model.network",
+    "Intermediates": "recsm.model.network",
+    "SCSOutput": "recsm.model.network",
+    "StepResult": "recsm.model.network",
+    "CheckpointError": "recsm.model.checkpoint",
+    "load_checkpoint": "recsm.model.checkpoint",
+    "save_checkpoint": "recsm.model.checkpoint",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,1 +1,1 @@
-"""RecSM Deploy: export RecSM to ONNX, validate, profile, bundle, and run it (runtime.py)."""
+"""RecSM Deploy: export RecSM to ONNX, validate, profile, bundle (`export/`), and run it (`runtime/`, `stream/`, `fleet/`, `camera/`)."""

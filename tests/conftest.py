@@ -4,9 +4,19 @@ import torch
 
 from recsm import RecSM, RecSMConfig
 from recsm.data.synthetic import generate_clip
-from recsm_export.pipeline import ExportOptions, export_bundle
+from recsm_export.export.pipeline import ExportOptions, export_bundle
 
 torch.set_num_threads(2)
+
+# Fixtures that export a bundle (tens of seconds each on a 2-core machine): every test that needs one is slow.
+EXPORTING_FIXTURES = {"tiny_bundle", "badly_calibrated", "shipped_bundle"}
+
+
+def pytest_collection_modifyitems(items):
+    """`pytest -m "not slow"` is the quick inner loop: it leaves out what exports, trains or evaluates at length."""
+    for item in items:
+        if EXPORTING_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from recsm_export.calibration import CalibrationError, calibrate_folder, find_corners, load_calibration, save_calibration
+from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_corners, load_calibration, save_calibration
+from recsm_export.camera.rectify import Rectifier
 from recsm_export.cli.calibrate import app as calibrate_app
-from recsm_export.rectify import Rectifier
 
 BOARD = (9, 6)  # inner corners
 SQUARE = 0.03  # metres
@@ -74,6 +74,7 @@ def board_folder(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_calibration_recovers_the_virtual_rig(board_folder):
     run = calibrate_folder(board_folder, BOARD, SQUARE)
     c = run.calibration
@@ -85,6 +86,7 @@ def test_calibration_recovers_the_virtual_rig(board_folder):
     assert abs(c.baseline / np.linalg.norm(T_RIG) - 1) < 0.01
 
 
+@pytest.mark.slow
 def test_the_cli_writes_a_file_that_reads_back_and_a_preview(board_folder, tmp_path):
     out = tmp_path / "rig.yaml"
     result = CliRunner().invoke(calibrate_app, [str(board_folder), "--board", "9x6", "--square", str(SQUARE), "--out", str(out)])

@@ -5,9 +5,10 @@ import torch
 from safetensors.torch import save_file
 
 from recsm import CheckpointError, RecSM, RecSMConfig, load_checkpoint, save_checkpoint
-from recsm.checkpoint import load_matching_weights
+from recsm.model.checkpoint import load_matching_weights
 
 
+@pytest.mark.slow
 def test_round_trip_gives_identical_outputs(tiny_model, tmp_path):
     path = save_checkpoint(tiny_model, tmp_path / "m.safetensors")
     loaded = load_checkpoint(path)

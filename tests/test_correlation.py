@@ -1,8 +1,8 @@
 import pytest
 import torch
 
-from recsm.correlation import CorrelationBand, choose_tile, residual_cost_volume, residual_offsets, row_correlation
-from recsm.warp import warp_horizontal
+from recsm.model.correlation import CorrelationBand, choose_tile, residual_cost_volume, residual_offsets, row_correlation
+from recsm.model.warp import warp_horizontal
 
 
 def _expected(left, right, disparity, radius):

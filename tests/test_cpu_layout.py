@@ -3,7 +3,7 @@ import onnx
 import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
 
-from recsm_export.cpu_layout import align_for_blocked_layout
+from recsm_export.export.cpu_layout import align_for_blocked_layout
 
 
 def _graph(path, height=6, width=10):

@@ -1,6 +1,6 @@
 import os
 
-from recsm_export.decoder_log import DecoderLog
+from recsm_export.stream.decoder_log import DecoderLog
 
 
 def test_ffmpeg_lines_are_counted_and_everything_still_reaches_stderr(capfd):

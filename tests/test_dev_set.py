@@ -7,13 +7,13 @@ import torch
 from typer.testing import CliRunner
 
 from recsm import RecSM
-from recsm.checkpoint import load_checkpoint, save_checkpoint
 from recsm.cli.compare import app
 from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, is_held_out_seed
 from recsm.data.texture_bank import TextureBank
-from recsm.dev_set import DevSetConfig, compare, dev_clips, paired_difference, score_checkpoints
-from recsm.evaluation import run_closed_loop
-from recsm.metrics import d1
+from recsm.evaluation.closed_loop import run_closed_loop
+from recsm.evaluation.dev_set import DevSetConfig, compare, dev_clips, paired_difference, score_checkpoints
+from recsm.evaluation.metrics import d1
+from recsm.model.checkpoint import load_checkpoint, save_checkpoint
 from recsm.training.synthetic_source import training_seeds
 
 SHIPPED = Path(__file__).resolve().parents[1] / "artifacts" / "recsm-lite.safetensors"
@@ -40,6 +40,7 @@ def test_dev_seeds_are_held_out_and_training_never_draws_them():
     assert not drawn & set(DEV_FLYING_SEEDS)
 
 
+@pytest.mark.slow
 def test_dev_clips_are_reproducible_and_seen_through_a_camera(bank):
     cfg = DevSetConfig(**SMALL)
     first, second = list(dev_clips(cfg, bank)), list(dev_clips(cfg, bank))
@@ -64,6 +65,7 @@ def test_paired_difference_takes_the_spread_of_the_differences():
         paired_difference(np.array([0.1, 0.2]), np.array([0.1]))
 
 
+@pytest.mark.slow
 def test_every_checkpoint_is_scored_on_the_same_clips(tiny_cfg, bank):
     cfg = DevSetConfig(**SMALL)
     # The shipped weights against an untrained model: figures that differ from clip to clip.
@@ -96,6 +98,7 @@ def test_dev_set_settings_are_checked():
         DevSetConfig(flying_clips=0, road_clips=0, stability_clips=0)
 
 
+@pytest.mark.slow
 def test_recsm_compare_writes_the_report(tmp_path, tiny_cfg):
     paths = []
     for seed in (0, 1):

@@ -1,6 +1,7 @@
 import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -8,59 +9,71 @@ import pytest
 import torch
 
 from recsm import RecSM, RecSMConfig
-from recsm.checkpoint import save_checkpoint
-from recsm_export import bundle as bundle_io
-from recsm_export import pipeline
-from recsm_export.export import ExportError, read_opset
-from recsm_export.pipeline import export_bundle
-from recsm_export.simplify import simplify_graph
-from recsm_export.validate import ValidationError
+from recsm.model.checkpoint import save_checkpoint
+from recsm_export import runtime
+from recsm_export.errors import ExportError
+from recsm_export.export import bundle as bundle_io
+from recsm_export.export import pipeline
+from recsm_export.export.pipeline import export_bundle
+from recsm_export.export.simplify import simplify_graph
+from recsm_export.export.torch_to_onnx import read_opset
+from recsm_export.export.validate import ValidationError
 
 from .conftest import tiny_options
 
 
+@pytest.mark.slow
 def test_every_k_and_the_keyframe_graph_export_at_opset_17_and_validate(tiny_bundle):
     manifest = bundle_io.load(tiny_bundle.bundle)
-    assert set(manifest["graphs"]) == {"recsm_k1", "recsm_k2", "recsm_k3", "init"}
-    for graph in manifest["graphs"].values():
-        proto = onnx.load(str(tiny_bundle.bundle / graph["file"]))
+    assert set(manifest.graphs) == {"recsm_k1", "recsm_k2", "recsm_k3", "init"}
+    for graph in manifest.graphs.values():
+        proto = onnx.load(str(tiny_bundle.bundle / graph.file))
         assert read_opset(proto) == 17
         meta = {p.key: p.value for p in proto.metadata_props}
         assert meta["recsm.preset"] == "tiny" and "UNTRAINED" in meta["recsm.weights"]
-        assert graph["nodes_after"] <= graph["nodes_before"]
+        assert graph.nodes_after <= graph.nodes_before
         # The tiny DOM's residual blocks end in LeakyRelu after an Add: rewritten for the blocked layout.
-        assert graph["cpu_layout"]["error"] is None and graph["cpu_layout"]["leaky_relus_rewritten"] > 0
+        assert graph.cpu_layout["error"] is None and graph.cpu_layout["leaky_relus_rewritten"] > 0
         producer = {output: n.op_type for n in proto.graph.node for output in n.output}
         assert not [n for n in proto.graph.node if n.op_type == "LeakyRelu" and producer.get(n.input[0]) == "Add"]
     step_validations = [v for v in tiny_bundle.validations if v.file != "init.onnx"]
     assert all(len(v.closed_loop) == 3 and len(v.open_loop) == 3 for v in step_validations)
     assert all(v.passed for v in tiny_bundle.validations)
-    assert manifest["model"]["trained"] is False and "UNTRAINED" in manifest["model"]["weights"]
-    assert manifest["model"]["residual_ranges"] == [[4, 8, 16], [2, 4, 8], [1, 2, 4]]
-    assert (tiny_bundle.bundle / "runner.py").read_text() == (pipeline.PROJECT_ROOT / "recsm_export" / "runtime.py").read_text()
+    assert manifest.model["trained"] is False and "UNTRAINED" in manifest.model["weights"]
+    assert manifest.model["residual_ranges"] == [[4, 8, 16], [2, 4, 8], [1, 2, 4]]
+    for carried, module in bundle_io.RUNTIME_FILES.items():  # the runtime's modules, verbatim
+        assert (tiny_bundle.bundle / carried).read_text() == Path(module.__file__).read_text()
+    assert set(bundle_io.RUNTIME_FILES) == {"runner.py", "recsm_manifest.py", "recsm_providers.py", "recsm_depth.py"}
 
 
-def test_requested_but_absent_provider_is_reported_absent(tiny_bundle):
+def test_the_profile_times_every_graph_on_the_cpu_provider(tiny_bundle):
     providers = {p.name: p for p in tiny_bundle.profile.providers}
     assert providers["CPUExecutionProvider"].available
-    cuda = providers["CUDAExecutionProvider"]
-    if not cuda.available:
-        assert "not offered" in cuda.reason
-        assert all(g.provider == "CPUExecutionProvider" for g in tiny_bundle.profile.graphs)
     files = {(g.file, g.provider) for g in tiny_bundle.profile.graphs}
     assert ("recsm_k3.onnx", "CPUExecutionProvider") in files
     row = tiny_bundle.profile.graphs[0]
     assert row.onnxruntime.min_ms <= row.onnxruntime.median_ms <= row.onnxruntime.max_ms and row.torch_over_onnxruntime > 0
 
 
+def test_an_absent_provider_is_listed_with_its_reason_and_never_timed(tiny_bundle):
+    providers = {p.name: p for p in tiny_bundle.profile.providers}
+    cuda = providers["CUDAExecutionProvider"]
+    if cuda.available:
+        pytest.skip("CUDA is usable here: no absent provider to check")
+    assert "not offered" in cuda.reason
+    assert not any(g.provider == "CUDAExecutionProvider" for g in tiny_bundle.profile.graphs)
+
+
+@pytest.mark.slow
 def test_dynamic_graphs_validate_at_two_sizes(tmp_path):
     report = export_bundle(tiny_options(tmp_path / "dyn", k=[2], dynamic=True, frames=2), log=lambda m: None)
     sizes = {(v.height, v.width) for v in report.validations}
     assert sizes == {(64, 128), (48, 144)}
-    assert report.manifest["graphs"]["recsm_k2"]["inputs"][0]["shape"] == [1, 3, "height", "width"]
-    assert report.manifest["graphs"]["recsm_k2"]["cpu_layout"]["convs_padded"] == 0  # zero channels need a static size
+    assert report.manifest.graphs["recsm_k2"].inputs[0].shape == [1, 3, "height", "width"]
+    assert report.manifest.graphs["recsm_k2"].cpu_layout["convs_padded"] == 0  # zero channels need a static size
 
 
+@pytest.mark.slow
 def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_path, monkeypatch):
     out = tmp_path / "bundle"
     out.mkdir()
@@ -87,6 +100,7 @@ def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_p
     assert [p.name for p in tmp_path.iterdir()] == ["bundle"]  # no partial directory left behind
 
 
+@pytest.mark.slow
 def test_opset_other_than_requested_is_an_error(tmp_path, monkeypatch):
     import torch
 
@@ -116,7 +130,7 @@ def bundle_copy(tiny_bundle, tmp_path):
 
 def test_missing_file_is_refused(bundle_copy):
     (bundle_copy / "recsm_k2.onnx").unlink()
-    with pytest.raises(bundle_io.BundleMissingFileError, match="recsm_k2.onnx is listed in the manifest but missing"):
+    with pytest.raises(runtime.BundleMissingFileError, match="recsm_k2.onnx is listed in the manifest but missing"):
         bundle_io.load(bundle_copy)
 
 
@@ -125,7 +139,7 @@ def test_altered_byte_is_refused(bundle_copy):
     data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0x01
     path.write_bytes(bytes(data))
-    with pytest.raises(bundle_io.BundleChecksumError, match="init.onnx does not match its sha256"):
+    with pytest.raises(runtime.BundleChecksumError, match="init.onnx does not match its sha256"):
         bundle_io.load(bundle_copy)
 
 
@@ -133,7 +147,7 @@ def test_unknown_schema_version_is_refused(bundle_copy):
     manifest = json.loads((bundle_copy / "manifest.json").read_text())
     manifest["schema_version"] = 99
     (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(bundle_io.BundleSchemaError, match="schema version 99 is not supported"):
+    with pytest.raises(runtime.BundleSchemaError, match="schema version 99 is not supported"):
         bundle_io.load(bundle_copy)
 
 
@@ -142,7 +156,7 @@ def test_file_names_escaping_the_bundle_are_refused(bundle_copy, name):
     manifest = json.loads((bundle_copy / "manifest.json").read_text())
     manifest["files"][name] = {"sha256": "0" * 64, "bytes": 1}
     (bundle_copy / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(bundle_io.BundleUnsafePathError, match="outside the bundle"):
+    with pytest.raises(runtime.BundleUnsafePathError, match="outside the bundle"):
         bundle_io.load(bundle_copy)
 
 
@@ -151,12 +165,12 @@ def test_symlink_escaping_the_bundle_is_refused(bundle_copy, tmp_path):
     shutil.copyfile(bundle_copy / "init.onnx", outside)
     (bundle_copy / "init.onnx").unlink()
     (bundle_copy / "init.onnx").symlink_to(outside)
-    with pytest.raises(bundle_io.BundleUnsafePathError, match="resolves outside the bundle"):
+    with pytest.raises(runtime.BundleUnsafePathError, match="resolves outside the bundle"):
         bundle_io.load(bundle_copy)
 
 
 def test_closed_loop_tolerates_a_few_amplified_pixels_but_not_a_drifting_region_or_a_systematic_error():
-    from recsm_export.validate import OutputComparison
+    from recsm_export.export.validate import OutputComparison
 
     bounds = dict(atol=0.05, tail_limit=0.5, max_limit=2.0)  # the closed-loop factors: 10x and 40x atol
     torch_out = np.zeros((1, 1, 100, 100), np.float32)
@@ -181,9 +195,10 @@ def test_closed_loop_tolerates_a_few_amplified_pixels_but_not_a_drifting_region_
     calm = OutputComparison.of(torch_out, torch_out, atol=0.05)
     assert not OutputComparison.of(region, torch_out, **bounds, reference=calm).passed
 
+@pytest.mark.slow
 def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tiny_bundle, monkeypatch):
-    from recsm_export import validate
-    from recsm_export.graphs import step_spec
+    from recsm_export.export import validate
+    from recsm_export.export.graphs import step_spec
 
     model, _ = pipeline.load_model(tiny_options(tiny_bundle.bundle))
     exact = validate.create_session
@@ -201,10 +216,11 @@ def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tin
     assert not result.passed and "closed loop frame 1" in result.first_failure()
 
 
+@pytest.mark.slow
 def test_a_wrong_state_output_fails_validation_and_is_named(tmp_path, monkeypatch):
     """A graph whose shown disparity is right but whose state output is off fails open loop, named as the state."""
-    from recsm_export import validate
-    from recsm_export.graphs import step_spec
+    from recsm_export.export import validate
+    from recsm_export.export.graphs import step_spec
 
     torch.manual_seed(0)
     model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), upsample_photometric=32.0)).eval()
@@ -227,23 +243,10 @@ def test_a_wrong_state_output_fails_validation_and_is_named(tmp_path, monkeypatc
     assert "open loop (state output) frame 0" in result.first_failure()
 
 
-def test_a_model_with_image_detail_exports_and_validates(tmp_path):
-    torch.manual_seed(0)
-    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), dom_image_detail=True)).eval()
-    with torch.no_grad():  # detail weights start at zero: give them something to compute
-        torch.nn.init.normal_(model.dom.detail_head.weight, std=0.1)
-        torch.nn.init.normal_(model.dom.upsampler.detail_mask.weight, std=0.1)
-    checkpoint = save_checkpoint(model, tmp_path / "detail.safetensors")
-    report = export_bundle(tiny_options(tmp_path / "bundle", k=[1], frames=2, random_init=False, checkpoint=checkpoint),
-                           log=lambda m: None)
-    assert all(v.passed for v in report.validations)
-    assert report.manifest["model"]["trained"] is True
-
-
 def test_identical_constants_are_merged_and_the_graph_computes_the_same(tmp_path):
     from onnx import TensorProto, helper, numpy_helper
 
-    from recsm_export.cpu_layout import merge_duplicate_initializers
+    from recsm_export.export.cpu_layout import merge_duplicate_initializers
 
     values = np.arange(6, dtype=np.float32).reshape(2, 3)
     inits = [numpy_helper.from_array(values, "a"), numpy_helper.from_array(values.copy(), "b"),
@@ -264,22 +267,3 @@ def test_identical_constants_are_merged_and_the_graph_computes_the_same(tmp_path
     after = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, x)
     for old, new in zip(before, after):
         np.testing.assert_array_equal(old, new)
-
-
-def test_keyframe_passes_export_as_one_graph_without_copies_of_its_constants(tmp_path, tiny_bundle, small_clip):
-    from recsm_export.runtime import StreamRunner
-
-    torch.manual_seed(0)
-    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), keyframe_steps=2)).eval()
-    checkpoint = save_checkpoint(model, tmp_path / "warm.safetensors")
-    report = export_bundle(tiny_options(tmp_path / "bundle", k=[1], frames=2, random_init=False, checkpoint=checkpoint),
-                           log=lambda m: None)
-    assert all(v.passed for v in report.validations)  # the keyframe graph, passes included, is torch's
-    constant_bytes = lambda path: sum(len(i.raw_data) for i in onnx.load(str(path)).graph.initializer)  # noqa: E731
-    assert constant_bytes(report.bundle / "init.onnx") < 1.1 * constant_bytes(tiny_bundle.bundle / "init.onnx")
-    init = report.manifest["graphs"]["init"]
-    assert init["cpu_layout"]["constants_merged"] > 0  # each pass's padded weights and zero channels, once
-    runner = StreamRunner.open(report.bundle, k=1, consistency_ratio=1e9)  # untrained: no re-seeding by the policy
-    with torch.no_grad():
-        expected = model.step(*(torch.from_numpy(v).permute(2, 0, 1)[None].float() for v in (small_clip.left[0], small_clip.right[0])))
-    np.testing.assert_allclose(runner.step(small_clip.left[0], small_clip.right[0]), expected.shown[0, 0].numpy(), atol=2e-3)

@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from recsm_export import bundle as bundle_io
-from recsm_export.pipeline import export_bundle
-from recsm_export.runtime import load_manifest
+from recsm_export.export import bundle as bundle_io
+from recsm_export.export.pipeline import export_bundle
+from recsm_export.runtime.runner import load_manifest
 
 from .conftest import tiny_options
 
@@ -34,11 +34,12 @@ def test_an_export_onto_a_file_is_refused(tmp_path):
     assert target.read_text() == "mine\n"
 
 
+@pytest.mark.slow
 def test_an_export_replaces_its_own_earlier_bundle(tiny_bundle, tmp_path):
     out = tmp_path / "bundle"
     shutil.copytree(tiny_bundle.bundle, out)
     export_bundle(tiny_options(out, k=[1]), log=lambda m: None)
-    assert sorted(load_manifest(out)["graphs"]) == ["init", "recsm_k1"]
+    assert sorted(load_manifest(out).graphs) == ["init", "recsm_k1"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
 
 
@@ -55,7 +56,7 @@ def test_a_commit_killed_between_its_renames_is_undone_by_the_next_export(tiny_b
     (tmp_path / f".bundle.partial-{pid}-x1y2").mkdir()  # the staging directory of the killed export
     messages = []
     bundle_io.recover_leftovers(out, messages.append)
-    assert load_manifest(out)["schema_version"] == 1  # the old bundle is back
+    assert load_manifest(out).schema_version == 1  # the old bundle is back
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
     assert any("restored" in m for m in messages) and any("removed" in m for m in messages)
 
@@ -63,7 +64,7 @@ def test_a_commit_killed_between_its_renames_is_undone_by_the_next_export(tiny_b
 def test_an_export_killed_mid_run_leaves_the_old_bundle_and_the_next_one_cleans_up(tiny_bundle, tmp_path):
     out = tmp_path / "bundle"
     shutil.copytree(tiny_bundle.bundle, out)
-    code = ("from recsm_export.pipeline import export_bundle; from tests.conftest import tiny_options; "
+    code = ("from recsm_export.export.pipeline import export_bundle; from tests.conftest import tiny_options; "
             f"export_bundle(tiny_options({str(out)!r}, k=[1, 2, 3], frames=3))")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     child = subprocess.Popen([sys.executable, "-c", code], cwd=root)
@@ -74,7 +75,7 @@ def test_an_export_killed_mid_run_leaves_the_old_bundle_and_the_next_one_cleans_
     time.sleep(1.0)  # somewhere inside the export
     child.send_signal(signal.SIGKILL)
     child.wait()
-    assert load_manifest(out)["graphs"]  # the old bundle still opens
+    assert load_manifest(out).graphs  # the old bundle still opens
     messages = []
     export_bundle(tiny_options(out, k=[1]), log=messages.append)
     assert any(m.startswith("removed .bundle.partial-") for m in messages)

@@ -2,8 +2,8 @@ import torch
 import torch.nn.functional as F
 
 from recsm import RecSMConfig
-from recsm.loss import recsm_loss
-from recsm.model import Intermediates, SCSOutput
+from recsm.model.network import Intermediates, SCSOutput
+from recsm.training.loss import recsm_loss
 
 
 def _outputs(pred: torch.Tensor) -> Intermediates:

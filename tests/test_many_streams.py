@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 
 pytest.importorskip("ray")
+pytestmark = [pytest.mark.ray, pytest.mark.slow]  # each test starts a local Ray
 
 from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
 from recsm.data.synthetic import generate_clip
-from recsm_export.job_manifest import JOB_FILE
-from recsm_export.many_streams import ManyStreamsRequest, run_many
-from recsm_export.runtime import StreamRunner
-from recsm_export.source_list import SourceListError, SourceSpec, read_sources
-from recsm_export.stream_job import RunOptions, run_stream
-from recsm_export.streams import open_source
+from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+from recsm_export.fleet.job_manifest import JOB_FILE
+from recsm_export.fleet.source_list import SourceListError, SourceSpec, read_sources
+from recsm_export.runtime.runner import StreamRunner
+from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.sources import open_source
 
 from .processes import cli_process
 
@@ -225,8 +226,8 @@ def test_a_rerun_redoes_a_changed_result_and_tries_a_failed_source_again(tiny_bu
 
 
 def test_a_job_folder_is_not_reused_with_other_settings_or_over_foreign_files(tiny_bundle, long_sources, tmp_path):
-    from recsm_export.job_manifest import JobError
-    from recsm_export.stream_job import OutputExistsError
+    from recsm_export.fleet.job_manifest import JobError
+    from recsm_export.stream.output_folder import OutputExistsError
 
     bundle = tiny_bundle.bundle
     specs = read_sources(long_sources)[:1]

@@ -5,8 +5,7 @@ import pytest
 import torch
 
 from recsm import RecSM, RecSMConfig
-from recsm.loss import recsm_loss
-from recsm.stability import static_convergence
+from recsm.training.loss import recsm_loss
 
 from .conftest import stereo_batch
 
@@ -29,40 +28,12 @@ def test_keyframe_needs_only_images(tiny_model, small_clip):
     assert out.max() <= tiny_model.cfg.max_disparity + 1
 
 
-@pytest.mark.parametrize("photometric", [0.0, 32.0])
-def test_keyframe_steps_are_steps_of_the_frame_on_its_own_state_and_only_at_inference(tiny_cfg, small_clip, photometric):
-    torch.manual_seed(0)
-    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_photometric=photometric)).eval()
-    warm = RecSM(dataclasses.replace(plain.cfg, keyframe_steps=2)).eval()
-    warm.load_state_dict(plain.state_dict())
-    left, right, disp = stereo_batch(small_clip)
-    with torch.no_grad():
-        expected = plain.step(left, right, None)
-        for _ in range(2):
-            expected = plain.step(left, right, expected.state)
-        got = warm.step(left, right, None)
-        torch.testing.assert_close(got.state, expected.state, rtol=0, atol=1e-4)
-        torch.testing.assert_close(got.shown, expected.shown, rtol=0, atol=1e-4)
-        torch.testing.assert_close(warm.keyframe(left, right), got.state)
-        # Not a no-op: two more passes move the untrained head's estimate.
-        assert (got.state - plain.step(left, right, None).state).abs().max() > 1e-3
-        # A step from a given state is untouched, and the passes can be asked for per call.
-        torch.testing.assert_close(warm.step(left, right, disp).shown, plain.step(left, right, disp).shown, rtol=0, atol=0)
-        torch.testing.assert_close(warm.step(left, right, None, keyframe_steps=0).shown, plain.step(left, right, None).shown,
-                                   rtol=0, atol=0)
-        # A bad override is refused on either path, not ignored where a state is given.
-        for state in (None, disp):
-            with pytest.raises(ValueError, match="keyframe_steps must be an int >= 0, got -1"):
-                warm.step(left, right, state, keyframe_steps=-1)
-    # The step's own convergence on a still frame is measured from the head's estimate, as without the passes.
-    assert static_convergence(warm, small_clip, steps=2, from_head=True)["change_p99_per_step"] == \
-        static_convergence(plain, small_clip, steps=2)["change_p99_per_step"]
-    # Training trains the head's path: the passes are not unrolled into the loss.
-    warm.train(), plain.train()
-    torch.testing.assert_close(warm.keyframe(left, right)[0], plain.keyframe(left, right)[0], rtol=0, atol=0)
-    for bad in (-1, 1.5):
-        with pytest.raises(ValueError, match="keyframe_steps must be an int >= 0"):
-            dataclasses.replace(tiny_cfg, keyframe_steps=bad)
+def test_a_stored_config_of_a_removed_experiment_loads_only_at_the_shipped_value(tiny_cfg):
+    stored = tiny_cfg.to_dict()
+    assert RecSMConfig.from_dict({**stored, "dom_photometric": True, "dom_image_detail": False, "keyframe_steps": 0}) == tiny_cfg
+    for name, value in (("dom_photometric", False), ("dom_image_detail", True), ("keyframe_steps", 8)):
+        with pytest.raises(ValueError, match=f"{name}={value!r}: an experiment removed from the toolkit"):
+            RecSMConfig.from_dict({**stored, name: value})
 
 
 def test_residual_schedule_is_the_papers_and_repeats_beyond_three():
@@ -104,39 +75,6 @@ def test_one_dom_serves_every_scs_and_its_image_blocks_run_once_per_frame(tiny_c
         dataclasses.replace(tiny_cfg, dom_image_blocks=len(tiny_cfg.dom_dilations) + 1)
 
 
-def test_image_detail_tells_the_dom_where_inside_a_cell_an_edge_lies_and_starts_as_the_model_without_it(tiny_cfg, small_clip):
-    stride = tiny_cfg.dom_stride
-    # Two images with the same average in every stride x stride cell: an edge across each cell, one
-    # vertical and one horizontal. The pooled image cannot tell them apart.
-    vertical = torch.zeros(1, 3, 64, 128)
-    horizontal = torch.zeros(1, 3, 64, 128)
-    for offset in range(stride // 2, stride):
-        vertical[..., :, offset::stride] = 1.0
-        horizontal[..., offset::stride, :] = 1.0
-    torch.testing.assert_close(torch.nn.functional.avg_pool2d(vertical, stride), torch.nn.functional.avg_pool2d(horizontal, stride))
-    tiny_cfg = dataclasses.replace(tiny_cfg, upsample_guidance=0.0)  # the guidance alone tells the images apart too
-    detail_cfg = dataclasses.replace(tiny_cfg, dom_image_detail=True)
-    torch.manual_seed(0)
-    plain = RecSM(tiny_cfg).eval()
-    detailed = RecSM(detail_cfg).eval()
-    assert detailed.load_state_dict(plain.state_dict(), strict=False).missing_keys == [
-        "dom.detail_head.weight", "dom.upsampler.detail_mask.weight"]
-    with torch.no_grad():
-        same = [plain.dom.prepare(vertical, vertical), plain.dom.prepare(horizontal, horizontal)]
-        torch.testing.assert_close(same[0].image_features, same[1].image_features)
-        # Fresh detail weights are zero: weights trained without detail compute what they computed.
-        left, right, disp = stereo_batch(small_clip)
-        torch.testing.assert_close(detailed(left, right, disp), plain(left, right, disp), rtol=0, atol=0)
-        torch.nn.init.normal_(detailed.dom.detail_head.weight, std=0.1)
-        torch.nn.init.normal_(detailed.dom.upsampler.detail_mask.weight, std=0.1)
-        seen = [detailed.dom.prepare(vertical, vertical), detailed.dom.prepare(horizontal, horizontal)]
-    assert (seen[0].image_features - seen[1].image_features).abs().max() > 1e-3
-    assert (seen[0].upsample_bias - seen[1].upsample_bias).abs().max() > 1e-3
-    with pytest.raises(ValueError, match="dom_image_detail needs dom_image_blocks > 0"):
-        dataclasses.replace(detail_cfg, dom_image_blocks=0)
-    assert RecSMConfig.preset("lite-detail") == dataclasses.replace(RecSMConfig.preset("lite"), preset="lite-detail", dom_image_detail=True)
-
-
 def assert_fixed_term_has_no_parameters_and_changes_the_output(cfg, field, clip):
     """A fixed term of the upsampler (cfg has it on): weights trained with or without it load into the other
     (strict), and it changes the output a user sees. Returns (model with it, model without it)."""
@@ -161,6 +99,7 @@ def test_upsample_guidance_adds_no_parameters_and_is_refused_without_a_convex_up
             dataclasses.replace(tiny_cfg, upsample_guidance=weight)
 
 
+@pytest.mark.slow
 def test_upsample_photometric_shapes_only_what_a_user_sees_and_is_refused_without_a_coarse_state(tiny_cfg, small_clip):
     assert tiny_cfg.upsample_photometric == 0
     tiny_cfg = dataclasses.replace(tiny_cfg, upsample_photometric=32.0)
@@ -196,9 +135,7 @@ def test_upsample_photometric_shapes_only_what_a_user_sees_and_is_refused_withou
             dataclasses.replace(tiny_cfg, upsample_photometric=weight)
 
 
-@pytest.mark.parametrize("image_detail", [False, True])
-def test_gradients_reach_every_parameter(tiny_cfg, small_clip, image_detail):
-    tiny_cfg = dataclasses.replace(tiny_cfg, dom_image_detail=image_detail)
+def test_gradients_reach_every_parameter(tiny_cfg, small_clip):
     torch.manual_seed(0)
     model = RecSM(tiny_cfg).train()
     left, right, disp = stereo_batch(small_clip, 1)

@@ -9,9 +9,9 @@ import onnx
 import pytest
 
 from recsm import RecSM, load_checkpoint, save_checkpoint
-from recsm_export import precisions
-from recsm_export.pipeline import DEFAULT_CHECKPOINT, export_bundle
-from recsm_export.runtime import StreamRunner, load_manifest
+from recsm_export.export.pipeline import DEFAULT_CHECKPOINT, export_bundle
+from recsm_export.export.precision import table as precisions
+from recsm_export.runtime.runner import StreamRunner, load_manifest
 
 from .conftest import tiny_options
 from .test_providers import OPENVINO, needs_openvino
@@ -48,14 +48,15 @@ def badly_calibrated(tmp_path_factory):
     out = folder / "bundle"
     logs = []
     report = export_bundle(tiny_options(out, k=[1], random_init=False, checkpoint=checkpoint, preset="lite",
-                                        precisions=["fp32", "int8", "fp16"], calibration="constant", gate_frames=3,
+                                        precisions=["fp32", "int8", "fp16"], int8_calibration="constant", gate_frames=3,
                                         providers=["cpu"]), log=logs.append)
     return report, logs
 
 
+@pytest.mark.slow
 def test_an_int8_variant_that_fails_the_accuracy_gate_leaves_no_trace_and_the_others_stay(badly_calibrated):
     report, logs = badly_calibrated
-    rows = {row["precision"]: row for row in report.manifest["variants"]["candidates"] if row["provider"] == CPU}
+    rows = {row["precision"]: row for row in report.manifest.variants["candidates"] if row["provider"] == CPU}
     refused = rows["int8"]
     assert not refused["accepted"]
     # Refused by the gate, with the figures: its D1 and fp32's on the same frames.
@@ -67,8 +68,8 @@ def test_an_int8_variant_that_fails_the_accuracy_gate_leaves_no_trace_and_the_ot
     # No int8 file in the bundle or its manifest; fp32 and fp16 intact, verified and usable.
     assert not (report.bundle / "recsm_k1.int8.onnx").exists()
     manifest = load_manifest(report.bundle)
-    assert not any("int8" in name for name in manifest["files"])
-    listed = {(e["provider"], e["precision"]) for e in manifest["sessions"]}
+    assert not any("int8" in name for name in manifest.files)
+    listed = {(e.provider, e.precision) for e in manifest.sessions}
     assert (CPU, "fp32") in listed and (CPU, "fp16") in listed and (CPU, "int8") not in listed
     frame = np.full((64, 128, 3), 100, np.uint8)
     assert StreamRunner.open(report.bundle, precision="fp32").step(frame, frame).shape == (64, 128)
@@ -87,8 +88,9 @@ def test_the_runner_runs_the_variant_a_user_names_and_refuses_one_the_bundle_lac
         StreamRunner.open(report.bundle, precision="int8")
 
 
+@pytest.mark.slow
 def test_reduced_precision_graphs_keep_the_disparity_path_in_fp32(tiny_bundle, tmp_path):
-    from recsm_export.quantize import calibration_feeds, quantizable_convs, quantize_step_graph
+    from recsm_export.export.precision.quantize import calibration_feeds, quantizable_convs, quantize_step_graph
 
     graph = tiny_bundle.bundle / "recsm_k1.onnx"
     selected = quantizable_convs(onnx.load(str(graph)))
@@ -108,18 +110,18 @@ def test_reduced_precision_graphs_keep_the_disparity_path_in_fp32(tiny_bundle, t
 def test_bf16_on_openvino_is_gated_and_listed_with_its_figures(tmp_path):
     report = export_bundle(tiny_options(tmp_path / "b", k=[1], providers=["cpu", "openvino"], precisions=["fp32", "bf16"],
                                         gate_frames=3), log=lambda m: None)
-    rows = {(r["provider"], r["precision"]): r for r in report.manifest["variants"]["candidates"]}
+    rows = {(r["provider"], r["precision"]): r for r in report.manifest.variants["candidates"]}
     assert set(rows) == {(CPU, "fp32"), (OPENVINO, "fp32"), (OPENVINO, "bf16")}
     bf16 = rows[(OPENVINO, "bf16")]
     assert bf16["hint"] == "bf16" and bf16["accuracy"]["recsm_k1.onnx"]["synthetic_d1_percent"] is not None
-    listed = {(e["provider"], e["precision"]) for e in report.manifest["sessions"]}
+    listed = {(e.provider, e.precision) for e in report.manifest.sessions}
     assert ((OPENVINO, "bf16") in listed) == bf16["accepted"]
     validation = json.loads((report.bundle / "validation.json").read_text())["graphs"]
     assert any(v["provider"] == OPENVINO and v["precision"] == "bf16" for v in validation)
 
 
 def test_the_gate_refuses_a_rise_past_the_margin_on_either_set_and_names_the_figures():
-    from recsm_export.accuracy_gate import AccuracyFigures, verdict
+    from recsm_export.export.precision.accuracy_gate import AccuracyFigures, verdict
 
     fp32 = AccuracyFigures(synthetic_d1=0.0500, aloe_d1=0.2400)
     assert verdict(AccuracyFigures(0.0529, 0.2420), fp32) == ""  # +0.29 and +0.2 points

@@ -8,9 +8,9 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from recsm_export import providers
-from recsm_export.providers import ProviderUnavailableError, SessionSettings, create_session
-from recsm_export.runtime import StreamRunner
+from recsm_export.runtime import providers
+from recsm_export.runtime.providers import ProviderUnavailableError, SessionSettings, create_session
+from recsm_export.runtime.runner import StreamRunner
 
 from .test_runtime import run_in_subprocess
 
@@ -52,8 +52,11 @@ def test_the_cpu_provider_is_always_available_and_absent_ones_say_why():
     assert rows["CPUExecutionProvider"].available
     for row in rows.values():
         assert row.available or row.reason  # never absent without a reason
-    if not rows["CUDAExecutionProvider"].available:
-        assert "not offered by this onnxruntime" in rows["CUDAExecutionProvider"].reason
+
+
+@pytest.mark.skipif(providers.status("cuda").available, reason="CUDA is usable here: its absence cannot be reported")
+def test_cuda_absent_from_a_cpu_build_of_onnxruntime_says_so():
+    assert "not offered by this onnxruntime" in providers.status("cuda").reason
 
 
 def test_cpu_session_runs_and_settings_are_applied(conv_model, tmp_path):

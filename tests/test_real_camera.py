@@ -9,10 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 from recsm.data.synthetic import generate_clip
-from recsm_export.calibration import StereoCalibration, save_calibration
+from recsm_export.camera.calibration import StereoCalibration, save_calibration
 from recsm_export.cli.run import app as run_app
-from recsm_export.depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
-from recsm_export.pipeline import ExportOptions, export_bundle
+from recsm_export.export.pipeline import ExportOptions, export_bundle
+from recsm_export.runtime.depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
 
 H, W = 96, 192
 FX, BASELINE = 185.0, 0.1  # rectified focal length (px; narrower than the raw cameras, as stereoRectify with alpha=0) and baseline (m)
@@ -76,6 +76,7 @@ def invoke(*args):
     return CliRunner().invoke(run_app, [str(a) for a in args])
 
 
+@pytest.mark.slow
 def test_raw_frames_with_calib_give_the_rectified_run_and_metric_depth(shipped_bundle, scene, tmp_path):
     root, clip, c = scene
     plain = invoke(shipped_bundle, "--video", root / "rectified", "--npy", "--no-png", "--out", tmp_path / "plain")

@@ -10,14 +10,13 @@ import torch
 from typer.testing import CliRunner
 
 from recsm import RecSM, StepResult
-from recsm.checkpoint import save_checkpoint
 from recsm.cli.evaluate import app as eval_app
-from recsm.data.synthetic import generate_clip
-from recsm.evaluation import filled_ground_truth, real_clip_report, run_closed_loop
-from recsm.figures import comparison_figure
-from recsm.stability import perturbation_growth, static_convergence
+from recsm.evaluation.closed_loop import filled_ground_truth, real_clip_report, run_closed_loop
+from recsm.evaluation.figures import comparison_figure
+from recsm.evaluation.stability import perturbation_growth, static_convergence
+from recsm.model.checkpoint import save_checkpoint
 from recsm.training.synthetic_source import SyntheticSource
-from recsm.training.trainer import context_noise, sequence_loss
+from recsm.training.trainer import TrainConfig, context_noise, sequence_loss
 
 
 def test_seeded_closed_loop_starts_from_the_seed(tiny_model, small_clip):
@@ -105,6 +104,7 @@ def test_comparison_figure_is_written_whole(tmp_path, small_clip):
     assert [p.name for p in tmp_path.iterdir()] == ["fig.png"]
 
 
+@pytest.mark.slow
 def test_consistency_term_adds_the_perturbed_step(tmp_path, tiny_cfg):
     source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
     batch = source.sample(np.random.default_rng(0), 2, (32, 64), 3)
@@ -112,7 +112,8 @@ def test_consistency_term_adds_the_perturbed_step(tmp_path, tiny_cfg):
 
     def loss(weight):
         torch.manual_seed(1)
-        return sequence_loss(model, batch, 3, np.random.default_rng(1), 0.0, consistency_weight=weight).item()
+        return sequence_loss(model, batch, TrainConfig(k=3, own_output_probability=0.0, consistency_weight=weight),
+                             np.random.default_rng(1)).item()
 
     assert loss(1.0) > loss(0.0)
     context = torch.zeros(1, 1, 16, 32)
@@ -120,6 +121,7 @@ def test_consistency_term_adds_the_perturbed_step(tmp_path, tiny_cfg):
     assert 0 < noisy.abs().max() <= 1.0 + 1e-6
 
 
+@pytest.mark.slow
 def test_recsm_eval_with_a_real_clip_writes_report_and_pictures(tmp_path, tiny_cfg):
     rng = np.random.default_rng(0)
     folder = tmp_path / "pair"

@@ -2,10 +2,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from recsm.convex_upsample import ConvexUpsampler, colour_distances, match_costs, neighbours_3x3
-from recsm.resample import downsample_disparity, pooled_upsample, space_to_depth, upsample_disparity
-from recsm.soft_argmin import soft_argmin
-from recsm.warp import warp_horizontal
+from recsm.model.convex_upsample import ConvexUpsampler, colour_distances, match_costs, neighbours_3x3
+from recsm.model.resample import downsample_disparity, pooled_upsample, space_to_depth, upsample_disparity
+from recsm.model.soft_argmin import soft_argmin
+from recsm.model.warp import warp_horizontal
 
 
 def test_soft_argmin_is_the_softmax_expectation_even_for_huge_logits():
@@ -77,6 +77,7 @@ def test_match_costs_let_each_pixel_of_a_cell_on_a_depth_edge_take_the_side_the_
         match_costs(coarse, left, right, factor=4, sub=2, weight=1.0)
 
 
+@pytest.mark.slow
 def test_match_costs_equal_a_pixel_by_pixel_reading_of_their_definition():
     torch.manual_seed(1)
     b, h, w, factor, sub, weight = 2, 3, 5, 4, 2, 3.0

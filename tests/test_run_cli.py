@@ -8,8 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
+from recsm.data.disparity_io import read_kitti_png
 from recsm.data.synthetic import generate_clip
-from recsm.disparity_io import read_kitti_png
 from recsm_export.cli.run import app
 
 from .processes import cli_process
@@ -165,6 +165,7 @@ def test_frame_that_fails_to_decode_mid_video_is_reported(tiny_bundle, tmp_path)
     assert json.loads((tmp_path / "o" / "stats.json").read_text())["frames"] == written
 
 
+@pytest.mark.slow
 def test_a_damaged_ffv1_stream_that_still_decodes_is_a_problem(tiny_bundle, tmp_path):
     video = write_side_by_side_video(generate_clip(5, 64, 128, 12), tmp_path / "clip.mkv")
     data = bytearray(video.read_bytes())
@@ -199,7 +200,7 @@ def test_bundle_that_fails_verification_is_refused(tiny_bundle, inputs, tmp_path
 
 def test_odd_side_by_side_width_is_refused(tiny_bundle, tmp_path, monkeypatch):
     # OpenCV's writers round widths to even numbers, so the decoder is given an odd frame directly.
-    import recsm_export.streams as streams
+    import recsm_export.stream.sources as streams
 
     class OddVideo:
         def __init__(self, path):
@@ -256,7 +257,7 @@ def test_a_full_disk_stops_the_run_with_one_line_and_no_truncated_file(tiny_bund
             disk_full[0] = False
 
     monkeypatch.setattr(staging.os, "fsync", fsync)
-    monkeypatch.setattr("recsm.disparity_io.write_file_atomically", write_png_file)
+    monkeypatch.setattr("recsm.data.disparity_io.write_file_atomically", write_png_file)
     out = tmp_path / "out"
     result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out)
     assert result.exit_code == 1
@@ -281,6 +282,7 @@ def _files(folder):
             if p.is_file() and not p.name.startswith(".") and p.name != "stats.json"}
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_complete_files_and_resume_finishes_it_identically(tiny_bundle, long_video, tmp_path):
     import signal
     import subprocess
@@ -314,6 +316,7 @@ def test_a_killed_run_leaves_complete_files_and_resume_finishes_it_identically(t
         assert not list(out.rglob(".*.partial*")) and not (out / ".recsm-resume.npz").exists()
 
 
+@pytest.mark.slow
 def test_sigterm_finishes_the_frame_in_flight_and_exits_143(tiny_bundle, long_video, tmp_path):
     import signal
     import subprocess

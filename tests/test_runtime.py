@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from recsm import RecSM, RecSMConfig
-from recsm.checkpoint import save_checkpoint
 from recsm.data.synthetic import generate_clip
-from recsm_export.pipeline import export_bundle, load_model
-from recsm_export.runtime import BundleChecksumError, StreamRunner
+from recsm.model.checkpoint import save_checkpoint
+from recsm_export.export.pipeline import export_bundle, load_model
+from recsm_export.runtime.runner import BundleChecksumError, StreamRunner
 
 from .conftest import tiny_options
 
@@ -32,7 +32,7 @@ def test_runtime_runs_with_torch_unimportable(tiny_bundle):
         import sys
         sys.modules["torch"] = None  # any 'import torch' now fails
         import numpy as np
-        from recsm_export.runtime import StreamRunner
+        from recsm_export.runtime.runner import StreamRunner
         runner = StreamRunner.open({str(tiny_bundle.bundle)!r})
         frame = np.full((64, 128, 3), 100, np.uint8)
         print(runner.step(frame, frame).shape, "torch" in [m for m in sys.modules if sys.modules[m] is not None])
@@ -41,6 +41,7 @@ def test_runtime_runs_with_torch_unimportable(tiny_bundle):
     assert result.stdout.strip() == "(64, 128) False"
 
 
+@pytest.mark.slow
 def test_bundle_runner_py_works_from_a_copy_without_the_project(tiny_bundle, tmp_path):
     copy = tmp_path / "deployed"
     shutil.copytree(tiny_bundle.bundle, copy)
@@ -61,6 +62,7 @@ def test_bundle_runner_py_works_from_a_copy_without_the_project(tiny_bundle, tmp
     assert result.stdout.strip() == "2 1"
 
 
+@pytest.mark.slow
 def test_state_carries_over_and_matches_torch_closed_loop(tiny_bundle, clip, tmp_path):
     model, _ = load_model(tiny_options(tmp_path))  # the same random-init weights as the bundle
     runner = StreamRunner.open(tiny_bundle.bundle, k=2)
@@ -79,6 +81,7 @@ def test_state_carries_over_and_matches_torch_closed_loop(tiny_bundle, clip, tmp
     assert np.abs(other.step(clip.left[1], clip.right[1]) - two_steps_from_keyframe(tiny_bundle.bundle, clip)).max() > 0.5
 
 
+@pytest.mark.slow
 def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_path):
     """With the photometric term the graphs output what to show and, apart, the state: the runner shows the
     first and steps from the second, as torch's step() does."""
@@ -87,8 +90,8 @@ def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_
     save_checkpoint(model, tmp_path / "shown.safetensors")
     report = export_bundle(tiny_options(tmp_path / "bundle", k=[2], random_init=False, checkpoint=tmp_path / "shown.safetensors"),
                            log=lambda m: None)
-    for graph in report.manifest["graphs"].values():
-        assert [p["name"] for p in graph["outputs"]] == ["disp", "state"]
+    for graph in report.manifest.graphs.values():
+        assert [p.name for p in graph.outputs] == ["disp", "state"]
     # Validation held each output to its own bounds, open loop: the state as well as what is shown.
     for validation in report.validations:
         assert len(validation.open_loop_state) == len(validation.open_loop) > 0
@@ -106,7 +109,7 @@ def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_
         state = result.state
     assert runner.stats.keyframes == 0 and runner.stats.frames == len(clip)
     # The keyframe graph too: its state, not its disp, is what the first step starts from.
-    assert report.manifest["schema_version"] == 2  # runners that read only schema 1 refuse it
+    assert report.manifest.schema_version == 2  # runners that read only schema 1 refuse it
     runner = StreamRunner.open(report.bundle, consistency_ratio=1e9)
     state = None
     for left, right in zip(clip.left[:3], clip.right[:3]):
@@ -219,6 +222,7 @@ def test_smaller_frames_are_padded_and_larger_ones_resized(tiny_bundle, clip):
     assert np.median(big) == pytest.approx(2 * np.median(base), rel=0.05)
 
 
+@pytest.mark.slow
 def test_fit_scale_scales_smaller_frames_up_and_their_disparities_with_them(tiny_bundle, clip):
     import cv2
 
@@ -272,14 +276,14 @@ def _edited_manifest(tiny_bundle, tmp_path, edit):
     (lambda m: m["graphs"]["recsm_k1"].update(k="one"), "has k = 'one'"),
 ])
 def test_a_manifest_missing_a_key_is_a_bundle_error(tiny_bundle, tmp_path, edit, message):
-    from recsm_export.runtime import BundleSchemaError
+    from recsm_export.runtime.runner import BundleSchemaError
 
     with pytest.raises(BundleSchemaError, match=message):
         StreamRunner.open(_edited_manifest(tiny_bundle, tmp_path, edit))
 
 
 def test_input_shapes_edited_in_the_manifest_are_caught_at_open(tiny_bundle, tmp_path):
-    from recsm_export.runtime import BundleSchemaError
+    from recsm_export.runtime.runner import BundleSchemaError
 
     def edit(manifest):
         for graph in manifest["graphs"].values():

@@ -5,9 +5,8 @@ import pytest
 import torch
 
 from recsm import CheckpointError, RecSM, load_checkpoint
-from recsm.checkpoint import read_checkpoint_metadata
+from recsm.data.disparity_io import write_kitti_png
 from recsm.data.kitti import KittiFolder, KittiSource
-from recsm.disparity_io import write_kitti_png
 from recsm.training.schedule import PaperSchedule
 from recsm.training.synthetic_source import SyntheticSource
 from recsm.training.trainer import TrainConfig, sequence_loss, train
@@ -29,6 +28,7 @@ def test_paper_schedule_shape():
     assert s.lr(700) == pytest.approx(2e-6)
 
 
+@pytest.mark.slow
 def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
     torch.manual_seed(0)
     source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
@@ -38,7 +38,7 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
 
     def loss_now():
         torch.manual_seed(1)  # the same context degradation each time
-        return sequence_loss(model, batch, 3, np.random.default_rng(1), own_output_probability=0.0)
+        return sequence_loss(model, batch, TrainConfig(k=3, own_output_probability=0.0), np.random.default_rng(1))
 
     before = loss_now()
     optimizer.zero_grad()
@@ -48,38 +48,7 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, tiny_cfg):
     assert after.item() < before.item()
 
 
-def test_context_iterations_feed_the_second_frame_its_own_output_iterated_on_the_first(tmp_path, tiny_cfg):
-    source = SyntheticSource(2, 48, 96, 4, tmp_path / "cache", workers=1)
-    batch = source.sample(np.random.default_rng(0), 2, (32, 64), 3)
-    model = RecSM(tiny_cfg).train()
-    calls, states, contexts, step, forward = [], [], [], model.step, model.forward
-
-    def counting_step(left, right, prev_disp=None, k=None, **kwargs):
-        calls.append((left, prev_disp))
-        result = step(left, right, prev_disp, k=k, **kwargs)
-        states.append(result.state)
-        return result
-
-    def recording_forward(left, right, prev_disp, k=None, **kwargs):
-        contexts.append(prev_disp)
-        return forward(left, right, prev_disp, k=k, **kwargs)
-
-    model.step, model.forward = counting_step, recording_forward
-    drawn = np.random.default_rng(1)
-    drawn.random()  # the second frame's choice of context
-    iterations = int(drawn.integers(0, 5))
-    assert iterations > 0  # the seed is chosen so that the run iterates
-    loss = sequence_loss(model, batch, 3, np.random.default_rng(1), own_output_probability=1.0, context_iterations=4)
-    assert len(calls) == iterations
-    assert all(torch.equal(left, batch.left[0]) for left, _ in calls)  # the first frame, again and again
-    assert all(not prev.requires_grad for _, prev in calls)  # no gradient through the iterations
-    assert torch.equal(contexts[0], states[-1])  # the second frame steps from the last iterate
-    loss.backward()
-    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in model.parameters())
-    with pytest.raises(ValueError, match="--context-iterations"):
-        train(tiny_train_config(tmp_path / "bad", 1, context_iterations=-1))
-
-
+@pytest.mark.slow
 def test_resume_continues_exactly(tmp_path):
     straight = train(tiny_train_config(tmp_path / "a", 4), log=lambda m: None)
     train(tiny_train_config(tmp_path / "b", 4), log=lambda m: None, stop_after=2)
@@ -89,8 +58,6 @@ def test_resume_continues_exactly(tmp_path):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_guidance=0.0), log=lambda m: None)
     with pytest.raises(CheckpointError, match=r"'upsample_photometric' is 0.0 there, 32.0 here .*resume with --upsample-photometric 0"):
         train(tiny_train_config(tmp_path / "b", 4, resume=True, upsample_photometric=32.0), log=lambda m: None)
-    with pytest.raises(CheckpointError, match=r"'keyframe_steps' is 0 there, 8 here .*resume with --keyframe-steps 0"):
-        train(tiny_train_config(tmp_path / "b", 4, resume=True, keyframe_steps=8), log=lambda m: None)
     resumed = train(tiny_train_config(tmp_path / "b", 4, resume=True), log=lambda m: None)
     assert straight.steps_done == resumed.steps_done == 4
     a = load_checkpoint(straight.checkpoint).state_dict()
@@ -99,6 +66,7 @@ def test_resume_continues_exactly(tmp_path):
         torch.testing.assert_close(a[name], b[name], rtol=0, atol=0, msg=name)
 
 
+@pytest.mark.slow
 def test_resume_without_state_and_truncated_state_are_clear_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="no training state"):
         train(tiny_train_config(tmp_path / "none", 2, resume=True), log=lambda m: None)
@@ -143,6 +111,7 @@ def test_kitti_loader_on_a_fake_folder(tmp_path):
         KittiFolder(tmp_path / "run")
 
 
+@pytest.mark.slow
 def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
     first = train(tiny_train_config(tmp_path / "first", 2), log=lambda m: None)
     messages = []
@@ -160,6 +129,7 @@ def test_init_from_starts_a_fine_tune_from_given_weights(tmp_path):
         train(tiny_train_config(tmp_path / "second", 2, resume=True, init_from=str(first.checkpoint)), log=lambda m: None)
 
 
+@pytest.mark.slow
 def test_train_only_changes_the_named_modules_and_leaves_the_rest_exact(tmp_path):
     first = train(tiny_train_config(tmp_path / "first", 1), log=lambda m: None)
     messages = []
@@ -176,6 +146,7 @@ def test_train_only_changes_the_named_modules_and_leaves_the_rest_exact(tmp_path
         train(tiny_train_config(tmp_path / "fourth", 1, reinitialise=("mrems.1",)), log=lambda m: None)
 
 
+@pytest.mark.slow
 def test_each_validated_step_keeps_its_weights_and_peak_lr_sets_the_plateau(tmp_path):
     result = train(tiny_train_config(tmp_path / "run", 4, eval_every=2, peak_lr=1e-4), log=lambda m: None)
     kept = sorted(p.name for p in (tmp_path / "run").glob("model_step*.safetensors"))
@@ -189,40 +160,30 @@ def test_each_validated_step_keeps_its_weights_and_peak_lr_sets_the_plateau(tmp_
         train(tiny_train_config(tmp_path / "bad", 1, peak_lr=0.0), log=lambda m: None)
 
 
-def test_weight_average_is_the_mean_of_the_sampled_steps_and_resumes_exactly(tmp_path):
-    # Validation every step keeps each step's weights, so the mean can be recomputed here.
-    settings = dict(eval_every=1, checkpoint_every=1, average_from=2, average_every=2)
-    straight = train(tiny_train_config(tmp_path / "a", 6, **settings), log=lambda m: None)
-    assert straight.average_checkpoint == tmp_path / "a" / "model_average.safetensors"
-    sampled = [load_checkpoint(tmp_path / "a" / f"model_step{s}.safetensors").state_dict() for s in (2, 4, 6)]
-    average = load_checkpoint(straight.average_checkpoint).state_dict()
-    last = load_checkpoint(straight.checkpoint).state_dict()
-    assert any(not torch.equal(average[n], last[n]) for n in average if average[n].is_floating_point())
-    for name, value in average.items():
-        if value.is_floating_point():  # parameters and batch-norm statistics alike
-            torch.testing.assert_close(value, torch.stack([s[name] for s in sampled]).mean(0), msg=name)
-    # Before the first sampled step there is no average; each validation after it keeps one.
-    assert not (tmp_path / "a" / "model_average_step1.safetensors").exists()
-    assert (tmp_path / "a" / "model_average_step3.safetensors").exists()
-    assert read_checkpoint_metadata(straight.average_checkpoint)["averaged_steps"] == "3"
-    log = [json.loads(line) for line in (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()]
-    assert "validation_average" not in log[0] and "validation_average" in log[-1]
-
-    train(tiny_train_config(tmp_path / "b", 6, **settings), log=lambda m: None, stop_after=3)
-    resumed = train(tiny_train_config(tmp_path / "b", 6, resume=True, **settings), log=lambda m: None)
-    b = load_checkpoint(resumed.average_checkpoint).state_dict()
-    for name in average:
-        torch.testing.assert_close(average[name], b[name], rtol=0, atol=0, msg=name)
-
-    no_average = train(tiny_train_config(tmp_path / "c", 1), log=lambda m: None)
-    assert no_average.average_checkpoint is None and not (tmp_path / "c" / "model_average.safetensors").exists()
-    with pytest.raises(ValueError, match=r"--average-from must lie in 0\.\.5"):
-        train(tiny_train_config(tmp_path / "d", 6, average_from=6), log=lambda m: None)
-    with pytest.raises(ValueError, match="--average-every must be 1 or more"):
-        train(tiny_train_config(tmp_path / "d", 6, average_from=1, average_every=0), log=lambda m: None)
-
-
 def test_a_crop_larger_than_the_generated_clips_is_refused_before_the_pool_is_made(tmp_path):
     with pytest.raises(ValueError, match=r"--crop 64 96 is larger than the generated clips \(--clip-size 48 96\)"):
         train(tiny_train_config(tmp_path / "run", 1, crop=(64, 96)), log=lambda m: None)
     assert not (tmp_path / "run" / "clip_cache").exists()
+
+
+def test_recsm_train_takes_one_option_per_train_config_field(monkeypatch):
+    import dataclasses
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    import recsm.cli.train as cli
+    from recsm.training.trainer import TrainResult
+
+    seen = []
+    monkeypatch.setattr(cli, "train", lambda cfg, **kwargs: seen.append(cfg) or TrainResult(0, 0.0, 0.0, Path("w")))
+    result = CliRunner().invoke(cli.app, ["--preset", "tiny", "--crop", "32", "64", "--init-from", "w.safetensors",
+                                          "--reinitialise", "mrems.1", "--reinitialise", "dom", "--camera-effects", "--peak-lr", "1e-4"])
+    assert result.exit_code == 0, result.output
+    assert seen == [TrainConfig(preset="tiny", crop=(32, 64), init_from="w.safetensors", reinitialise=("mrems.1", "dom"),
+                                camera_effects=True, peak_lr=1e-4)]
+    import typer
+
+    options = {name for param in typer.main.get_command(cli.app).params for name in param.opts}
+    assert {f"--{f.name.replace('_', '-')}" for f in dataclasses.fields(TrainConfig)} <= options
+    assert CliRunner().invoke(cli.app, ["--preset", "huge"]).exit_code == 2  # a bad value: typer's usage error

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from recsm.warp import warp_horizontal
+from recsm.model.warp import warp_horizontal
 
 
 def numpy_warp(image: np.ndarray, disparity: np.ndarray) -> np.ndarray:

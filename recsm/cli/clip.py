@@ -7,8 +7,8 @@ from typing import Optional
 
 import typer
 
-from ..data.clip_writer import write_clip_folders, write_side_by_side_video
-from ..data.synthetic import SAMPLE_SEED, generate_clip
+from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
+from recsm.data.synthetic import SAMPLE_SEED, generate_clip
 
 app = typer.Typer(add_completion=False, help=__doc__)
 
@@ -28,8 +28,8 @@ def run(
     if generator == "road":
         clip = generate_clip(seed, height, width, frames)
     elif generator == "flying":
-        from ..data.flying import generate_flying_clip
-        from ..data.texture_bank import TextureBank, ensure_texture_bank
+        from recsm.data.flying import generate_flying_clip
+        from recsm.data.texture_bank import TextureBank, ensure_texture_bank
 
         try:
             bank = TextureBank.load(ensure_texture_bank(texture_bank, log=typer.echo))
@@ -40,7 +40,7 @@ def run(
     else:
         raise typer.BadParameter(f"unknown generator {generator!r}; use 'flying' or 'road'")
     if camera_effects:
-        from ..data.camera import seen_by_rig
+        from recsm.data.camera import seen_by_rig
 
         clip = seen_by_rig(clip)
     write_clip_folders(clip, out, images=images)

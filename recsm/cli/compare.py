@@ -14,9 +14,9 @@ from rich.markup import escape
 from rich.progress import Progress
 from rich.table import Table
 
-from ..checkpoint import CheckpointError, load_checkpoint
-from ..dev_set import Comparison, DevSetConfig, PairedDifference, compare, score_checkpoints
-from ..staging import write_file_atomically
+from recsm.evaluation.dev_set import Comparison, DevSetConfig, PairedDifference, compare, score_checkpoints
+from recsm.model.checkpoint import CheckpointError, load_checkpoint
+from recsm.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -87,7 +87,7 @@ def run(
 
     import torch
 
-    from ..data.texture_bank import TextureBank, file_sha256
+    from recsm.data.texture_bank import TextureBank, file_sha256
 
     if threads:
         torch.set_num_threads(threads)

@@ -12,11 +12,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ..checkpoint import CheckpointError, load_checkpoint
-from ..data.aloe import aloe_clip, find_aloe
-from ..data.synthetic import EVAL_SEEDS, generate_clip
-from ..evaluation import evaluate_clips, real_clip_report
-from ..staging import write_file_atomically
+from recsm.data.aloe import aloe_clip, find_aloe
+from recsm.data.synthetic import EVAL_SEEDS, generate_clip
+from recsm.evaluation.closed_loop import evaluate_clips, real_clip_report
+from recsm.model.checkpoint import CheckpointError, load_checkpoint
+from recsm.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -52,17 +52,12 @@ def render_real_table(name: str, report: dict) -> Table:
 
 def render_stability_table(stability: dict) -> Table:
     table = Table(title="stability of the recursion (largest K)")
-    from_head = any("static_from_head" in row for row in stability.values())  # a model with keyframe passes
-    columns = ("clip", "seed +-0.01 px: p99 gap at last frame", "max gap", "static: p99 |d10 - d9|", "D1 step 1 %", "D1 step 10 %")
-    for column in columns + (("static from the head's estimate: p99 |d10 - d9|",) if from_head else ()):
+    for column in ("clip", "seed +-0.01 px: p99 gap at last frame", "max gap", "static: p99 |d10 - d9|", "D1 step 1 %", "D1 step 10 %"):
         table.add_column(column, justify="right")
     for clip, row in stability.items():
         g, c = row["perturbation"], row["static"]
-        cells = [clip, f"{g['p99_last']:.4f}", f"{g['max_last']:.3f}", f"{c['change_p99_last']:.4f}",
-                 f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}"]
-        if from_head:
-            cells.append(f"{row['static_from_head']['change_p99_last']:.4f}")
-        table.add_row(*cells)
+        table.add_row(clip, f"{g['p99_last']:.4f}", f"{g['max_last']:.3f}", f"{c['change_p99_last']:.4f}",
+                      f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}")
     return table
 
 
@@ -82,8 +77,8 @@ def run(
 ) -> None:
     import torch
 
-    from ..figures import comparison_figure
-    from ..stability import perturbation_growth, static_convergence
+    from recsm.evaluation.figures import comparison_figure
+    from recsm.evaluation.stability import perturbation_growth, static_convergence
 
     if threads:
         torch.set_num_threads(threads)
@@ -132,8 +127,6 @@ def run(
         for name, clip in [*real_clips.items(), (f"synthetic {clips[0].seed}", clips[0])]:
             report["stability"][name] = {"perturbation": perturbation_growth(model, clip, k=ks[-1]),
                                          "static": static_convergence(model, clip, k=ks[-1])}
-            if model.cfg.keyframe_steps:  # the keyframe passes are steps on the frame: the step's own convergence beside it
-                report["stability"][name]["static_from_head"] = static_convergence(model, clip, k=ks[-1], from_head=True)
         console.print(render_stability_table(report["stability"]))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)

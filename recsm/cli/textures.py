@@ -18,7 +18,7 @@ def run(
     exclude_bank: Optional[list[Path]] = typer.Option(None, "--exclude-bank", help="leave out every photograph of this bank, repeatable: a bank disjoint from training's, for dev clips"),
     max_side: int = typer.Option(1280, min=96, help="longer side of each stored photograph, pixels"),
 ) -> None:
-    from ..data.texture_bank import build_texture_bank
+    from recsm.data.texture_bank import build_texture_bank
 
     try:
         report = build_texture_bank(out, source or None, max_side=max_side, exclude_banks=exclude_bank or [])

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..disparity_io import read_kitti_png
+from .disparity_io import read_kitti_png
 
 _LAYOUTS = (
     ("image_2", "image_3", "disp_occ_0"),  # KITTI 2015
@@ -82,7 +82,7 @@ class KittiSource:
     def sample(self, rng: np.random.Generator, batch: int, crop: tuple[int, int], length: int):
         import torch
 
-        from ..training.synthetic_source import Sequence
+        from recsm.training.synthetic_source import Sequence
 
         ch, cw = crop
         fields = {"left": [], "right": [], "disparity": [], "valid": [], "previous": []}

@@ -36,7 +36,7 @@ import numpy as np
 EVAL_SEEDS: tuple[int, ...] = tuple(range(900_001, 900_009))
 VALIDATION_SEEDS: tuple[int, ...] = tuple(range(800_001, 800_005))
 SAMPLE_SEED = 700_001  # the clip shipped in artifacts/sample (recsm-clip's default); also never trained on
-# Seeds of the dev clips training decisions are made on (`recsm-compare`, `dev_set.py`): flying and road.
+# Seeds of the dev clips training decisions are made on (`recsm-compare`, `evaluation/dev_set.py`): flying and road.
 DEV_FLYING_SEEDS = range(650_001, 660_001)
 DEV_ROAD_SEEDS = range(670_001, 680_001)
 KITTI_WIDTH = 1242.0

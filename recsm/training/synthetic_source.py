@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..data.camera import capture, draw_rig
-from ..data.synthetic import StereoClip, generate_clip, is_held_out_seed
+from recsm.data.camera import capture, draw_rig
+from recsm.data.synthetic import StereoClip, generate_clip, is_held_out_seed
 
 _BANKS: dict[str, object] = {}  # texture banks loaded once per (worker) process
 
@@ -68,7 +68,7 @@ def training_seeds(count: int, base_seed: int) -> list[int]:
 
 
 def _bank(folder: str):
-    from ..data.texture_bank import TextureBank
+    from recsm.data.texture_bank import TextureBank
 
     if folder not in _BANKS:
         _BANKS[folder] = TextureBank.load(folder)
@@ -85,7 +85,7 @@ def _generate_cached(args) -> Path:
         elif kind == "road_photo":
             clip = generate_clip(seed, height, width, frames, bank=_bank(bank_folder))
         else:
-            from ..data.flying import generate_flying_clip
+            from recsm.data.flying import generate_flying_clip
 
             clip = generate_flying_clip(seed, height, width, frames, _bank(bank_folder))
         tmp = path.with_suffix(f".tmp{os.getpid()}.npz")

@@ -14,8 +14,8 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from ..calibration import CalibrationError, calibrate_folder, find_pairs, save_calibration
-from ..rectify import Rectifier
+from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_pairs, save_calibration
+from recsm_export.camera.rectify import Rectifier
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width

@@ -10,12 +10,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from recsm import CheckpointError
+from recsm_export.errors import ExportError
+from recsm_export.export.pipeline import ExportOptions, ExportReport, export_bundle
+from recsm_export.runtime.providers import short_name
 
-from ..export import ExportError
-from ..pipeline import ExportOptions, ExportReport, export_bundle
-from ..providers import short_name
-from ..validate import ValidationError
 from .arguments import comma_list
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -37,13 +35,13 @@ def summary_tables(report: ExportReport) -> list[Table]:
     graphs = Table(title=f"bundle {report.bundle} ({report.seconds:.1f} s)")
     for column in ("graph", "nodes before", "after", "simplified", "worst |onnx - torch| px", "closed loop, last frame px", "MB"):
         graphs.add_column(column, justify="right")
-    validation = report.manifest["validation"]["graphs"]
-    for name, g in report.manifest["graphs"].items():
-        v = validation[g["file"]]
+    manifest = report.manifest
+    for g in manifest.graphs.values():
+        v = manifest.validation["graphs"][g.file]
         closed = v["closed_loop_final_max_abs_px"]
-        graphs.add_row(g["file"], str(g["nodes_before"]), str(g["nodes_after"]), "yes" if g["simplified"] else "NO",
+        graphs.add_row(g.file, str(g.nodes_before), str(g.nodes_after), "yes" if g.simplified else "NO",
                        f"{v['worst_max_abs_px']:.2e}", "-" if closed is None else f"{closed:.2e}",
-                       f"{report.manifest['files'][g['file']]['bytes'] / 1e6:.2f}")
+                       f"{manifest.files[g.file].bytes / 1e6:.2f}")
     tables = [graphs]
     if report.profile is not None:
         timing = Table(title="profile (median of timed runs)")
@@ -68,10 +66,10 @@ def summary_tables(report: ExportReport) -> list[Table]:
         aloe = largest["aloe_d1_percent"]
         return f"{largest['synthetic_d1_percent']:.2f} / {'-' if aloe is None else f'{aloe:.2f}'}"
 
-    for entry in report.manifest["sessions"]:
-        ms = entry["step_median_ms"]
-        sessions.add_row(short_name(entry["provider"]), entry["precision"], "-" if ms is None else f"{ms:.1f}", gate_figures(entry["accuracy"]), "")
-    for row in report.manifest["variants"]["candidates"]:
+    for entry in manifest.sessions:
+        ms = entry.step_median_ms
+        sessions.add_row(short_name(entry.provider), entry.precision, "-" if ms is None else f"{ms:.1f}", gate_figures(entry.accuracy), "")
+    for row in manifest.variants["candidates"]:
         if not row["accepted"]:
             sessions.add_row(short_name(row["provider"]), row["precision"], "-", gate_figures(row["accuracy"]), f"REFUSED: {row['refused_because']}")
     tables.append(sessions)
@@ -112,12 +110,12 @@ def run(
         raise typer.BadParameter("--random-init and --checkpoint exclude each other")
     try:
         report = export_bundle(options, log=lambda m: console.print(f"[dim]{m}[/dim]"))
-    except (ValidationError, ExportError, CheckpointError, OSError, ValueError) as error:  # OSError: a full or read-only disk too
+    except (ExportError, OSError) as error:  # OSError: a full or read-only disk too
         console.print(f"[red]error:[/red] {error}")
         raise typer.Exit(1)
     for table in summary_tables(report):
         console.print(table)
-    if not report.manifest["model"]["trained"]:
+    if not report.manifest.model["trained"]:
         console.print("[bold yellow]WARNING: this bundle holds UNTRAINED random weights (--random-init); its disparities are meaningless.[/bold yellow]")
     console.print(f"bundle written to {report.bundle}")
 

@@ -14,18 +14,21 @@ from __future__ import annotations
 
 import signal
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from ..calibration import CalibrationError, load_calibration
-from ..decoder_log import DecoderLog
-from ..runtime import BundleError, StreamRunner
-from ..stream_job import OutputExistsError, RunOptions, run_stream
-from ..streams import StreamError, open_source
+from recsm.cli.config_options import config_command
+from recsm_export.camera.calibration import load_calibration
+from recsm_export.errors import RunError
+from recsm_export.runtime import BundleError, StreamRunner
+from recsm_export.stream.decoder_log import DecoderLog
+from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.sources import open_source
+
 from .arguments import comma_list
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -44,85 +47,116 @@ def fail(message: str, code: int = 1):
     raise typer.Exit(code)
 
 
-@app.command()
-def run(
-    bundle: Path = typer.Argument(..., help="bundle directory written by recsm-export"),
-    video: Optional[Path] = typer.Option(None, "--video", help="side-by-side video, left video (with --right), or a folder of left/right images"),
-    videos: Optional[Path] = typer.Option(None, "--videos", help="many streams: a folder of sources, or a list file of 'VIDEO [--right VIDEO] [--gt DIR]' lines (needs --out)"),
-    workers: int = typer.Option(1, "--workers", help="with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)"),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)"),
-    right: Optional[Path] = typer.Option(None, "--right", help="right-view video when --video is the left view"),
-    out: Optional[Path] = typer.Option(None, help="output folder (default: next to the input, <name>_recsm)"),
-    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier recsm-run result folder"),
-    resume: bool = typer.Option(False, "--resume", help="continue an interrupted run in --out after its last complete frame, exactly as if it had not stopped"),
-    png: bool = typer.Option(True, "--png/--no-png", help="KITTI 16-bit disparity PNGs"),
-    npy: bool = typer.Option(False, "--npy", help="also .npy float32 disparities"),
-    preview: bool = typer.Option(False, "--preview", help="preview.mp4: left frame beside its colourised disparity"),
-    gt: Optional[Path] = typer.Option(None, "--gt", help="folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE"),
-    k: Optional[int] = typer.Option(None, help="SCS count (default: the largest in the bundle)"),
-    providers: Optional[str] = typer.Option(None, help="comma-separated providers to choose from, e.g. openvino,cpu (default: the fastest one the bundle was validated on that is usable here)"),
-    precision: Optional[str] = typer.Option(None, help="the bundle's precision variant to run, e.g. int8 or bf16 (default: the fastest validated one usable here)"),
-    keyframe_every: Optional[int] = typer.Option(None, help="re-seed through the keyframe graph every N frames"),
-    max_frames: Optional[int] = typer.Option(None, help="stop after N frames"),
-    threads: int = typer.Option(0, help="ONNX Runtime intra-op threads (0: default)"),
-    fit: str = typer.Option("pad", help="frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities scale too: better for far scenes, worse for near ones)"),
-    calib: Optional[Path] = typer.Option(None, "--calib", help="rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal fx/baseline file; raw frames are rectified first"),
-    depth: bool = typer.Option(False, "--depth", help="depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs --calib)"),
-    depth_npy: bool = typer.Option(False, "--depth-npy", help="depth_npy/: float32 depth in metres, 0 = invalid (needs --calib)"),
-    ply_every: int = typer.Option(0, help="ply/: a coloured point cloud every N frames (needs --calib; 0: none)"),
-    depth_preview: bool = typer.Option(False, "--depth-preview", help="depth_preview.mp4: left frame beside its colourised depth (needs --calib)"),
-) -> None:
-    if videos is not None:
-        if video is not None or right is not None or gt is not None:
-            fail("--videos names every source (and its --right, --gt in a list file): drop --video, --right and --gt")
-        if calib or depth or depth_npy or ply_every or depth_preview or resume or overwrite:
-            fail("--videos does not take --calib, depth outputs, --resume or --overwrite: rerunning the command resumes the job")
-        if out is None:
-            fail("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
-        raise typer.Exit(_run_many(bundle, videos, out, workers, ray_address, k=k, providers=providers, precision=precision,
-                                   keyframe_every=keyframe_every, threads=threads, png=png, npy=npy, preview=preview,
-                                   max_frames=max_frames, fit=fit))
-    if video is None:
-        fail("name the input: --video PATH (one stream) or --videos LIST_OR_DIR (many)")
+def option(default, help: str, *flags: str, **settings):
+    """A RunCommand field with its command-line spelling and help (recsm/cli/config_options.py)."""
+    return field(default=default, metadata={"help": help, **({"flags": flags} if flags else {}), **settings})
+
+
+@dataclass(frozen=True)
+class RunCommand:
+    """Every option of recsm-run, written once: the command is generated from these fields, and `one_stream` and
+    `many_streams` each take what their mode uses."""
+
+    bundle: Path = field(metadata={"argument": True, "help": "bundle directory written by recsm-export"})
+    video: Path | None = option(None, "side-by-side video, left video (with --right), or a folder of left/right images", "--video")
+    videos: Path | None = option(None, "many streams: a folder of sources, or a list file of 'VIDEO [--right VIDEO] [--gt DIR]' lines "
+                                       "(needs --out)", "--videos")
+    workers: int = option(1, "with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)", "--workers")
+    ray_address: str | None = option(None, "with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)", "--ray-address")
+    right: Path | None = option(None, "right-view video when --video is the left view", "--right")
+    out: Path | None = option(None, "output folder (default: next to the input, <name>_recsm)", "--out")
+    overwrite: bool = option(False, "replace an earlier recsm-run result folder", "--overwrite")
+    resume: bool = option(False, "continue an interrupted run in --out after its last complete frame, exactly as if it had not "
+                                 "stopped", "--resume")
+    png: bool = option(True, "KITTI 16-bit disparity PNGs", "--png/--no-png")
+    npy: bool = option(False, "also .npy float32 disparities", "--npy")
+    preview: bool = option(False, "preview.mp4: left frame beside its colourised disparity", "--preview")
+    gt: Path | None = option(None, "folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE", "--gt")
+    k: int | None = option(None, "SCS count (default: the largest in the bundle)", "--k")
+    providers: str | None = option(None, "comma-separated providers to choose from, e.g. openvino,cpu (default: the fastest one the "
+                                         "bundle was validated on that is usable here)", "--providers")
+    precision: str | None = option(None, "the bundle's precision variant to run, e.g. int8 or bf16 (default: the fastest validated "
+                                         "one usable here)", "--precision")
+    keyframe_every: int | None = option(None, "re-seed through the keyframe graph every N frames", "--keyframe-every")
+    max_frames: int | None = option(None, "stop after N frames", "--max-frames")
+    threads: int = option(0, "ONNX Runtime intra-op threads (0: default)", "--threads")
+    fit: str = option("pad", "frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities scale too: "
+                             "better for far scenes, worse for near ones)", "--fit")
+    calib: Path | None = option(None, "rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal fx/baseline "
+                                      "file; raw frames are rectified first", "--calib")
+    depth: bool = option(False, "depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs --calib)", "--depth")
+    depth_npy: bool = option(False, "depth_npy/: float32 depth in metres, 0 = invalid (needs --calib)", "--depth-npy")
+    ply_every: int = option(0, "ply/: a coloured point cloud every N frames (needs --calib; 0: none)", "--ply-every")
+    depth_preview: bool = option(False, "depth_preview.mp4: left frame beside its colourised depth (needs --calib)", "--depth-preview")
+
+    # The options of one stream only, by field: what --videos refuses.
+    ONE_STREAM_ONLY = ("video", "right", "gt", "calib", "depth", "depth_npy", "ply_every", "depth_preview", "resume", "overwrite")
+
+    def given_for_one_stream(self) -> list[str]:
+        return [f"--{name.replace('_', '-')}" for name in self.ONE_STREAM_ONLY if getattr(self, name)]
+
+    def runner_options(self) -> dict:
+        return dict(k=self.k, keyframe_every=self.keyframe_every, threads=self.threads, fit=self.fit, precision=self.precision)
+
+
+def run(command: RunCommand) -> None:
     try:
-        source = open_source(video, right)
-    except StreamError as error:
+        code = many_streams(command) if command.videos is not None else one_stream(command)
+    except (RunError, OSError) as error:  # OSError: a full or read-only disk too
         fail(str(error))
-    if gt is not None and not gt.is_dir():
-        fail(f"{gt}: --gt must be a folder of KITTI disparity PNGs")
-    calibration = None
-    if calib is not None:
-        try:
-            calibration = load_calibration(calib)
-            calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
-        except CalibrationError as error:
-            fail(str(error))
+    if code:
+        raise typer.Exit(code)
+
+
+config_command(app, RunCommand, run)
+
+
+def open_runner(command: RunCommand) -> StreamRunner:
+    """The bundle's runner, or a RunError saying why it cannot be opened here."""
     try:
-        runner = StreamRunner.open(bundle, providers=comma_list(providers) or None,
-                                   k=k, keyframe_every=keyframe_every, threads=threads, fit=fit, precision=precision)
+        return StreamRunner.open(command.bundle, providers=comma_list(command.providers) or None, **command.runner_options())
     except BundleError as error:
-        fail(f"bundle failed verification: {error}")
+        raise RunError(f"bundle failed verification: {error}") from error
     except (ValueError, RuntimeError) as error:
-        fail(str(error))
+        raise RunError(str(error)) from error
+
+
+def one_stream(command: RunCommand) -> int:
+    """--video: one stream in this process. Returns the exit code."""
+    if command.video is None:
+        raise RunError("name the input: --video PATH (one stream) or --videos LIST_OR_DIR (many)")
+    source = open_source(command.video, command.right)
+    if command.gt is not None and not command.gt.is_dir():
+        raise RunError(f"{command.gt}: --gt must be a folder of KITTI disparity PNGs")
+    calibration = None
+    if command.calib is not None:
+        calibration = load_calibration(command.calib)
+        calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
+    runner = open_runner(command)
+    inputs = (command.video, command.right, command.bundle, command.gt, command.calib)
     try:
-        options = RunOptions(out=out or default_out(video), write_png=png, write_npy=npy, preview=preview, overwrite=overwrite,
-                             max_frames=max_frames, gt_dir=gt, calibration=calibration, write_depth=depth,
-                             write_depth_npy=depth_npy, ply_every=ply_every, depth_preview=depth_preview,
-                             protected=tuple(p for p in (video, right, bundle, gt, calib) if p is not None), resume=resume)
+        options = RunOptions(out=command.out or default_out(command.video), write_png=command.png, write_npy=command.npy,
+                             preview=command.preview, overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt,
+                             calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
+                             ply_every=command.ply_every, depth_preview=command.depth_preview,
+                             protected=tuple(p for p in inputs if p is not None), resume=command.resume)
     except ValueError as error:
-        fail(str(error))
+        raise RunError(str(error)) from error
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
                TimeElapsedColumn())
     try:
         with Progress(*columns, console=console) as bar:
-            task = bar.add_task("run", total=max_frames, fps=0.0)
+            task = bar.add_task("run", total=command.max_frames, fps=0.0)
             with DecoderLog() as decoder_log:
                 result = run_stream(runner, source, options, progress=lambda n, fps: bar.update(task, completed=n, fps=fps),
                                     decoder_log=decoder_log)
-    except OutputExistsError as error:
-        fail(str(error))
-    except (OSError, ValueError) as error:
-        fail(str(error))
+    except ValueError as error:  # a frame or a ground-truth file the run could not take
+        raise RunError(str(error)) from error
+    report_stream(result)
+    return result.exit_code
+
+
+def report_stream(result) -> None:
     for warning in result.stats.get("warnings", []):
         console.print(f"[yellow]warning:[/yellow] {warning}")
     if result.stats.get("fallback"):
@@ -142,23 +176,28 @@ def run(
     if result.interrupted:
         console.print(f"[yellow]stopped[/yellow] by {signal.Signals(result.interrupted).name} after {result.frames} frames; "
                       "rerun with --resume to continue")
-    if result.exit_code:
-        raise typer.Exit(result.exit_code)
 
 
-def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: str | None, *, k, providers, precision, keyframe_every,
-              threads, png, npy, preview, max_frames, fit) -> int:
-    from ..job_manifest import JobError
-    from ..many_streams import ManyStreamsRequest, run_many
-    from ..source_list import SourceListError, read_sources
+def many_streams(command: RunCommand) -> int:
+    """--videos: every source on Ray workers, one stream per worker at a time. Returns the exit code."""
+    from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+    from recsm_export.fleet.source_list import read_sources
 
+    given = command.given_for_one_stream()
+    if command.video is not None or command.right is not None or command.gt is not None:
+        raise RunError("--videos names every source (and its --right, --gt in a list file): drop --video, --right and --gt")
+    if given:
+        raise RunError(f"--videos does not take {', '.join(given)}: --calib and depth outputs are for one stream, and rerunning "
+                       "the command resumes the job")
+    if command.out is None:
+        raise RunError("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
     try:
-        request = ManyStreamsRequest(bundle, read_sources(videos), out, workers=workers, ray_address=ray_address, k=k,
-                                     providers=comma_list(providers) or None, precision=precision,
-                                     keyframe_every=keyframe_every, threads=threads, write_png=png, write_npy=npy,
-                                     preview=preview, max_frames=max_frames, fit=fit)
-    except (SourceListError, ValueError) as error:
-        fail(str(error))
+        request = ManyStreamsRequest(command.bundle, read_sources(command.videos), command.out, workers=command.workers,
+                                     ray_address=command.ray_address, providers=comma_list(command.providers) or None,
+                                     write_png=command.png, write_npy=command.npy, preview=command.preview,
+                                     max_frames=command.max_frames, **command.runner_options())
+    except ValueError as error:
+        raise RunError(str(error)) from error
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
                TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn())
     try:
@@ -166,10 +205,8 @@ def _run_many(bundle: Path, videos: Path, out: Path, workers: int, ray_address: 
             task = bar.add_task("streams", total=len(request.sources), frames=0)
             result = run_many(request, progress=lambda p: bar.update(task, completed=p.sources_finished, frames=p.frames),
                               log=lambda m: bar.console.print(m))
-    except BundleError as error:
-        fail(f"bundle failed verification: {error}")
-    except (OutputExistsError, JobError, RuntimeError, OSError) as error:
-        fail(str(error))
+    except RuntimeError as error:  # Ray could not start or lost the job
+        raise RunError(str(error)) from error
     job = result.manifest
     console.print(f"{job.count('done')} of {len(job.sources)} sources done ({len(result.skipped)} already done before), "
                   f"{result.frames_computed} frames in {result.seconds:.1f} s; job record {job.path}")

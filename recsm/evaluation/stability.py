@@ -1,0 +1,62 @@
+"""Is the recursion contractive? Two measurements a deployed stream depends on.
+
+- Perturbation growth: the closed loop run twice, from the keyframe's state and from it plus
+  uniform noise of +-amplitude px, compared on what each shows. A contractive step lets the difference die out; an amplifying
+  one turns the last bit of a seed (another runtime, another thread count) into pixels of
+  disagreement after a few frames.
+- Static scene: one frame fed again and again (a parked car, a robot standing still). The output
+  should settle (|d_n - d_(n-1)| -> 0) and not get worse than after the first step; otherwise
+  sensor noise on a live stream shows as flicker.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from recsm.data.synthetic import StereoClip
+from recsm.model.network import RecSM
+
+from . import metrics
+from .closed_loop import to_tensor
+
+
+@torch.no_grad()
+def perturbation_growth(model: RecSM, clip: StereoClip, k: int | None = None, amplitude: float = 0.01, seed: int = 0) -> dict:
+    """p99 and max of |run(seed) - run(seed + noise)| per frame over the clip, on the shown outputs (frame 0:
+    the two seeds themselves)."""
+    model.eval()
+    rng = np.random.default_rng(seed)
+    left0, right0 = to_tensor(clip.left[0]), to_tensor(clip.right[0])
+    start = model.keyframe(left0, right0)
+    noise = torch.from_numpy(rng.uniform(-amplitude, amplitude, start.shape).astype(np.float32))
+    a, b = start, start + noise
+    shown_a, shown_b = a, b
+    p99, worst = [], []
+    for index in range(len(clip)):
+        if index:
+            left, right = to_tensor(clip.left[index]), to_tensor(clip.right[index])
+            step_a, step_b = model.step(left, right, a, k=k), model.step(left, right, b, k=k)
+            (a, shown_a), (b, shown_b) = (step_a.state, step_a.shown), (step_b.state, step_b.shown)
+        gap = (shown_a - shown_b).abs().flatten().numpy()
+        p99.append(float(np.percentile(gap, 99)))
+        worst.append(float(gap.max()))
+    return {"amplitude": amplitude, "frames": len(clip), "p99_per_frame": p99, "max_per_frame": worst,
+            "p99_last": p99[-1], "max_last": worst[-1]}
+
+
+@torch.no_grad()
+def static_convergence(model: RecSM, clip: StereoClip, frame: int = 0, k: int | None = None, steps: int = 10) -> dict:
+    """The keyframe output of one frame, then `steps` steps on that same frame; changes and D1 of what is shown."""
+    model.eval()
+    left, right = to_tensor(clip.left[frame]), to_tensor(clip.right[frame])
+    gt, valid = clip.disparity[frame], clip.valid[frame]
+    current = model.step(left, right, None)
+    change_p99, d1 = [], []
+    for _ in range(steps):
+        following = model.step(left, right, current.state, k=k)
+        change_p99.append(float(np.percentile((following.shown - current.shown).abs().flatten().numpy(), 99)))
+        d1.append(metrics.d1(following.shown[0, 0].numpy(), gt, valid))
+        current = following
+    return {"frame": frame, "steps": steps, "change_p99_per_step": change_p99, "d1_per_step": d1,
+            "change_p99_last": change_p99[-1], "d1_first": d1[0], "d1_last": d1[-1]}

@@ -1,0 +1,301 @@
+"""A stereo rig's calibration: found from chessboard pairs, stored, and read back in three formats.
+
+- `calibrate_folder`: chessboard pairs -> corners (cv2.findChessboardCorners + cornerSubPix) ->
+  each camera (cv2.calibrateCamera) -> the pair (cv2.stereoCalibrate, intrinsics fixed) ->
+  rectification (cv2.stereoRectify).
+- `save_calibration` writes one OpenCV FileStorage YAML with the keys OpenCV's own stereo_calib
+  sample uses (M1 D1 M2 D2 R T R1 R2 P1 P2 Q) plus the image size and the RMS error.
+- `load_calibration` reads that file (or stereo_calib's own intrinsics + extrinsics keys in one
+  file), KITTI's `calib_cam_to_cam.txt` (cameras 02 and 03, raw or rectified), or a minimal YAML/JSON
+  of an already rectified rig: fx, baseline (metres), optionally cx, cy, width, height.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from recsm_export.errors import RunError
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm"}
+MIN_PAIRS = 5  # fewer views than this leave the focal length and distortion poorly determined
+
+
+class CalibrationError(RunError, ValueError):
+    """A calibration that cannot be made or read; the message names the file and the problem."""
+
+
+@dataclass
+class StereoCalibration:
+    image_size: tuple[int, int] | None  # (width, height) of the raw frames; None: any (minimal, rectified)
+    k1: np.ndarray | None = None  # 3x3 intrinsics of the left camera
+    d1: np.ndarray | None = None  # distortion coefficients
+    k2: np.ndarray | None = None
+    d2: np.ndarray | None = None
+    r: np.ndarray | None = None  # rotation of the right camera relative to the left
+    t: np.ndarray | None = None  # translation (metres)
+    r1: np.ndarray | None = None  # rectifying rotations
+    r2: np.ndarray | None = None
+    p1: np.ndarray | None = None  # 3x4 projections in the rectified frame
+    p2: np.ndarray | None = None
+    q: np.ndarray | None = None  # 4x4 disparity-to-depth reprojection
+    rms: float | None = None  # stereo RMS reprojection error (px)
+    source: str = ""
+    rectified: bool = False  # frames are already rectified: nothing to remap
+    rectified_size: tuple[int, int] | None = None  # (width, height) after rectification; None: image_size
+
+    @property
+    def output_size(self) -> tuple[int, int] | None:
+        return self.rectified_size or self.image_size
+
+    def check_frame_size(self, width: int, height: int) -> None:
+        """A frame size other than the calibrated one means the file belongs to another camera or mode."""
+        if self.image_size is not None and tuple(self.image_size) != (width, height):
+            raise CalibrationError(f"{self.source}: the calibration is for {self.image_size[0]}x{self.image_size[1]} frames, "
+                                   f"these are {width}x{height}")
+
+    @property
+    def fx(self) -> float:
+        return float(self.p1[0, 0])
+
+    @property
+    def baseline(self) -> float:
+        """Metres between the rectified camera centres: P2[0, 3] = -fx * baseline."""
+        return float(-self.p2[0, 3] / self.p2[0, 0])
+
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        return float(self.p1[0, 2]), float(self.p1[1, 2])
+
+
+@dataclass
+class CalibrationRun:
+    calibration: StereoCalibration
+    used: list[str]  # pair names whose board was found in both views
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (pair name, why)
+    left_rms: float = 0.0
+    right_rms: float = 0.0
+
+
+# --- finding the pairs and the corners ------------------------------------------------------------
+
+
+def find_pairs(folder: str | os.PathLike) -> list[tuple[str, Path, Path]]:
+    """(name, left, right) for every stereo pair in `folder`: `left/` and `right/` subfolders with the
+    same file names, or files named left<ID>.<ext> and right<ID>.<ext> side by side."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise CalibrationError(f"{root}: not a folder")
+    images = lambda d: {p.name: p for p in sorted(d.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
+    if (root / "left").is_dir() and (root / "right").is_dir():
+        lefts, rights = images(root / "left"), images(root / "right")
+        return [(name, lefts[name], rights[name]) for name in sorted(lefts) if name in rights]
+    files = images(root)
+    pairs = []
+    for name, path in files.items():
+        match = re.fullmatch(r"(?i)left(.*)", path.stem)
+        if not match:
+            continue
+        partner = next((p for n, p in files.items() if Path(n).stem.lower() == f"right{match.group(1)}".lower()), None)
+        if partner is not None:
+            pairs.append((path.stem[4:] or path.stem, path, partner))
+    return pairs
+
+
+def board_points(board: tuple[int, int], square: float) -> np.ndarray:
+    """The inner corners of a cols x rows board in its own plane (metres), in OpenCV's corner order."""
+    cols, rows = board
+    grid = np.zeros((rows * cols, 3), np.float32)
+    grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+    return grid
+
+
+def find_corners(image_bgr: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
+    grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
+    found, corners = cv2.findChessboardCorners(grey, board, cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not found:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    return cv2.cornerSubPix(grey, corners, (11, 11), (-1, -1), criteria)
+
+
+def calibrate_folder(folder: str | os.PathLike, board: tuple[int, int] = (9, 6), square: float = 0.025,
+                     min_pairs: int = MIN_PAIRS) -> CalibrationRun:
+    """Calibrate the rig from the chessboard pairs in `folder` (board: inner corners, cols x rows;
+    square: side in metres). Raises CalibrationError when too few pairs show the board."""
+    pairs = find_pairs(folder)
+    if not pairs:
+        raise CalibrationError(f"{folder}: no stereo pairs (expected left/ and right/ folders, or leftNN/rightNN images)")
+    object_points, left_points, right_points, used, skipped = [], [], [], [], []
+    size = None
+    for name, left_path, right_path in pairs:
+        left, right = cv2.imread(str(left_path)), cv2.imread(str(right_path))
+        if left is None or right is None:
+            skipped.append((name, "unreadable image"))
+            continue
+        if left.shape != right.shape:
+            skipped.append((name, f"left {left.shape[1]}x{left.shape[0]} and right {right.shape[1]}x{right.shape[0]} differ"))
+            continue
+        this_size = (left.shape[1], left.shape[0])
+        if size is not None and this_size != size:
+            skipped.append((name, f"{this_size[0]}x{this_size[1]}, the other pairs are {size[0]}x{size[1]}"))
+            continue
+        corners_left, corners_right = find_corners(left, board), find_corners(right, board)
+        if corners_left is None or corners_right is None:
+            where = "either view" if corners_left is None and corners_right is None else ("the left view" if corners_left is None else "the right view")
+            skipped.append((name, f"no {board[0]}x{board[1]} chessboard found in {where}"))
+            continue
+        size = this_size
+        object_points.append(board_points(board, square))
+        left_points.append(corners_left)
+        right_points.append(corners_right)
+        used.append(name)
+    if len(used) < min_pairs:
+        reasons = "; ".join(f"{n}: {why}" for n, why in skipped[:5])
+        raise CalibrationError(f"{folder}: the board was found in {len(used)} of {len(pairs)} pairs, at least {min_pairs} are needed"
+                               + (f" ({reasons})" if reasons else ""))
+    left_rms, k1, d1, _, _ = cv2.calibrateCamera(object_points, left_points, size, None, None)
+    right_rms, k2, d2, _, _ = cv2.calibrateCamera(object_points, right_points, size, None, None)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-6)
+    rms, k1, d1, k2, d2, r, t, _, _ = cv2.stereoCalibrate(object_points, left_points, right_points, k1, d1, k2, d2, size,
+                                                         flags=cv2.CALIB_FIX_INTRINSIC, criteria=criteria)
+    r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(k1, d1, k2, d2, size, r, t, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    calibration = StereoCalibration(size, k1, d1, k2, d2, r, t, r1, r2, p1, p2, q, float(rms), source=str(folder))
+    return CalibrationRun(calibration, used, skipped, float(left_rms), float(right_rms))
+
+
+# --- the file ---------------------------------------------------------------------------------------
+
+_MATRICES = ("M1", "D1", "M2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q")
+_FIELDS = ("k1", "d1", "k2", "d2", "r", "t", "r1", "r2", "p1", "p2", "q")
+
+
+def save_calibration(path: str | os.PathLike, calibration: StereoCalibration) -> Path:
+    """OpenCV FileStorage YAML, written whole (a temporary name, then a rename)."""
+    path = Path(path)
+    if path.suffix.lower() not in (".yaml", ".yml", ".xml"):
+        raise CalibrationError(f"{path}: the calibration file must end in .yaml, .yml or .xml (OpenCV FileStorage)")
+    temporary = path.with_name(f".{path.stem}.partial{path.suffix}")
+    storage = cv2.FileStorage(str(temporary), cv2.FILE_STORAGE_WRITE)
+    if not storage.isOpened():
+        raise CalibrationError(f"{path}: cannot write there")
+    storage.write("image_width", int(calibration.image_size[0]))
+    storage.write("image_height", int(calibration.image_size[1]))
+    for key, name in zip(_MATRICES, _FIELDS):
+        storage.write(key, np.asarray(getattr(calibration, name), np.float64))
+    storage.write("rms", float(calibration.rms if calibration.rms is not None else -1.0))
+    storage.release()
+    os.replace(temporary, path)
+    return path
+
+
+def load_calibration(path: str | os.PathLike) -> StereoCalibration:
+    """Read a calibration in any of the three formats; CalibrationError names a missing key or a bad file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such calibration file")
+    text = path.read_text(errors="replace")
+    if re.search(r"^\s*P_rect_02\s*:", text, re.MULTILINE) or re.search(r"^\s*K_02\s*:", text, re.MULTILINE):
+        return _load_kitti(path, text)
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise CalibrationError(f"{path}: not valid JSON ({error})") from error
+        return _minimal(path, data)
+    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    if not storage.isOpened():
+        raise CalibrationError(f"{path}: not an OpenCV FileStorage file, a KITTI calib_cam_to_cam.txt or a JSON calibration")
+    try:
+        if not storage.getNode("P1").empty() or not storage.getNode("M1").empty():
+            return _load_opencv(path, storage)
+        data = {key: storage.getNode(key).real() for key in ("fx", "baseline", "cx", "cy", "width", "height")
+                if not storage.getNode(key).empty()}
+        return _minimal(path, data)
+    finally:
+        storage.release()
+
+
+def _load_opencv(path: Path, storage) -> StereoCalibration:
+    values = {}
+    for key, name in zip(_MATRICES, _FIELDS):
+        node = storage.getNode(key)
+        if node.empty():
+            raise CalibrationError(f"{path}: missing key {key!r} (needs {', '.join(_MATRICES)}, image_width, image_height)")
+        values[name] = node.mat()
+    for key in ("image_width", "image_height"):
+        if storage.getNode(key).empty():
+            raise CalibrationError(f"{path}: missing key {key!r}")
+    size = (int(storage.getNode("image_width").real()), int(storage.getNode("image_height").real()))
+    rms_node = storage.getNode("rms")
+    rms = None if rms_node.empty() or rms_node.real() < 0 else float(rms_node.real())
+    calibration = StereoCalibration(size, **values, rms=rms, source=str(path))
+    _check_shapes(path, calibration)
+    return calibration
+
+
+def _check_shapes(path: Path, c: StereoCalibration) -> None:
+    expected = {"k1": (3, 3), "k2": (3, 3), "r": (3, 3), "r1": (3, 3), "r2": (3, 3), "p1": (3, 4), "p2": (3, 4), "q": (4, 4)}
+    for name, shape in expected.items():
+        value = getattr(c, name)
+        if value is not None and value.shape != shape:
+            raise CalibrationError(f"{path}: {name.upper()} is {value.shape[0]}x{value.shape[1] if value.ndim > 1 else 1}, expected {shape[0]}x{shape[1]}")
+    if c.p2 is not None and not c.p2[0, 3] < 0:
+        raise CalibrationError(f"{path}: P2[0,3] must be -fx * baseline < 0 (the right camera to the right of the left one)")
+
+
+def _minimal(path: Path, data: dict) -> StereoCalibration:
+    for key in ("fx", "baseline"):
+        if key not in data:
+            raise CalibrationError(f"{path}: missing key {key!r} (a minimal calibration needs fx and baseline, in pixels and metres)")
+    fx, baseline = float(data["fx"]), float(data["baseline"])
+    if not (fx > 0 and baseline > 0):
+        raise CalibrationError(f"{path}: fx ({fx}) and baseline ({baseline}) must be positive")
+    size = (int(data["width"]), int(data["height"])) if "width" in data and "height" in data else None
+    cx = float(data.get("cx", (size[0] - 1) / 2 if size else 0.0))
+    cy = float(data.get("cy", (size[1] - 1) / 2 if size else 0.0))
+    p1 = np.array([[fx, 0, cx, 0], [0, fx, cy, 0], [0, 0, 1, 0]], np.float64)
+    p2 = p1.copy()
+    p2[0, 3] = -fx * baseline
+    q = np.array([[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, fx], [0, 0, 1 / baseline, 0]], np.float64)
+    return StereoCalibration(size, p1=p1, p2=p2, q=q, source=str(path), rectified=True)
+
+
+def _load_kitti(path: Path, text: str) -> StereoCalibration:
+    values = {}
+    for line in text.splitlines():
+        key, _, rest = line.partition(":")
+        try:
+            values[key.strip()] = np.array([float(v) for v in rest.split()], np.float64)
+        except ValueError:
+            continue  # calib_time and other text fields
+
+    def need(key: str, count: int) -> np.ndarray:
+        if key not in values:
+            raise CalibrationError(f"{path}: missing key {key!r} (KITTI calib_cam_to_cam.txt, cameras 02 and 03)")
+        if values[key].size != count:
+            raise CalibrationError(f"{path}: {key} has {values[key].size} numbers, expected {count}")
+        return values[key]
+
+    p1, p2 = need("P_rect_02", 12).reshape(3, 4), need("P_rect_03", 12).reshape(3, 4)
+    # KITTI's P_rect_0x put the rectified camera 0 at the origin: the 02-03 baseline is their difference.
+    baseline = (p1[0, 3] - p2[0, 3]) / p1[0, 0]
+    fx, cx, cy = p1[0, 0], p1[0, 2], p1[1, 2]
+    p1_left = np.array([[fx, 0, cx, 0], [0, p1[1, 1], cy, 0], [0, 0, 1, 0]], np.float64)
+    p2_left = p1_left.copy()
+    p2_left[0, 3] = -fx * baseline
+    q = np.array([[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, fx], [0, 0, 1 / baseline, 0]], np.float64)
+    size = tuple(int(v) for v in need("S_rect_02", 2))
+    raw = all(k in values for k in ("K_02", "D_02", "R_rect_02", "K_03", "D_03", "R_rect_03", "S_02"))
+    if not raw:
+        return StereoCalibration(size, p1=p1_left, p2=p2_left, q=q, source=str(path), rectified=True)
+    raw_size = tuple(int(v) for v in need("S_02", 2))
+    return StereoCalibration(raw_size, k1=need("K_02", 9).reshape(3, 3), d1=need("D_02", 5), k2=need("K_03", 9).reshape(3, 3),
+                             d2=need("D_03", 5), r1=need("R_rect_02", 9).reshape(3, 3), r2=need("R_rect_03", 9).reshape(3, 3),
+                             p1=p1_left, p2=p2_left, q=q, source=str(path), rectified_size=size)

@@ -1,0 +1,119 @@
+"""Stage 5: the deployable bundle directory (DESIGN section 3), written atomically.
+
+Everything is written into a temporary sibling directory; only a complete, validated bundle is
+renamed into place. An existing bundle at the destination is left untouched by a failed export
+and replaced as a whole by a successful one. Verification lives in runtime/manifest.py (load_manifest),
+so the standalone runner.py and the toolkit verify bundles with the same code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+from recsm import staging as _staging
+from recsm.staging import NotOursError, recover_leftovers, staging_directory  # noqa: F401  (the export's staging)
+from recsm_export.runtime import depth, manifest, providers, runner
+from recsm_export.runtime.manifest import MANIFEST, Manifest, load_manifest, sha256_file
+
+WHAT = "a RecSM bundle (no manifest.json)"
+# What a bundle carries of the runtime (recsm_export/runtime/): its file in the bundle -> the module copied there.
+RUNTIME_FILES = {"runner.py": runner, runner.PROVIDERS_FILE: providers, runner.MANIFEST_FILE: manifest, "recsm_depth.py": depth}
+
+
+def is_bundle(folder: Path) -> bool:
+    """A previous export's bundle: the only kind of directory an export may replace."""
+    return (Path(folder) / MANIFEST).is_file()
+
+
+def check_destination(destination: Path) -> None:
+    """Refuse early (before minutes of export) a destination that is not ours to replace."""
+    _staging.check_replaceable(destination, is_bundle, WHAT)
+
+
+def commit(staging: Path, destination: Path) -> Path:
+    return _staging.commit(staging, destination, is_bundle, WHAT)
+
+
+def load(path: str | os.PathLike) -> Manifest:
+    """Verify a bundle (schema, presence, sizes, sha256, paths inside it) and return its manifest."""
+    return load_manifest(path)
+
+
+def write_runner(staging: Path) -> list[str]:
+    """Verbatim copies of the runtime's modules (numpy + onnxruntime only). Returns their names."""
+    for name, module in RUNTIME_FILES.items():
+        shutil.copyfile(module.__file__, staging / name)
+    return list(RUNTIME_FILES)
+
+
+def file_table(staging: Path, names: list[str]) -> dict:
+    return {name: {"sha256": sha256_file(staging / name), "bytes": (staging / name).stat().st_size} for name in sorted(names)}
+
+
+def write_json(path: Path, data) -> None:
+    path.write_text(json.dumps(data, indent=1, sort_keys=False, default=str) + "\n")
+
+
+def bundle_readme(manifest: Manifest) -> str:
+    def what(graph) -> str:
+        outputs = ", ".join(p.name for p in graph.outputs)
+        if graph.is_keyframe:
+            return f"keyframe: (left, right) -> {outputs}"
+        return "step K=%d: (left, right, prev_disp) -> %s" % (graph.k, outputs)
+
+    graphs = "\n".join(f"| `{g.file}` | {what(g)} | {g.nodes_after} |" for g in manifest.graphs.values())
+    inp = manifest.input
+    size = "dynamic (multiple of %d)" % inp.padding_multiple if inp.dynamic else f"{inp.height}x{inp.width}"
+    trained = manifest.model["weights"]
+
+    def session_row(entry) -> str:
+        ms = entry.step_median_ms
+        step_files = ", ".join(f"`{f}`" for name, f in sorted(entry.files.items()) if not manifest.graphs[name].is_keyframe)
+        return f"| {entry.provider} | {entry.precision} | {step_files or '-'} | {'-' if ms is None else f'{ms:.1f}'} |"
+
+    sessions = "\n".join(session_row(e) for e in manifest.sessions)
+    refused = [c for c in manifest.variants.get("candidates", []) if not c["accepted"]]
+    state_text = ("\nThe graphs also output `state`, the recursion's own disparity: feed it, not `disp`, back as the next "
+                  "step's `prev_disp`\n(the runner does). `disp` is what to show: the same estimate with a photometric "
+                  "term that settles each\ndepth edge by the right view, kept out of the recursion because there it "
+                  "would amplify noise.") if manifest.separate_state else ""
+    refused_text = "".join(f"\n- refused: {c['provider']} ({c['precision']}): {c['refused_because']}" for c in refused)
+    return f"""# RecSM bundle
+
+Recursive video stereo matching (RecSM), exported by recsm-deploy {manifest.provenance['versions'].get('recsm-deploy')}.
+Weights: {trained}. Opset {manifest.opset}. Input size: {size}.
+
+| graph | what | nodes |
+|---|---|---|
+{graphs}
+
+Inputs: RGB (not BGR), float32 in 0..255, NCHW, rectified; normalisation happens inside the graphs.
+Output: left-view disparity in pixels.{state_text}
+
+## Run it (numpy + onnxruntime only)
+
+```python
+from runner import StreamRunner          # this folder's runner.py, a copy of recsm_export/runtime/runner.py
+runner = StreamRunner.open(".")          # verifies every file's sha256 first
+disp = runner.step(left_rgb, right_rgb)  # HxWx3 uint8 -> HxW float32 pixels; state is kept inside
+runner.reset()                           # e.g. after a scene cut; the next frame runs init.onnx
+
+from recsm_depth import depth_from_disparity, point_cloud   # metres and point clouds, numpy only
+depth_m = depth_from_disparity(disp, fx, baseline)          # fx: rectified px; baseline: metres; 0 = invalid
+```
+
+`runner.py` needs `recsm_providers.py` (the execution providers it may use) and `recsm_manifest.py` (the\nmanifest's reader; `docs/bundle-format.md` in recsm-deploy documents every field) beside it.
+
+## Sessions the runner picks from (fastest first; `StreamRunner.open(".", precision="int8")` names one)
+
+| provider | precision | step graphs | largest step ms |
+|---|---|---|---|
+{sessions}
+{refused_text}
+
+`validation.json` holds the torch-vs-ONNX Runtime comparison (open and closed loop), `profile.json`
+the timings per provider, `manifest.json` what to load, how to preprocess and where it came from.
+"""

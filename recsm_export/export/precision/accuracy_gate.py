@@ -1,0 +1,99 @@
+"""The accuracy gate: a precision variant stays in a bundle only if its closed-loop D1 against
+ground truth is within ACCURACY_MARGIN_POINTS of the fp32 graphs' on the same frames.
+
+Numerical validation (validate.py) says how far a variant is from torch; this says whether that
+distance costs a user anything. Both clip sets are run as a deployment runs them: the keyframe
+graph on frame 0, then the step graph fed its own state, frames placed into the graph's fixed
+size as the runner places them (FrameGeometry, padded).
+
+- synthetic: the reserved evaluation seeds, generated at the bundle's size; D1 over frames 1..N-1
+  (frame 0 is the keyframe graph's, the same in every variant), as recsm-eval reports them.
+- aloe: the real Aloe clip built by its protocol (../shared/data/aloe/README.md), where its files
+  are installed (opencv-doc); D1 over all 30 frames, holes as errors, as the protocol says. Absent,
+  the gate says so and judges on the synthetic set alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from recsm.data.aloe import aloe_clip, find_aloe
+from recsm.data.synthetic import EVAL_SEEDS, StereoClip, generate_clip
+from recsm.evaluation import metrics
+from recsm_export.runtime.runner import FrameGeometry, shown_and_state
+
+from .table import ACCURACY_MARGIN_POINTS
+
+GATE_SEEDS = EVAL_SEEDS[:4]
+
+
+@dataclass
+class GateClips:
+    synthetic: list[StereoClip]
+    aloe: StereoClip | None
+    notes: list[str] = field(default_factory=list)  # e.g. why Aloe is not part of the gate
+
+
+def gate_clips(height: int, width: int, frames: int, aloe_folder=None) -> GateClips:
+    """The clips every variant of one bundle is judged on (made once per export)."""
+    synthetic = [generate_clip(seed, height, width, frames) for seed in GATE_SEEDS]
+    try:
+        return GateClips(synthetic, aloe_clip(find_aloe(aloe_folder)))
+    except (FileNotFoundError, ValueError) as error:
+        return GateClips(synthetic, None, [f"Aloe clip not in the gate: {error}"])
+
+
+@dataclass
+class AccuracyFigures:
+    synthetic_d1: float  # mean D1 over the synthetic clips' frames 1..N-1, fraction
+    aloe_d1: float | None  # mean D1 over the Aloe clip's frames, fraction; None without it
+
+    def to_dict(self) -> dict:
+        return {"synthetic_d1_percent": round(100 * self.synthetic_d1, 3),
+                "aloe_d1_percent": None if self.aloe_d1 is None else round(100 * self.aloe_d1, 3)}
+
+
+def _closed_loop(keyframe, step, clip: StereoClip, geometry: FrameGeometry) -> list[np.ndarray]:
+    """Predictions (what is shown) at the clip's size: keyframe session on frame 0, then the step session on its own state."""
+    h, w = clip.left.shape[1:3]
+    placement = geometry.place(h, w)
+    key_inputs = [i.name for i in keyframe.get_inputs()]
+    step_inputs = [i.name for i in step.get_inputs()]
+    predictions, state = [], None
+    for left, right in zip(clip.left, clip.right):
+        l, r = geometry.image_to_graph(left, placement), geometry.image_to_graph(right, placement)
+        if state is None:
+            shown, state = shown_and_state(keyframe.run(None, dict(zip(key_inputs, (l, r)))))
+        else:
+            shown, state = shown_and_state(step.run(None, dict(zip(step_inputs, (l, r, state)))))
+        predictions.append(geometry.disparity_from_graph(shown, placement, h, w))
+    return predictions
+
+
+def measure(keyframe, step, clips: GateClips, graph_height: int, graph_width: int, multiple: int) -> AccuracyFigures:
+    """Closed-loop D1 of one (keyframe session, step session) pair on the gate's clips."""
+    geometry = FrameGeometry([1, 3, graph_height, graph_width], multiple, "pad")
+    scores = []
+    for clip in clips.synthetic:
+        predictions = _closed_loop(keyframe, step, clip, geometry)
+        scores += [metrics.d1(p, clip.disparity[t], clip.valid[t]) for t, p in enumerate(predictions) if t > 0]
+    aloe = None
+    if clips.aloe is not None:
+        predictions = _closed_loop(keyframe, step, clips.aloe, geometry)
+        aloe = float(np.mean([metrics.d1(p, clips.aloe.disparity[t], clips.aloe.valid[t]) for t, p in enumerate(predictions)]))
+    return AccuracyFigures(float(np.mean(scores)), aloe)
+
+
+def verdict(variant: AccuracyFigures, fp32: AccuracyFigures, margin_points: float = ACCURACY_MARGIN_POINTS) -> str:
+    """"" when the variant passes, else the figures that refuse it."""
+    failures = []
+    pairs = [("synthetic", variant.synthetic_d1, fp32.synthetic_d1), ("Aloe", variant.aloe_d1, fp32.aloe_d1)]
+    for name, mine, reference in pairs:
+        if mine is None or reference is None:
+            continue
+        if not np.isfinite(mine) or 100 * (mine - reference) > margin_points:
+            failures.append(f"{name} closed-loop D1 {100 * mine:.2f} % against fp32's {100 * reference:.2f} % "
+                            f"(+{100 * (mine - reference):.2f} points, limit +{margin_points:g})")
+    return "; ".join(failures)

@@ -1,0 +1,71 @@
+"""The Ray side of a many-stream job: Ray started locally on 127.0.0.1 (or joined at an address)
+and `StreamWorker` actors, each holding its own sessions. Ray is imported here only, so the rest
+of the toolkit works without the `[ray]` extra."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+
+class RayWorkers:
+    """Start (or join) Ray and make stream workers, one Ray actor each."""
+
+    def __init__(self, request):  # a many_streams.ManyStreamsRequest
+        if request.ray_address is None:
+            # Ray swaps 127.0.0.1 for a routable address unless it runs as a single-machine "cluster";
+            # that switch is read from the environment when Ray is imported (and kept in ray_constants).
+            os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+        try:
+            import ray
+            from ray._private import ray_constants
+        except ImportError as error:
+            raise RuntimeError("many streams run on Ray: pip install 'recsm-deploy[ray]'") from error
+        if request.ray_address is None:
+            ray_constants.ENABLE_RAY_CLUSTER = False  # when Ray was imported before the environment said so
+        from .worker import StreamWorker
+
+        self.ray = ray
+        if request.ray_address is None:
+            cores = os.cpu_count() or 1
+            ray.init(num_cpus=max(cores, request.workers), include_dashboard=False, _node_ip_address="127.0.0.1",
+                     log_to_driver=False, configure_logging=False)
+            threads = request.threads or max(1, cores // request.workers)
+        else:
+            ray.init(address=request.ray_address, log_to_driver=False, configure_logging=False)
+            threads = request.threads
+        self.address = ray.get_runtime_context().gcs_address
+        if request.ray_address is None and not self.address.startswith("127.0.0.1:"):
+            ray.shutdown()
+            raise RuntimeError(f"the local Ray came up on {self.address}, not on 127.0.0.1; start it yourself "
+                               "(ray start --head --node-ip-address 127.0.0.1) and pass --ray-address")
+        self.actor_class = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(StreamWorker)
+        self.runner_options = {"providers": request.providers, "k": request.k, "precision": request.precision,
+                               "keyframe_every": request.keyframe_every,
+                               "threads": threads, "fit": request.fit}
+        self.output_options = {"write_png": request.write_png, "write_npy": request.write_npy, "preview": request.preview,
+                               "max_frames": request.max_frames}
+        self.bundle = str(Path(request.bundle).absolute())
+
+    def start(self, stop, timeout_s: float = 300.0):
+        """(actor, pid) of a ready worker (its sessions are created before it takes a stream), or
+        (None, None) when `stop` was signalled while waiting. RuntimeError if it cannot start."""
+        actor = self.actor_class.remote(self.bundle, self.runner_options, self.output_options)
+        ready_ref, deadline = actor.pid.remote(), time.monotonic() + timeout_s
+        while stop.signal is None:
+            ready, _ = self.ray.wait([ready_ref], timeout=0.5)
+            if ready:
+                try:
+                    return actor, self.ray.get(ready_ref)
+                except self.ray.exceptions.RayError as error:  # e.g. the bundle or a provider missing on that machine
+                    raise RuntimeError(f"a worker could not start: {error}") from error
+            if time.monotonic() > deadline:
+                self.ray.kill(actor)
+                raise RuntimeError(f"a worker did not start within {timeout_s:.0f} s: does the cluster have a free CPU "
+                                   "for each of the --workers?")
+        self.ray.kill(actor)
+        return None, None
+
+    def shutdown(self) -> None:
+        self.ray.shutdown()

@@ -1,0 +1,168 @@
+"""recsm-run's outputs, one class per format: a new format is one more class.
+
+Every sink writes each frame's file whole (a temporary name, fsync, rename), so a kill or a full
+disk never leaves a truncated file under a real name; videos are written under a temporary name
+and renamed when the run closes them.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from recsm.data.disparity_io import write_kitti_png, write_png
+from recsm.staging import write_file_atomically
+from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.runtime.depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
+
+
+def colorize(values: np.ndarray, scale_max: float) -> np.ndarray:
+    """Perceptually uniform colour map (inferno) over a fixed 0..scale_max range -> BGR uint8."""
+    normalized = np.clip(values / max(scale_max, 1e-6), 0, 1)
+    return cv2.applyColorMap((normalized * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+
+
+class Sink:
+    """Receives every frame in order; `close` finishes what it writes."""
+
+    def write(self, index: int, left: np.ndarray, disparity: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class _PerFrameFiles(Sink):
+    def __init__(self, folder: Path, suffix: str):
+        self.folder, self.suffix = Path(folder), suffix
+        self.folder.mkdir(exist_ok=True)
+
+    def path(self, index: int) -> Path:
+        return self.folder / f"{index:06d}{self.suffix}"
+
+
+class KittiPngSink(_PerFrameFiles):
+    """disp/NNNNNN.png: KITTI 16-bit disparity (x256, 0 = invalid)."""
+
+    def __init__(self, out: Path):
+        super().__init__(out / "disp", ".png")
+
+    def write(self, index, left, disparity):
+        write_kitti_png(self.path(index), disparity)
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    return buffer.getvalue()
+
+
+class NpySink(_PerFrameFiles):
+    """npy/NNNNNN.npy: float32 disparity in pixels."""
+
+    def __init__(self, out: Path):
+        super().__init__(out / "npy", ".npy")
+
+    def write(self, index, left, disparity):
+        write_file_atomically(self.path(index), _npy_bytes(disparity))
+
+
+class _DepthSink(_PerFrameFiles):
+    def __init__(self, folder: Path, suffix: str, calibration: StereoCalibration):
+        super().__init__(folder, suffix)
+        self.calibration = calibration
+
+    def depth(self, disparity: np.ndarray) -> np.ndarray:
+        return depth_from_disparity(disparity, self.calibration.fx, self.calibration.baseline)
+
+
+class DepthPngSink(_DepthSink):
+    """depth/NNNNNN.png: 16-bit depth in millimetres, 0 = invalid."""
+
+    def __init__(self, out: Path, calibration: StereoCalibration):
+        super().__init__(out / "depth", ".png", calibration)
+
+    def write(self, index, left, disparity):
+        write_png(self.path(index), depth_png_millimetres(self.depth(disparity)))
+
+
+class DepthNpySink(_DepthSink):
+    """depth_npy/NNNNNN.npy: float32 depth in metres, 0 = invalid."""
+
+    def __init__(self, out: Path, calibration: StereoCalibration):
+        super().__init__(out / "depth_npy", ".npy", calibration)
+
+    def write(self, index, left, disparity):
+        write_file_atomically(self.path(index), _npy_bytes(self.depth(disparity)))
+
+
+class PointCloudSink(_PerFrameFiles):
+    """ply/NNNNNN.ply every `every` frames: the valid pixels in metres, coloured by the left image."""
+
+    def __init__(self, out: Path, calibration: StereoCalibration, every: int):
+        super().__init__(out / "ply", ".ply")
+        self.calibration, self.every = calibration, every
+
+    def write(self, index, left, disparity):
+        if index % self.every == 0:
+            points, colours = point_cloud(disparity, self.calibration.q, colours=left)
+            write_ply(self.path(index), points, colours)
+
+
+class _VideoSink(Sink):
+    """A video of the left frame beside a colourised map, renamed into place when closed."""
+
+    def __init__(self, path: Path, fps: float):
+        self.path, self.fps = Path(path), fps
+        self.temporary = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        self.video = None
+        self.scale = None
+
+    def picture(self, disparity: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def write(self, index, left, disparity):
+        frame = np.concatenate([cv2.cvtColor(left, cv2.COLOR_RGB2BGR), self.picture(disparity)], axis=1)
+        if self.video is None:
+            self.video = cv2.VideoWriter(str(self.temporary), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (frame.shape[1], frame.shape[0]))
+            if not self.video.isOpened():
+                raise OSError(f"{self.path}: cannot open an mp4v video writer")
+        self.video.write(frame)
+
+    def close(self) -> None:
+        if self.video is not None:
+            self.video.release()
+            os.replace(self.temporary, self.path)
+
+
+class PreviewSink(_VideoSink):
+    """preview.mp4: disparity on one colour scale, fixed by the first frame (its 99th percentile, +25 %)."""
+
+    def __init__(self, out: Path, fps: float):
+        super().__init__(out / "preview.mp4", fps)
+
+    def picture(self, disparity):
+        if self.scale is None:
+            finite = disparity[np.isfinite(disparity)]
+            self.scale = float(np.percentile(finite, 99) * 1.25) if finite.size else 1.0
+        return colorize(disparity, self.scale)
+
+
+class DepthPreviewSink(_VideoSink):
+    """depth_preview.mp4: nearness (near is bright) relative to the first frame's 95th-percentile depth."""
+
+    def __init__(self, out: Path, fps: float, calibration: StereoCalibration):
+        super().__init__(out / "depth_preview.mp4", fps)
+        self.calibration = calibration
+
+    def picture(self, disparity):
+        depth = depth_from_disparity(disparity, self.calibration.fx, self.calibration.baseline)
+        if self.scale is None:
+            valid = depth[depth > 0]
+            self.scale = float(np.percentile(valid, 95)) if valid.size else 1.0
+        nearness = np.where(depth > 0, self.scale / np.maximum(depth, 1e-6), 0.0)
+        return colorize(nearness, 4.0)

@@ -1,0 +1,192 @@
+"""Stereo input streams for recsm-run: a side-by-side video, a pair of videos, or image folders.
+
+Each source yields (index, left RGB, right RGB) and records problems it met without losing the
+frames before them: `truncated_at` (a frame that failed to decode mid-stream) and
+`length_mismatch` (left and right of different lengths; the common frames are used).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from recsm_export.errors import RunError
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff"}
+FOLDER_LAYOUTS = (("left", "right"), ("image_2", "image_3"))
+
+
+class StreamError(RunError, ValueError):
+    """Input that cannot be read as stereo frames; the message names the file and the problem."""
+
+
+@dataclass
+class StreamProblems:
+    truncated_at: int | None = None  # index of the first frame that failed to decode
+    truncated_detail: str = ""
+    length_mismatch: tuple[int, int] | None = None  # (left frames, right frames)
+    notes: list[str] = field(default_factory=list)
+
+
+def _rgb(frame_bgr: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+
+
+class _Video:
+    def __init__(self, path: Path):
+        if not path.exists():
+            raise StreamError(f"{path}: no such file")
+        if not path.is_file():
+            raise StreamError(f"{path}: not a file")
+        if not os.access(path, os.R_OK):
+            raise StreamError(f"{path}: not readable (permission denied)")
+        self.path = path
+        self.capture = cv2.VideoCapture(str(path))
+        ok, first = self.capture.read() if self.capture.isOpened() else (False, None)
+        if not ok or first is None:
+            self.capture.release()
+            raise StreamError(f"{path}: not a readable video (OpenCV could not decode a first frame)")
+        self.first = first
+        self.declared = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 10.0
+
+    def frames(self, problems: StreamProblems) -> Iterator[np.ndarray]:
+        yield self.first
+        index = 1
+        while True:
+            ok, frame = self.capture.read()
+            if not ok or frame is None:
+                if self.declared and index < self.declared:
+                    problems.truncated_at = index if problems.truncated_at is None else min(problems.truncated_at, index)
+                    problems.truncated_detail = f"{self.path.name}: frame {index} of {self.declared} failed to decode"
+                break
+            yield frame
+            index += 1
+        self.capture.release()
+
+
+class StereoSource:
+    """Base: `describe`, `fps`, `frame_size`, iteration of (index, left, right)."""
+
+    kind = ""
+    fps = 10.0
+
+    def __init__(self):
+        self.problems = StreamProblems()
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        raise NotImplementedError
+
+    def frame_name(self, index: int) -> str:
+        """What ground truth for this frame is called (its file stem): the frame number for videos."""
+        return f"{index:06d}"
+
+    def known_names(self) -> list[str] | None:
+        """Every frame's name when the source knows them up front (None for a video)."""
+        return None
+
+
+class SideBySideVideo(StereoSource):
+    kind = "side-by-side video"
+
+    def __init__(self, path: Path):
+        super().__init__()
+        self.video = _Video(path)
+        self.fps = self.video.fps
+        h, w = self.video.first.shape[:2]
+        if w % 2:
+            raise StreamError(f"{path}: side-by-side width {w} is odd, so it cannot be split into equal left/right halves")
+        self.frame_size = (h, w // 2)
+
+    def __iter__(self):
+        half = self.frame_size[1]
+        for index, frame in enumerate(self.video.frames(self.problems)):
+            yield index, _rgb(frame[:, :half]), _rgb(frame[:, half:])
+
+
+class VideoPair(StereoSource):
+    kind = "video pair"
+
+    def __init__(self, left: Path, right: Path):
+        super().__init__()
+        self.left, self.right = _Video(left), _Video(right)
+        self.fps = self.left.fps
+        if self.left.first.shape != self.right.first.shape:
+            raise StreamError(f"left {left} is {self.left.first.shape[1]}x{self.left.first.shape[0]}, "
+                              f"right {right} is {self.right.first.shape[1]}x{self.right.first.shape[0]}: sizes must match")
+        self.frame_size = self.left.first.shape[:2]
+        if self.left.declared and self.right.declared and self.left.declared != self.right.declared:
+            self.problems.length_mismatch = (self.left.declared, self.right.declared)
+
+    def __iter__(self):
+        lefts, rights = self.left.frames(self.problems), self.right.frames(self.problems)
+        for index, (l, r) in enumerate(zip(lefts, rights)):
+            yield index, _rgb(l), _rgb(r)
+
+
+class ImageFolders(StereoSource):
+    kind = "image folders"
+
+    def __init__(self, root: Path):
+        super().__init__()
+        for left_name, right_name in FOLDER_LAYOUTS:
+            if (root / left_name).is_dir() and (root / right_name).is_dir():
+                break
+        else:
+            raise StreamError(f"{root}: expected left/ + right/ or image_2/ + image_3/ folders")
+        self.left_files = _images(root / left_name)
+        self.right_files = _images(root / right_name)
+        if not self.left_files or not self.right_files:
+            empty = root / (left_name if not self.left_files else right_name)
+            raise StreamError(f"{empty}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+        if len(self.left_files) != len(self.right_files):
+            self.problems.length_mismatch = (len(self.left_files), len(self.right_files))
+        first_l, first_r = _read_image(self.left_files[0]), _read_image(self.right_files[0])
+        if first_l is None or first_r is None:
+            raise StreamError(f"{self.left_files[0] if first_l is None else self.right_files[0]}: not a readable image")
+        if first_l.shape != first_r.shape:
+            raise StreamError(f"{self.left_files[0].name}: left is {first_l.shape[1]}x{first_l.shape[0]}, "
+                              f"right is {first_r.shape[1]}x{first_r.shape[0]}: sizes must match")
+        self.frame_size = first_l.shape[:2]
+
+    def frame_name(self, index: int) -> str:
+        return self.left_files[index].stem
+
+    def known_names(self) -> list[str]:
+        return [p.stem for p in self.left_files[: len(self.right_files)]]
+
+    def __iter__(self):
+        for index, (lf, rf) in enumerate(zip(self.left_files, self.right_files)):
+            l, r = _read_image(lf), _read_image(rf)
+            if l is None or r is None:
+                self.problems.truncated_at = index
+                self.problems.truncated_detail = f"{(lf if l is None else rf).name}: frame {index} is not a readable image"
+                return
+            if l.shape != r.shape or l.shape[:2] != self.frame_size:
+                self.problems.truncated_at = index
+                self.problems.truncated_detail = f"frame {index} ({lf.name}) has a different size from frame 0"
+                return
+            yield index, _rgb(l), _rgb(r)
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+
+
+def _read_image(path: Path):
+    """BGR uint8, or None if the file cannot be decoded."""
+    return cv2.imread(str(path), cv2.IMREAD_COLOR)
+
+
+def open_source(video: Path, right: Path | None = None) -> StereoSource:
+    video = Path(video)
+    if right is not None:
+        return VideoPair(video, Path(right))
+    if video.is_dir():
+        return ImageFolders(video)
+    return SideBySideVideo(video)
