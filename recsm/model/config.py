@@ -27,19 +27,38 @@ RETIRED_FIELDS = {"dom_photometric": True, "dom_image_detail": False, "keyframe_
 
 @dataclass(frozen=True)
 class BackboneConfig:
-    """Feature pyramid: a residual CNN with stages at 1/4, 1/8, 1/16 (and 1/32 for ResNet-50) + FPN."""
+    """Feature pyramid: a trunk with outputs at 1/4, 1/8, 1/16 (and 1/32 for ResNet-50) + FPN.
 
+    trunk "resnet": residual stages written here (block, stem, stage_channels, stage_blocks); "lite0": the blocks
+    of EfficientNet-Lite0 (efficientnet_lite0.py, ImageNet weights) on the image downsampled by lite0_input_scale,
+    the outputs of blocks lite0_taps feeding 1/4, 1/8 and 1/16."""
+
+    trunk: str = "resnet"
     block: str = "basic"  # "basic" (two 3x3) or "bottleneck" (ResNet-50 style, expansion 4)
     stem: str = "conv3x2"  # "conv3x2": two stride-2 3x3 convs; "conv7_pool": ResNet's 7x7 s2 + max-pool
     stem_channels: int = 32
     stage_channels: tuple[int, ...] = (32, 48, 64)  # width per stage (before bottleneck expansion)
     stage_blocks: tuple[int, ...] = (1, 2, 2)
     fpn_channels: int = 32
+    lite0_taps: tuple[int, ...] = (0, 2, 4)  # on a half-size input: 16 channels at 1/4, 24 at 1/8, 40 at 1/16
+    lite0_input_scale: int = 2
+
+    def __post_init__(self) -> None:
+        if self.trunk not in ("resnet", "lite0"):
+            raise ValueError(f"backbone trunk must be 'resnet' or 'lite0', got {self.trunk!r}")
+        if self.trunk == "lite0":
+            from .efficientnet_lite0 import block_strides
+
+            strides = block_strides()
+            if len(self.lite0_taps) != 3 or any(not 0 <= t < len(strides) for t in self.lite0_taps) or [
+                    strides[t] * self.lite0_input_scale for t in self.lite0_taps] != [4, 8, 16]:
+                raise ValueError(f"lite0_taps {self.lite0_taps} at input scale 1/{self.lite0_input_scale} must be three blocks "
+                                 "whose outputs lie at 1/4, 1/8 and 1/16 of the image")
 
     @property
     def stride(self) -> int:
-        """Coarsest stride of the pyramid's stages: 4 * 2 ** (number of stages - 1)."""
-        return 4 * 2 ** (len(self.stage_channels) - 1)
+        """Coarsest stride of the pyramid's outputs: 16 for Lite0's taps, else 4 * 2 ** (number of stages - 1)."""
+        return 16 if self.trunk == "lite0" else 4 * 2 ** (len(self.stage_channels) - 1)
 
 
 @dataclass(frozen=True)
@@ -215,6 +234,12 @@ _PRESETS: dict[str, RecSMConfig] = {
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
                         upsample_guidance=2.0, upsample_photometric=32.0),
+    # lite with ImageNet-trained features (docs/design.md, issue 37): the first five blocks of EfficientNet-Lite0 on
+    # the half-size image give 1/4, 1/8 and 1/16 for about 0.4x the lite pyramid's time; the rest is lite's, so
+    # a run can start from the shipped lite weights (every module but the features) and the trunk's ImageNet weights.
+    "cpu": RecSMConfig(preset="cpu", backbone=BackboneConfig(trunk="lite0"), aggregation_channels=(32, 16), dom_stride=4,
+                       dom_upsample="convex", dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
+                       upsample_guidance=2.0, upsample_photometric=32.0),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",

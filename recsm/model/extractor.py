@@ -2,7 +2,8 @@
 
 Outputs maps at 1/16 (small), 1/8 (medium) and 1/4 (large). The `paper` preset builds ResNet-50
 (bottleneck stages [3, 4, 6, 3], written here because torchvision does not import beside our torch
-wheel); `lite` and `tiny` build narrow basic-block networks with the same strides.
+wheel); `lite` and `tiny` build narrow basic-block networks with the same strides; `cpu` takes the
+first blocks of EfficientNet-Lite0 on a half-size image (efficientnet_lite0.py), ImageNet-trained.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import BackboneConfig
+from .efficientnet_lite0 import Lite0Trunk
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -63,6 +65,11 @@ class FeaturePyramid(nn.Module):
 
     def __init__(self, cfg: BackboneConfig):
         super().__init__()
+        self.trunk, self.input_scale = None, 1
+        if cfg.trunk == "lite0":
+            self.trunk, self.input_scale = Lite0Trunk(max(cfg.lite0_taps), tuple(cfg.lite0_taps)), cfg.lite0_input_scale
+            self._add_fpn(self.trunk.tap_channels, cfg.fpn_channels)
+            return
         if len(cfg.stage_channels) not in (3, 4) or len(cfg.stage_blocks) != len(cfg.stage_channels):
             raise ValueError("backbone needs 3 or 4 stages (1/4, 1/8, 1/16[, 1/32]) with a block count each")
         block = {"basic": BasicBlock, "bottleneck": Bottleneck}[cfg.block]
@@ -91,17 +98,27 @@ class FeaturePyramid(nn.Module):
             stages.append(nn.Sequential(*layers))
             out_channels.append(cin)
         self.stages = nn.ModuleList(stages)
-        # FPN: 1x1 laterals, top-down nearest upsampling, 3x3 smoothing on the three outputs.
-        self.laterals = nn.ModuleList(nn.Conv2d(c, cfg.fpn_channels, 1) for c in out_channels)
-        self.smooth = nn.ModuleList(conv_bn_relu(cfg.fpn_channels, cfg.fpn_channels) for _ in range(3))
-        self.channels = cfg.fpn_channels
+        self._add_fpn(out_channels, cfg.fpn_channels)
 
-    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _add_fpn(self, out_channels: list[int], channels: int) -> None:
+        # FPN: 1x1 laterals, top-down nearest upsampling, 3x3 smoothing on the three outputs.
+        self.laterals = nn.ModuleList(nn.Conv2d(c, channels, 1) for c in out_channels)
+        self.smooth = nn.ModuleList(conv_bn_relu(channels, channels) for _ in range(3))
+        self.channels = channels
+
+    def trunk_maps(self, images: torch.Tensor) -> list[torch.Tensor]:
+        """The trunk's outputs, fine to coarse (1/4, 1/8, 1/16[, 1/32])."""
+        if self.trunk is not None:
+            return self.trunk(F.avg_pool2d(images, self.input_scale) if self.input_scale > 1 else images)
         x = self.stem(images)
         maps = []
         for stage in self.stages:
             x = stage(x)
             maps.append(x)
+        return maps
+
+    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+        maps = self.trunk_maps(images)
         top = self.laterals[-1](maps[-1])
         fused = [top]
         for lateral, feature in zip(reversed(self.laterals[:-1]), reversed(maps[:-1])):
