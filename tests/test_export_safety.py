@@ -87,3 +87,16 @@ def test_an_opset_the_exporter_cannot_write_is_a_clear_error_before_any_work(tmp
     with pytest.raises(ValueError, match=f"--opset {opset}: the exporter writes opsets 13..20"):
         export_bundle(tiny_options(tmp_path / "b", k=[1], opset=opset), log=lambda m: None)
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("option, value", [("--precision", "int4"), ("--height", "0"), ("--frames", "0"), ("--atol", "-1"),
+                                           ("--gate-frames", "1"), ("--threads", "-3")])
+def test_a_bad_option_value_is_a_usage_error_before_any_work(tmp_path, option, value):
+    """Issue 36.17: exit 2 for a bad value (the README's promise), nothing written."""
+    from typer.testing import CliRunner
+
+    from recsm_export.cli.export import app
+
+    result = CliRunner().invoke(app, ["--random-init", "--preset", "tiny", "--out", str(tmp_path / "b"), option, value])
+    assert result.exit_code == 2 and option in result.output, result.output
+    assert not any(tmp_path.iterdir())

@@ -250,7 +250,6 @@ def test_a_job_folder_is_not_reused_with_other_settings_or_over_foreign_files(ti
     (["--video", "x.mkv"], "drop --video"),
     (["--resume"], "rerunning the command resumes the job"),
     ([], "--videos needs --out"),
-    (["--out", "job", "--workers", "0"], "--workers must be at least 1"),
 ])
 def test_many_stream_options_that_do_not_fit_are_one_line_errors(tiny_bundle, long_sources, tmp_path, extra, message):
     from typer.testing import CliRunner

@@ -1,4 +1,5 @@
 import json
+import re
 import shutil
 from dataclasses import replace
 
@@ -104,10 +105,12 @@ def test_bad_ground_truth_fails_before_earlier_results_are_replaced(tiny_bundle,
     assert len(list((out / "disp").iterdir())) == 2
 
 
-@pytest.mark.parametrize("count", ["0", "-3"])
-def test_max_frames_below_one_is_an_error(tiny_bundle, inputs, tmp_path, count):
-    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", "--max-frames", count)
-    assert result.exit_code == 1 and "max_frames must be at least 1" in result.output
+@pytest.mark.parametrize("option, value", [("--max-frames", "0"), ("--max-frames", "-3"), ("--keyframe-every", "0"),
+                                           ("--ply-every", "-1"), ("--threads", "-3"), ("--workers", "0"), ("--fit", "stretch")])
+def test_a_bad_option_value_is_a_usage_error(tiny_bundle, inputs, tmp_path, option, value):
+    """Issue 36.17: exit 2 for a bad value, as the README promises, before anything is read or written."""
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", option, value)
+    assert result.exit_code == 2 and option in result.output, result.output
     assert not (tmp_path / "out").exists()
 
 
@@ -337,3 +340,42 @@ def test_sigterm_finishes_the_frame_in_flight_and_exits_143(tiny_bundle, long_vi
     assert stats["interrupted"] == "SIGTERM" and stats["frames"] == len(list((out / "disp").iterdir())) < 24
     resumed = run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--resume", "--threads", "1")
     assert resumed.exit_code == 0 and len(list((out / "disp").iterdir())) == 24
+
+
+def _resumable(bundle, video, out):
+    """A result folder as a run stopped after frame 1 leaves it: its files, and the resume point after them."""
+    from recsm_export.runtime import StreamRunner
+    from recsm_export.stream.sources import open_source
+
+    assert run(bundle, "--video", video, "--out", out, "--max-frames", "2").exit_code == 0
+    runner = StreamRunner.open(bundle)
+    for index, left, right in open_source(video, None):
+        runner.step(left, right)
+        if index == 1:
+            break
+    np.savez(out / ".recsm-resume.npz", next_frame=np.int64(2), **runner.snapshot())
+    return runner.snapshot()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda path, s: path.write_bytes(path.read_bytes()[:100]), "is damaged"),                               # truncated
+    (lambda path, s: path.write_bytes(b""), "is damaged"),                                                    # empty
+    (lambda path, s: np.savez(path, **s), "has no valid next_frame"),                                         # key missing
+    (lambda path, s: np.savez(path, next_frame=np.int64(-5), **s), r"has no valid next_frame .*got -5"),     # hand-edited
+    (lambda path, s: np.savez(path, next_frame=np.int64(2), **{**s, "state": np.full((1, 1, 64, 128), np.nan, np.float32)}),
+     "state contains non-finite values"),
+    (lambda path, s: np.savez(path, next_frame=np.int64(2), **{**s, "state": np.zeros((1, 1, 32, 64), np.float32)}),
+     r"the snapshot's state is \(1, 1, 32, 64\)"),
+])
+def test_a_damaged_resume_file_is_one_line_and_nothing_changes(tiny_bundle, inputs, tmp_path, damage, message):
+    """Issue 36.10 and 36.12: every field of the resume file is checked before anything is written."""
+    out = tmp_path / "out"
+    snapshot = _resumable(tiny_bundle.bundle, inputs / "sbs.mkv", out)
+    damage(out / ".recsm-resume.npz", snapshot)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--resume")
+    assert result.exit_code == 1, result.output
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: --resume:") and re.search(message, errors[0]), result.output
+    assert "Traceback" not in result.output
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before

@@ -274,6 +274,7 @@ def _edited_manifest(tiny_bundle, tmp_path, edit):
     (lambda m: m["input"].pop("padding_multiple"), "'input' must give a positive integer 'padding_multiple'"),
     (lambda m: m["graphs"]["recsm_k1"].pop("inputs"), "graph 'recsm_k1': 'inputs' must list ports"),
     (lambda m: m["graphs"]["recsm_k1"].update(k="one"), "has k = 'one'"),
+    (lambda m: m["files"].update({"init.onnx": 5}), "'files' entry 'init.onnx' must be a table"),  # issue 36.15
 ])
 def test_a_manifest_missing_a_key_is_a_bundle_error(tiny_bundle, tmp_path, edit, message):
     from recsm_export.runtime.runner import BundleSchemaError
@@ -334,3 +335,51 @@ def test_one_runner_shared_by_two_threads_raises_and_separate_runners_work(tiny_
     for frames in results.values():
         for got, expected in zip(frames, results[0]):
             np.testing.assert_array_equal(got, expected)
+
+
+def test_a_seed_that_sends_every_match_outside_the_frame_counts_as_lost_track(tiny_bundle, clip):
+    """Issue 36.7: with no pixel's match inside, the photometric check has no evidence; it must not switch itself off."""
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    runner.reset(initial_disparity=np.full((64, 128), 127.0, np.float32))  # within the frame's width, every match outside
+    runner.step(clip.left[0], clip.right[0])
+    assert runner.stats.keyframe_frames[-1] == (0, "lost track")
+    assert runner.policy.baseline_error is None or np.isfinite(runner.policy.baseline_error)
+    with pytest.raises(ValueError, match=r"values up to 3e\+38 px: a disparity lies within \+-128 px"):
+        runner.reset(initial_disparity=np.full((64, 128), 3e38, np.float32))  # issue 36.16: refused at the door
+    runner.step(clip.left[1], clip.right[1])  # and the runner still works
+
+
+@pytest.mark.parametrize("value", [255000.0, -3.0, 255.5])
+def test_float_frames_outside_0_to_255_are_refused(tiny_bundle, clip, value):
+    """Issue 36.9: the README says float frames are 0..255."""
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    frame = clip.left[0].astype(np.float32)
+    frame[0, 0, 0] = value
+    with pytest.raises(ValueError, match="left frame is float32 with values from .*: frames are 0..255; clip or rescale"):
+        runner.step(frame, clip.right[0].astype(np.float32))
+    assert runner.stats.frames == 0
+    runner.step(clip.left[0].astype(np.float32), clip.right[0].astype(np.float32))  # 0..255 floats run
+
+
+def test_a_snapshot_that_is_not_one_is_refused_and_the_runner_stays_usable(tiny_bundle, clip):
+    """Issue 36.16: restore validates at the door (no KeyError, no ONNX Runtime traceback later)."""
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    runner.step(clip.left[0], clip.right[0])
+    good = runner.snapshot()
+    counters = json.loads(str(good["counters"]))
+    bad = [
+        ({}, "not a runner snapshot: it needs 'state' and 'counters'"),
+        ({**good, "state": np.zeros((1, 1, 32, 64), np.float32)}, r"state is \(1, 1, 32, 64\), this bundle's graphs take \(1, 1, 64, 128\)"),
+        ({**good, "state": np.full((1, 1, 64, 128), np.nan, np.float32)}, "non-finite"),
+        ({**good, "counters": np.array("{")}, "not a runner snapshot"),
+        ({**good, "counters": np.array(json.dumps({**counters, "frames": -5}))}, "a negative count"),
+        ({**good, "counters": np.array(json.dumps({k: v for k, v in counters.items() if k != "keyframes"}))}, "'counters' must hold"),
+    ]
+    state = runner._state.copy()
+    for snapshot, message in bad:
+        with pytest.raises(ValueError, match=message):
+            runner.restore(snapshot)
+        np.testing.assert_array_equal(runner._state, state)
+    runner.restore(good)
+    runner.step(clip.left[1], clip.right[1])
+    assert runner.stats.frames == 2

@@ -12,6 +12,7 @@ from rich.table import Table
 
 from recsm_export.errors import ExportError
 from recsm_export.export.pipeline import ExportOptions, ExportReport, export_bundle
+from recsm_export.export.precision.table import spec as precision_spec
 from recsm_export.runtime.providers import short_name
 
 from .arguments import comma_list
@@ -81,23 +82,23 @@ def run(
     k: str = typer.Option(",".join(map(str, DEFAULTS.k)), help="K per step graph: one value or a list such as 1,2,3"),
     opset: int = typer.Option(DEFAULTS.opset, help="ONNX opset; the export fails if the file has another"),
     checkpoint: Optional[Path] = typer.Option(None, help="weights (default: the shipped artifacts/recsm-lite.safetensors)"),
-    height: int = typer.Option(DEFAULTS.height),
-    width: int = typer.Option(DEFAULTS.width),
+    height: int = typer.Option(DEFAULTS.height, min=16),
+    width: int = typer.Option(DEFAULTS.width, min=16),
     dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
     out: Path = typer.Option(DEFAULTS.out, help="bundle directory (replaced only by a complete, validated bundle)"),
     providers: Optional[str] = typer.Option(None, help="comma-separated providers to validate and profile besides the CPU provider (default: every usable one)"),
     precision: str = typer.Option(",".join(DEFAULTS.precisions), help="precision variants to build, validate, gate and time on every provider that offers them: fp32, bf16 (OpenVINO), int8 (QDQ graphs), fp16 (graphs for GPUs); one that fails is left out of the bundle with its figures"),
-    gate_frames: int = typer.Option(DEFAULTS.gate_frames, help="frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)"),
+    gate_frames: int = typer.Option(DEFAULTS.gate_frames, min=2, help="frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)"),
     aloe: Optional[Path] = typer.Option(None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png for the accuracy gate (default: OpenCV's sample data where installed)"),
-    frames: int = typer.Option(DEFAULTS.frames, help="closed-loop validation length"),
+    frames: int = typer.Option(DEFAULTS.frames, min=1, help="closed-loop validation length"),
     atol: float = typer.Option(DEFAULTS.atol, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
     no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
     no_cpu_layout: bool = typer.Option(False, "--no-cpu-layout", help="skip the exact rewrites for ONNX Runtime's blocked CPU layout"),
     skip_profile: bool = typer.Option(False, "--skip-profile"),
     random_init: bool = typer.Option(False, "--random-init", help="untrained weights of --preset (profiling only)"),
     preset: str = typer.Option(DEFAULTS.preset, help="preset for --random-init"),
-    profile_runs: int = typer.Option(DEFAULTS.profile_runs, help="timed runs per graph and provider"),
-    threads: int = typer.Option(DEFAULTS.threads, help="intra-op threads for ONNX Runtime and torch (0: their defaults)"),
+    profile_runs: int = typer.Option(DEFAULTS.profile_runs, min=1, help="timed runs per graph and provider"),
+    threads: int = typer.Option(DEFAULTS.threads, min=0, help="intra-op threads for ONNX Runtime and torch (0: their defaults)"),
 ) -> None:
     options = ExportOptions(
         k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
@@ -108,6 +109,13 @@ def run(
     )
     if random_init and checkpoint:
         raise typer.BadParameter("--random-init and --checkpoint exclude each other")
+    if not atol > 0:  # bad values are usage errors (exit 2), as the ranges of the options above
+        raise typer.BadParameter(f"must be > 0 px, got {atol}", param_hint="--atol")
+    for name in options.precisions:
+        try:
+            precision_spec(name)
+        except ValueError as error:
+            raise typer.BadParameter(str(error), param_hint="--precision") from error
     try:
         report = export_bundle(options, log=lambda m: console.print(f"[dim]{m}[/dim]"))
     except (ExportError, OSError) as error:  # OSError: a full or read-only disk too

@@ -24,7 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from recsm.cli.config_options import config_command
 from recsm_export.camera.calibration import load_calibration
 from recsm_export.errors import RunError
-from recsm_export.runtime import BundleError, StreamRunner
+from recsm_export.runtime import FITS, BundleError, StreamRunner
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.sources import open_source
@@ -61,7 +61,7 @@ class RunCommand:
     video: Path | None = option(None, "side-by-side video, left video (with --right), or a folder of left/right images", "--video")
     videos: Path | None = option(None, "many streams: a folder of sources, or a list file of 'VIDEO [--right VIDEO] [--gt DIR]' lines "
                                        "(needs --out)", "--videos")
-    workers: int = option(1, "with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)", "--workers")
+    workers: int = option(1, "with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)", "--workers", min=1)
     ray_address: str | None = option(None, "with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)", "--ray-address")
     right: Path | None = option(None, "right-view video when --video is the left view", "--right")
     out: Path | None = option(None, "output folder (default: next to the input, <name>_recsm)", "--out")
@@ -77,16 +77,16 @@ class RunCommand:
                                          "bundle was validated on that is usable here)", "--providers")
     precision: str | None = option(None, "the bundle's precision variant to run, e.g. int8 or bf16 (default: the fastest validated "
                                          "one usable here)", "--precision")
-    keyframe_every: int | None = option(None, "re-seed through the keyframe graph every N frames", "--keyframe-every")
-    max_frames: int | None = option(None, "stop after N frames", "--max-frames")
-    threads: int = option(0, "ONNX Runtime intra-op threads (0: default)", "--threads")
+    keyframe_every: int | None = option(None, "re-seed through the keyframe graph every N frames", "--keyframe-every", min=1)
+    max_frames: int | None = option(None, "stop after N frames", "--max-frames", min=1)
+    threads: int = option(0, "ONNX Runtime intra-op threads (0: default)", "--threads", min=0)
     fit: str = option("pad", "frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities scale too: "
                              "better for far scenes, worse for near ones)", "--fit")
     calib: Path | None = option(None, "rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal fx/baseline "
                                       "file; raw frames are rectified first", "--calib")
     depth: bool = option(False, "depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs --calib)", "--depth")
     depth_npy: bool = option(False, "depth_npy/: float32 depth in metres, 0 = invalid (needs --calib)", "--depth-npy")
-    ply_every: int = option(0, "ply/: a coloured point cloud every N frames (needs --calib; 0: none)", "--ply-every")
+    ply_every: int = option(0, "ply/: a coloured point cloud every N frames (needs --calib; 0: none)", "--ply-every", min=0)
     depth_preview: bool = option(False, "depth_preview.mp4: left frame beside its colourised depth (needs --calib)", "--depth-preview")
 
     # The options of one stream only, by field: what --videos refuses.
@@ -100,6 +100,8 @@ class RunCommand:
 
 
 def run(command: RunCommand) -> None:
+    if command.fit not in FITS:  # a bad value: typer's usage error, exit 2, as for the ranges above
+        raise typer.BadParameter(f"must be one of {', '.join(FITS)}, got {command.fit!r}", param_hint="--fit")
     try:
         code = many_streams(command) if command.videos is not None else one_stream(command)
     except (RunError, OSError) as error:  # OSError: a full or read-only disk too

@@ -251,7 +251,7 @@ class KeyframePolicy:
     after a reset, a change of frame size, every `every` frames if set, a non-finite output, and
     when the photometric error says the recursion lost track (see the module docstring)."""
 
-    FIELDS = ("pending_reason", "frame_size", "since_keyframe", "baseline_error")
+    FIELDS = ("pending_reason", "frame_size", "since_keyframe", "baseline_error", "restart_had_evidence")
 
     def __init__(self, every: int | None, ratio: float, floor: float):
         if every is not None and every < 1:
@@ -262,6 +262,7 @@ class KeyframePolicy:
     def start(self, reason: str) -> None:
         """Forget the stream: the next frame is a keyframe for `reason`."""
         self.pending_reason, self.frame_size, self.since_keyframe, self.baseline_error = reason, None, 0, None
+        self.restart_had_evidence = True
 
     def reset(self) -> None:
         """The user reset the runner: the next frame is a keyframe, the baseline starts afresh."""
@@ -277,6 +278,10 @@ class KeyframePolicy:
         return None
 
     def lost_track(self, error: float) -> bool:
+        # No evidence: the disparity sends (almost) every match outside the image. Lost, unless the keyframe before
+        # had none either (an untrained model, a blank scene): a re-seed would not do better.
+        if not np.isfinite(error):
+            return self.restart_had_evidence
         if self.baseline_error is None:
             return False
         return error > self.floor and error > self.ratio * self.baseline_error
@@ -286,8 +291,11 @@ class KeyframePolicy:
         self.baseline_error = error if self.baseline_error is None else 0.9 * self.baseline_error + 0.1 * error
 
     def restarted(self, error: float | None) -> None:
-        """A keyframe (or a user's seed, error None) starts the count and the baseline afresh."""
-        self.since_keyframe, self.baseline_error = 0, error
+        """A keyframe (or a user's seed, error None) starts the count and the baseline afresh; a keyframe without
+        evidence (error not finite) leaves no baseline, so the next step's own error starts it."""
+        self.since_keyframe = 0
+        self.baseline_error = error if error is not None and np.isfinite(error) else None
+        self.restart_had_evidence = error is None or bool(np.isfinite(error))  # a user's seed: a keyframe may do better
 
     def done(self, size: tuple[int, int]) -> None:
         self.frame_size, self.since_keyframe, self.pending_reason = size, self.since_keyframe + 1, None
@@ -297,7 +305,7 @@ class KeyframePolicy:
 
     def load(self, values: dict) -> None:
         for name in self.FIELDS:
-            setattr(self, name, values[name])
+            setattr(self, name, values.get(name, True) if name == "restart_had_evidence" else values[name])  # older snapshots lack it
         self.frame_size = tuple(self.frame_size) if self.frame_size else None
 
 
@@ -421,6 +429,10 @@ class StreamRunner:
                 raise ValueError(f"initial_disparity must be a non-empty HxW array, got shape {seed.shape}")
             if not np.all(np.isfinite(seed)):
                 raise ValueError("initial_disparity contains non-finite values")
+            width = seed.shape[1]
+            if np.abs(seed).max() > width:  # no pixel's match lies further away than the frame is wide
+                raise ValueError(f"initial_disparity has values up to {float(np.abs(seed).max()):.4g} px: a disparity lies "
+                                 f"within +-{width} px (the frame's width)")
             self._seed = seed
         else:
             self._seed = None
@@ -438,9 +450,10 @@ class StreamRunner:
                     "counters": np.array(json.dumps(counters))}
 
     def restore(self, snapshot: dict) -> None:
-        """Continue from a `snapshot` of a runner of the same bundle and K."""
+        """Continue from a `snapshot` of a runner of the same bundle and K. A snapshot that is not one (a missing or
+        malformed field, a state of another size or not finite) raises ValueError and leaves the runner as it was."""
         with self._exclusive("restore"):
-            counters = json.loads(str(snapshot["counters"]))
+            counters, state = self._checked_snapshot(snapshot)
             if counters["k"] != self.k:
                 raise ValueError(f"the snapshot was taken at K={counters['k']}, this runner runs K={self.k}")
             if counters.get("fit", "pad") != self.geometry.fit:  # the state is laid out in the graph as that fit placed it
@@ -449,11 +462,40 @@ class StreamRunner:
             if counters.get("precision", "fp32") != self.stats.precision:  # another variant would not continue the same stream
                 raise ValueError(f"the snapshot was taken on the {counters.get('precision', 'fp32')} variant, this runner "
                                  f"runs {self.stats.precision}: pass --precision {counters.get('precision', 'fp32')}")
-            state = np.asarray(snapshot["state"], np.float32)
             self._state = None if state.size == 0 else self.sessions.to_state(np.ascontiguousarray(state))
             self.policy.load(counters)
             self._seed = None
             self.stats.load_counters(counters)
+
+    def _checked_snapshot(self, snapshot) -> tuple[dict, np.ndarray]:
+        if not hasattr(snapshot, "keys") or not {"state", "counters"} <= set(snapshot.keys()):
+            raise ValueError("not a runner snapshot: it needs 'state' and 'counters' (StreamRunner.snapshot())")
+        try:
+            counters = json.loads(str(snapshot["counters"]))
+            state = np.asarray(snapshot["state"], np.float32)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"not a runner snapshot: {error}") from error
+        needed = {"k": int, "frames": int, "keyframes": int, "external_seeds": int, "keyframe_reasons": dict,
+                  "keyframe_frames": list, "since_keyframe": int}
+        if not isinstance(counters, dict) or any(not isinstance(counters.get(key), kind) for key, kind in needed.items()):
+            raise ValueError(f"not a runner snapshot: 'counters' must hold {', '.join(needed)}")
+        if min(counters[key] for key in ("frames", "keyframes", "external_seeds", "since_keyframe")) < 0:
+            raise ValueError("not a runner snapshot: a negative count")
+        if "pending_reason" not in counters or not isinstance(counters["pending_reason"], (str, type(None))):
+            raise ValueError("not a runner snapshot: 'pending_reason' must be a reason or null")
+        size = counters.get("frame_size", "missing")
+        if size is not None and not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
+            raise ValueError(f"not a runner snapshot: frame_size {size!r}")
+        baseline = counters.get("baseline_error")
+        if baseline is not None and (not isinstance(baseline, (int, float)) or not np.isfinite(baseline) or baseline < 0):
+            raise ValueError(f"not a runner snapshot: baseline_error {baseline!r}")
+        if state.size:
+            expected = (1, 1, *self.geometry.graph_size) if not self.geometry.dynamic else None
+            if state.ndim != 4 or state.shape[:2] != (1, 1) or (expected is not None and state.shape != expected):
+                raise ValueError(f"the snapshot's state is {state.shape}, this bundle's graphs take {expected or '[1, 1, H, W]'}")
+            if not np.all(np.isfinite(state)):
+                raise ValueError("the snapshot's state contains non-finite values")
+        return counters, state
 
     # --- one frame -------------------------------------------------------------------------
     def step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -507,8 +549,9 @@ class StreamRunner:
             self.stats.keyframes += 1
             self.stats.keyframe_reasons[reason] += 1
             self.stats.keyframe_frames.append((self.stats.frames, reason))
-            self.policy.restarted(photometric_error(left_g, right_g, disparity))
-            self.stats.last_photometric_error = self.policy.baseline_error
+            error = photometric_error(left_g, right_g, disparity)
+            self.policy.restarted(error)
+            self.stats.last_photometric_error = error
         self.policy.done((h, w))
         out = self.geometry.disparity_from_graph(disparity, placement, h, w)
         elapsed = (time.perf_counter() - started) * 1000
@@ -530,10 +573,13 @@ def _check_frame(frame, name: str) -> np.ndarray:
     if frame.dtype == np.float32:
         if not np.all(np.isfinite(frame)):
             raise ValueError(f"{name} frame contains non-finite values")
-        brightest = float(frame.max())
+        brightest, darkest = float(frame.max()), float(frame.min())
         if 0 < brightest <= 1.0:  # a 0..1 image read as 0..255 is a black frame to the model
             raise ValueError(f"{name} frame is float32 with values up to {brightest:.3g}: frames are 0..255; "
                              "scale a 0..1 image by 255 first")
+        if brightest > 255 or darkest < 0:
+            raise ValueError(f"{name} frame is float32 with values from {darkest:.4g} to {brightest:.4g}: frames are 0..255; "
+                             "clip or rescale it first")
         return frame
     raise ValueError(f"{name} frame must be uint8 or float32 (0..255), got {frame.dtype}")
 
@@ -560,8 +606,12 @@ def _is_grayscale(frame: np.ndarray) -> bool:
     return bool(np.array_equal(sample[..., 0], sample[..., 1]) and np.array_equal(sample[..., 1], sample[..., 2]))
 
 
+MIN_INSIDE = 0.25  # the share of pixels whose match lies inside the image below which a disparity is not judged
+
+
 def photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray) -> float:
-    """Mean |left - right warped by disparity| (8-bit levels) over pixels whose match is inside.
+    """Mean |left - right warped by disparity| (8-bit levels) over pixels whose match is inside; infinite when under
+    MIN_INSIDE of them are (a disparity out of the frame's range).
 
     Evaluated on every second row and column: a quarter of the cost, the same signal."""
     l, r, d = left[0, :, ::2, ::2], right[0, :, ::2], disparity[0, 0, ::2, ::2]
@@ -571,7 +621,7 @@ def photometric_error(left: np.ndarray, right: np.ndarray, disparity: np.ndarray
     x0 = np.floor(position)
     frac = position - x0
     inside = (x0 >= 0) & (x0 + 1 <= w - 1)
-    if not inside.any():
+    if inside.mean() < MIN_INSIDE:  # too few matches to judge by: no evidence, which the policy treats as lost track
         return float("inf")
     x0 = np.clip(x0, 0, w - 2).astype(np.intp)
     # Flat indices into each channel's plane of the rows read: one take per neighbour (half the time of

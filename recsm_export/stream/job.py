@@ -14,6 +14,7 @@ import queue
 import signal
 import threading
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -28,7 +29,7 @@ from recsm_export.camera.rectify import Rectifier
 from recsm_export.runtime.runner import StreamRunner
 
 from . import sinks
-from .output_folder import RESUME_FILE, OutputExistsError, is_run_output, prepare_output
+from .output_folder import RESUME_FILE, OutputExistsError, ResumeFileError, is_run_output, prepare_output
 from .signals import EXIT_CODES, StopOnSignal
 from .sources import StereoSource
 
@@ -92,11 +93,18 @@ def resume_point(out: Path) -> tuple[int, dict]:
         raise OutputExistsError(f"--resume: {out} is not a recsm-run result")
     if not path.is_file():
         raise OutputExistsError(f"--resume: {out} has no {RESUME_FILE} (it finished, or predates --resume); nothing to continue")
-    with np.load(path, allow_pickle=False) as data:
-        snapshot = {key: data[key] for key in data.files}
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            snapshot = {key: data[key] for key in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:  # truncated, empty, or not an npz at all
+        raise ResumeFileError(f"--resume: {path} is damaged ({type(error).__name__}: {error}); rerun with --overwrite") from error
+    next_frame = snapshot.pop("next_frame", None)
+    if next_frame is None or next_frame.shape != () or next_frame.dtype.kind not in "iu" or int(next_frame) < 1:
+        raise ResumeFileError(f"--resume: {path} has no valid next_frame (a frame count of at least 1, got "
+                              f"{None if next_frame is None else next_frame.tolist()!r}); rerun with --overwrite")
     for partial in out.rglob(".*.partial*"):  # a write that a kill interrupted; its frame is redone
         partial.unlink()
-    return int(snapshot.pop("next_frame")), snapshot
+    return int(next_frame), snapshot
 
 
 def ground_truth_files(gt_dir: Path, source: StereoSource) -> dict[str, Path]:
@@ -245,7 +253,10 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     first_frame = 0
     if options.resume:
         first_frame, snapshot = resume_point(out)
-        runner.restore(snapshot)
+        try:
+            runner.restore(snapshot)
+        except ValueError as error:  # a snapshot of another bundle's size, or edited: nothing is written
+            raise ResumeFileError(f"--resume: {out / RESUME_FILE}: {error}") from error
     else:
         prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
     reader = _Reader(source, options, first_frame)

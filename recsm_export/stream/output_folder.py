@@ -17,6 +17,10 @@ class OutputExistsError(RunError, FileExistsError):
     pass
 
 
+class ResumeFileError(RunError):
+    """A resume file (RESUME_FILE) that cannot be continued from: damaged, edited, or of another run."""
+
+
 def is_run_output(folder: Path) -> bool:
     """An earlier recsm-run's results (its marker; stats.json for results from before the marker)."""
     return (folder / RUN_MARKER).is_file() or ((folder / "stats.json").is_file() and (folder / "disp").is_dir())
