@@ -38,38 +38,17 @@ import numpy as np
 import onnxruntime as ort
 
 try:
+    from . import manifest as _manifest
     from . import providers as _providers
-    from .manifest import (  # noqa: F401
-        MANIFEST,
-        OUTPUT_NAMES,
-        BundleChecksumError,
-        BundleError,
-        BundleMissingFileError,
-        BundleSchemaError,
-        BundleUnsafePathError,
-        Graph,
-        Manifest,
-        Session,
-        load_manifest,
-        sha256_file,
-    )
-except ImportError:  # inside a bundle: runner.py sits beside its copies of providers.py and manifest.py
-    # (the bundle errors are imported here too: code that took them from runner keeps working)
+except ImportError:  # inside a bundle: runner.py sits beside its copies of manifest.py and providers.py
+    import recsm_manifest as _manifest
     import recsm_providers as _providers
-    from recsm_manifest import (  # noqa: F401
-        MANIFEST,
-        OUTPUT_NAMES,
-        BundleChecksumError,
-        BundleError,
-        BundleMissingFileError,
-        BundleSchemaError,
-        BundleUnsafePathError,
-        Graph,
-        Manifest,
-        Session,
-        load_manifest,
-        sha256_file,
-    )
+
+# The manifest's types and checks, also under runner's names (code that took the bundle errors from runner.py).
+Graph, Manifest, Session = _manifest.Graph, _manifest.Manifest, _manifest.Session
+MANIFEST, OUTPUT_NAMES, load_manifest, sha256_file = _manifest.MANIFEST, _manifest.OUTPUT_NAMES, _manifest.load_manifest, _manifest.sha256_file
+BundleError, BundleSchemaError, BundleChecksumError = _manifest.BundleError, _manifest.BundleSchemaError, _manifest.BundleChecksumError
+BundleMissingFileError, BundleUnsafePathError = _manifest.BundleMissingFileError, _manifest.BundleUnsafePathError
 
 PROVIDERS_FILE = "recsm_providers.py"  # the bundle's copy of recsm_export/runtime/providers.py
 MANIFEST_FILE = "recsm_manifest.py"  # the bundle's copy of recsm_export/runtime/manifest.py
