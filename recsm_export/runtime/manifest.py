@@ -163,8 +163,7 @@ class _Reader:
         return value
 
     def manifest(self, data) -> Manifest:
-        data = self.table(data, "the manifest")
-        version = data.get("schema_version")
+        version = data.get("schema_version") if isinstance(data, dict) else None
         if version not in READABLE_SCHEMAS:
             self.fail(f"schema version {version!r} is not supported (this runner reads {', '.join(map(str, READABLE_SCHEMAS))})")
         files = data.get("files")
@@ -278,16 +277,8 @@ def load_manifest(bundle_dir: str | os.PathLike) -> Manifest:
         raw = json.loads(manifest_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise BundleSchemaError(f"{manifest_path}: not valid JSON ({error})") from error
-    if not isinstance(raw, dict) or raw.get("schema_version") not in READABLE_SCHEMAS:
-        version = raw.get("schema_version") if isinstance(raw, dict) else None
-        raise BundleSchemaError(f"{manifest_path}: schema version {version!r} is not supported (this runner reads "
-                                f"{', '.join(map(str, READABLE_SCHEMAS))})")
-    files = raw.get("files")
-    if not isinstance(files, dict) or not files:
-        raise BundleSchemaError(f"{manifest_path}: no 'files' table")
-    reader = _Reader(manifest_path)
-    for name, entry in files.items():
-        expected = reader.file_entry(name, entry)
+    manifest = _Reader(manifest_path).manifest(raw)  # every field checked first, the files' entries included
+    for name, expected in manifest.files.items():
         path = inside(bundle, name)
         if not path.is_file():
             raise BundleMissingFileError(f"{bundle}: {name} is listed in the manifest but missing")
@@ -295,4 +286,4 @@ def load_manifest(bundle_dir: str | os.PathLike) -> Manifest:
             raise BundleChecksumError(f"{bundle}: {name} has {path.stat().st_size} bytes, manifest says {expected.bytes}")
         if sha256_file(path) != expected.sha256:
             raise BundleChecksumError(f"{bundle}: {name} does not match its sha256 in the manifest (altered or corrupt)")
-    return reader.manifest(raw)
+    return manifest
