@@ -3,7 +3,7 @@
 # (1, 2, 3, 4, 5, 6, 10, 13), each starting from the previous run's weights, then the config switch that turns on the
 # convex upsampler's two parameter-free terms (upsample_guidance=2, upsample_photometric=32) on run 13's weights.
 #
-#     bash artifacts/recipe.sh        # from the repository root, the package installed: pip install -e '.[textures]'
+#     bash artifacts/recipe.sh        # from the repository root, the package installed: pip install -e '.[export,textures]'
 #
 # Time: about 10 h of training on 2 CPU cores (2 threads): 36,556 s in the original runs (per run below), plus about
 # 2 minutes per run to generate its clip pool. CPU only; no GPU was used.
