@@ -3,7 +3,7 @@ fresh virtual environment with its base dependencies (and the `ray` extra for --
 recsm-run, StreamRunner, recsm-calibrate and --videos must give the same files there, byte for byte,
 as in the full install that runs this test; the model-side commands name the extra they need.
 
-The committed bundle (tests/data/tiny-bundle, see tests/data/README.md) is read by both installs.
+The committed bundle (tests/data/small-bundle, see tests/data/README.md) is read by both installs.
 Installing takes a minute or two from PyPI."""
 
 import json
@@ -25,7 +25,7 @@ from .virtual_rig import SQUARE, write_board_folder
 pytestmark = [pytest.mark.slow, pytest.mark.install]
 
 ROOT = Path(__file__).resolve().parents[1]
-BUNDLE = ROOT / "tests" / "data" / "tiny-bundle"
+BUNDLE = ROOT / "tests" / "data" / "small-bundle"
 FULL_BIN = Path(sys.executable).parent
 
 STEP_FRAMES = """

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from recsm_export.errors import RunError
+from recsm_export.runtime.depth import reprojection_matrix
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm"}
 MIN_PAIRS = 5  # fewer views than this leave the focal length and distortion poorly determined
@@ -263,8 +264,7 @@ def _minimal(path: Path, data: dict) -> StereoCalibration:
     p1 = np.array([[fx, 0, cx, 0], [0, fx, cy, 0], [0, 0, 1, 0]], np.float64)
     p2 = p1.copy()
     p2[0, 3] = -fx * baseline
-    q = np.array([[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, fx], [0, 0, 1 / baseline, 0]], np.float64)
-    return StereoCalibration(size, p1=p1, p2=p2, q=q, source=str(path), rectified=True)
+    return StereoCalibration(size, p1=p1, p2=p2, q=reprojection_matrix(fx, cx, cy, baseline), source=str(path), rectified=True)
 
 
 def _load_kitti(path: Path, text: str) -> StereoCalibration:
@@ -290,7 +290,7 @@ def _load_kitti(path: Path, text: str) -> StereoCalibration:
     p1_left = np.array([[fx, 0, cx, 0], [0, p1[1, 1], cy, 0], [0, 0, 1, 0]], np.float64)
     p2_left = p1_left.copy()
     p2_left[0, 3] = -fx * baseline
-    q = np.array([[1, 0, 0, -cx], [0, 1, 0, -cy], [0, 0, 0, fx], [0, 0, 1 / baseline, 0]], np.float64)
+    q = reprojection_matrix(fx, cx, cy, baseline)
     size = tuple(int(v) for v in need("S_rect_02", 2))
     raw = all(k in values for k in ("K_02", "D_02", "R_rect_02", "K_03", "D_03", "R_rect_03", "S_02"))
     if not raw:

@@ -20,6 +20,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
 from recsm.cli.config_options import config_command
 from recsm_export.camera.calibration import load_calibration
@@ -27,6 +28,8 @@ from recsm_export.errors import RunError
 from recsm_export.runtime import FITS, BundleError, StreamRunner
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.ros_bag import RosBag, bag_topics, stereo_topics
+from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, FORMATS as BAG_FORMATS, BagOutput
 from recsm_export.stream.sources import open_source
 
 from .arguments import comma_list
@@ -64,6 +67,21 @@ class RunCommand:
     workers: int = option(1, "with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)", "--workers", min=1)
     ray_address: str | None = option(None, "with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)", "--ray-address")
     right: Path | None = option(None, "right-view video when --video is the left view", "--right")
+    bag: Path | None = option(None, "a ROS 1 .bag or ROS 2 bag folder (.db3 or .mcap) with left and right image topics; their "
+                                    "CameraInfo, when present, is the rig", "--bag")
+    left_topic: str | None = option(None, "with --bag: the left image topic (default: the one left/right pair in the bag)",
+                                    "--left-topic")
+    right_topic: str | None = option(None, "with --bag: the right image topic", "--right-topic")
+    list_topics: bool = option(False, "with --bag: list its topics, types and message counts, and stop", "--list-topics")
+    stamp_tolerance_ms: float = option(10.0, "with --bag: left and right images pair when their header stamps are this close",
+                                       "--stamp-tolerance-ms", min=0.0)
+    out_bag: Path | None = option(None, "with --bag: also write the results as ROS messages to this new bag (DisparityImage, "
+                                        "depth Image, PointCloud2; stamped like the source)", "--out-bag")
+    out_bag_format: str | None = option(None, "ros1 (.bag), ros2 (sqlite3) or mcap (ROS 2) (default: the input bag's)",
+                                        "--out-bag-format")
+    bag_depth: str | None = option(None, "with --out-bag: a depth Image topic, 32FC1 metres or 16UC1 millimetres (needs the "
+                                         "rig; default: 32FC1 when the rig is known)", "--bag-depth")
+    cloud_every: int = option(0, "with --out-bag: a PointCloud2 every N frames (needs the rig; 0: none)", "--cloud-every", min=0)
     out: Path | None = option(None, "output folder (default: next to the input, <name>_recsm)", "--out")
     overwrite: bool = option(False, "replace an earlier recsm-run result folder", "--overwrite")
     resume: bool = option(False, "continue an interrupted run in --out after its last complete frame, exactly as if it had not "
@@ -90,7 +108,8 @@ class RunCommand:
     depth_preview: bool = option(False, "depth_preview.mp4: left frame beside its colourised depth (needs --calib)", "--depth-preview")
 
     # The options of one stream only, by field: what --videos refuses.
-    ONE_STREAM_ONLY = ("video", "right", "gt", "calib", "depth", "depth_npy", "ply_every", "depth_preview", "resume", "overwrite")
+    ONE_STREAM_ONLY = ("video", "right", "gt", "calib", "depth", "depth_npy", "ply_every", "depth_preview", "resume", "overwrite",
+                       "bag", "out_bag", "list_topics")
 
     def given_for_one_stream(self) -> list[str]:
         return [f"--{name.replace('_', '-')}" for name in self.ONE_STREAM_ONLY if getattr(self, name)]
@@ -102,8 +121,15 @@ class RunCommand:
 def run(command: RunCommand) -> None:
     if command.fit not in FITS:  # a bad value: typer's usage error, exit 2, as for the ranges above
         raise typer.BadParameter(f"must be one of {', '.join(FITS)}, got {command.fit!r}", param_hint="--fit")
+    for value, choices, flag in ((command.out_bag_format, BAG_FORMATS, "--out-bag-format"),
+                                 (command.bag_depth, DEPTH_ENCODINGS, "--bag-depth")):
+        if value is not None and value not in choices:
+            raise typer.BadParameter(f"must be one of {', '.join(choices)}, got {value!r}", param_hint=flag)
     try:
-        code = many_streams(command) if command.videos is not None else one_stream(command)
+        if command.list_topics:
+            code = list_bag_topics(command)
+        else:
+            code = many_streams(command) if command.videos is not None else one_stream(command)
     except (RunError, OSError) as error:  # OSError: a full or read-only disk too
         fail(str(error))
     if code:
@@ -123,25 +149,62 @@ def open_runner(command: RunCommand) -> StreamRunner:
         raise RunError(str(error)) from error
 
 
-def one_stream(command: RunCommand) -> int:
-    """--video: one stream in this process. Returns the exit code."""
+def list_bag_topics(command: RunCommand) -> int:
+    """--list-topics: the bag's topics, and the stereo pair recsm-run would take."""
+    if command.bag is None:
+        raise RunError("--list-topics lists a bag's topics: give --bag PATH")
+    topics = bag_topics(command.bag)
+    table = Table("topic", "type", "messages")
+    for topic in topics:
+        table.add_row(topic.name, topic.msgtype, str(topic.count))
+    Console().print(table)
+    pairs = stereo_topics(topics)
+    Console().print(f"stereo pairs: {', '.join(f'{l} / {r}' for l, r in pairs) if pairs else 'none found by name'}")
+    return 0
+
+
+def open_stream_source(command: RunCommand):
+    """The one stream's source: a bag (--bag) or a video / video pair / image folders (--video)."""
+    if command.bag is not None:
+        if command.video is not None or command.right is not None:
+            raise RunError("--bag is the input: drop --video and --right")
+        return RosBag(command.bag, command.left_topic, command.right_topic, command.stamp_tolerance_ms)
     if command.video is None:
-        raise RunError("name the input: --video PATH (one stream) or --videos LIST_OR_DIR (many)")
-    source = open_source(command.video, command.right)
+        raise RunError("name the input: --video PATH or --bag PATH (one stream), or --videos LIST_OR_DIR (many)")
+    given = [flag for flag, value in (("--left-topic", command.left_topic), ("--right-topic", command.right_topic),
+                                      ("--out-bag", command.out_bag)) if value is not None]
+    if given:
+        raise RunError(f"{', '.join(given)} belong to a bag input (--bag PATH)")
+    return open_source(command.video, command.right)
+
+
+def bag_output(command: RunCommand, source, calibration) -> BagOutput | None:
+    if command.out_bag is None:
+        return None
+    bag_format = BAG_FORMATS[command.out_bag_format] if command.out_bag_format else source.format
+    depth = command.bag_depth or ("32FC1" if calibration is not None else None)
+    return BagOutput(command.out_bag, bag_format, depth, command.cloud_every)
+
+
+def one_stream(command: RunCommand) -> int:
+    """--video or --bag: one stream in this process. Returns the exit code."""
+    source = open_stream_source(command)
     if command.gt is not None and not command.gt.is_dir():
         raise RunError(f"{command.gt}: --gt must be a folder of KITTI disparity PNGs")
-    calibration = None
+    calibration = source.calibration  # a bag's CameraInfo; --calib overrides it
     if command.calib is not None:
         calibration = load_calibration(command.calib)
+    if calibration is not None:
         calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
     runner = open_runner(command)
-    inputs = (command.video, command.right, command.bundle, command.gt, command.calib)
+    inputs = (command.video, command.right, command.bag, command.bundle, command.gt, command.calib)
     try:
-        options = RunOptions(out=command.out or default_out(command.video), write_png=command.png, write_npy=command.npy,
+        options = RunOptions(out=command.out or default_out(command.video or command.bag), write_png=command.png, write_npy=command.npy,
                              preview=command.preview, overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt,
                              calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
                              ply_every=command.ply_every, depth_preview=command.depth_preview,
-                             protected=tuple(p for p in inputs if p is not None), resume=command.resume)
+                             protected=tuple(p for p in inputs if p is not None), resume=command.resume,
+                             out_bag=bag_output(command, source, calibration))
     except ValueError as error:
         raise RunError(str(error)) from error
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from recsm_export.errors import RunError
-from recsm_export.stream.sources import FOLDER_LAYOUTS
+from recsm_export.stream.sources import FOLDER_LAYOUTS, is_ros_bag
 
 VIDEO_SUFFIXES = {".mp4", ".mkv", ".avi", ".mov", ".m4v", ".webm"}
 
@@ -47,11 +47,11 @@ def _from_folder(folder: Path) -> list[tuple[Path, Path | None, Path | None]]:
     for entry in sorted(folder.iterdir()):
         if entry.name.startswith("."):
             continue
-        if (entry.is_file() and entry.suffix.lower() in VIDEO_SUFFIXES) or _is_stream_folder(entry):
+        if (entry.is_file() and entry.suffix.lower() in VIDEO_SUFFIXES) or _is_stream_folder(entry) or is_ros_bag(entry):
             entries.append((entry, None, None))
     if not entries:
         raise SourceListError(f"{folder}: no stereo sources in it (side-by-side videos {', '.join(sorted(VIDEO_SUFFIXES))}, "
-                              f"or folders with {' or '.join('/ + '.join(pair) + '/' for pair in FOLDER_LAYOUTS)})")
+                              f"ROS bags, or folders with {' or '.join('/ + '.join(pair) + '/' for pair in FOLDER_LAYOUTS)})")
     return entries
 
 
@@ -92,7 +92,7 @@ def read_sources(videos: Path) -> list[SourceSpec]:
         raise SourceListError(f"{videos}: no such folder or list file")
     specs, taken = [], set()
     for video, right, gt in entries:
-        stem = video.stem if video.suffix.lower() in VIDEO_SUFFIXES else video.name
+        stem = video.stem if video.suffix.lower() in (*VIDEO_SUFFIXES, ".bag") else video.name
         name, n = stem, 1
         while name in taken:
             n += 1

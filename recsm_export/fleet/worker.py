@@ -39,8 +39,9 @@ class StreamWorker:
         try:
             stream = open_source(Path(source.video), Path(source.right) if source.right else None)
             self.runner.new_stream()
-            options = RunOptions(out=Path(staging), gt_dir=Path(source.gt) if source.gt else None,
-                                 protected=source.inputs(), **self.output_options)
+            options = RunOptions(out=Path(staging), gt_dir=Path(source.gt) if source.gt else None, protected=source.inputs(),
+                                 calibration=stream.calibration,  # a bag's CameraInfo: raw images rectified
+                                 **self.output_options)
 
             def on_frame(frames: int, fps: float) -> None:
                 self.frames_done = frames

@@ -30,6 +30,8 @@ from recsm_export.runtime.runner import StreamRunner
 
 from . import sinks
 from .output_folder import RESUME_FILE, OutputExistsError, ResumeFileError, is_run_output, prepare_output
+from .ros_bag import RosBag
+from .ros_bag_writer import BagOutput
 from .signals import EXIT_CODES, StopOnSignal
 from .sources import StereoSource
 
@@ -54,6 +56,7 @@ class RunOptions:
     depth_preview: bool = False  # depth_preview.mp4: left frame beside its colourised depth
     protected: tuple[Path, ...] = ()  # inputs (video, bundle, ground truth, ...): never inside what --overwrite replaces
     resume: bool = False  # continue an interrupted run in `out` after its last complete frame
+    out_bag: BagOutput | None = None  # the results as ROS messages in a new bag (a ROS bag source only: its stamps)
 
     def __post_init__(self) -> None:
         wants_depth = self.write_depth or self.write_depth_npy or self.ply_every or self.depth_preview
@@ -65,6 +68,10 @@ class RunOptions:
             raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
         if self.resume and (self.preview or self.depth_preview):
             raise ValueError("a video cannot be continued: --resume works with the per-frame outputs only (no --preview, --depth-preview)")
+        if self.resume and self.out_bag is not None:
+            raise ValueError("a bag cannot be continued: --resume works with the per-frame outputs only (no --out-bag)")
+        if self.out_bag is not None:
+            self.out_bag.check(self.calibration)
         if self.resume and self.overwrite:
             raise ValueError("--resume continues the results in --out, --overwrite replaces them: choose one")
 
@@ -121,9 +128,10 @@ def ground_truth_files(gt_dir: Path, source: StereoSource) -> dict[str, Path]:
     return files
 
 
-def build_sinks(options: RunOptions, out: Path, fps: float) -> list[sinks.Sink]:
+def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[sinks.Sink]:
     """The outputs the options ask for, one sink each."""
     chosen: list[sinks.Sink] = []
+    fps = source.fps
     if options.write_png:
         chosen.append(sinks.KittiPngSink(out))
     if options.write_npy:
@@ -139,6 +147,12 @@ def build_sinks(options: RunOptions, out: Path, fps: float) -> list[sinks.Sink]:
         chosen.append(sinks.PointCloudSink(out, calibration, options.ply_every))
     if options.depth_preview:
         chosen.append(sinks.DepthPreviewSink(out, fps, calibration))
+    if options.out_bag is not None:
+        from .ros_bag_writer import BagSink
+
+        if not isinstance(source, RosBag):
+            raise ValueError("--out-bag needs a ROS bag as the input (--bag): its messages carry the source frames' stamps")
+        chosen.append(BagSink(options.out_bag, source.stamps, calibration))
     return chosen
 
 
@@ -260,7 +274,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     else:
         prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
     reader = _Reader(source, options, first_frame)
-    writer = _Writer(options, build_sinks(options, out, source.fps), out)
+    writer = _Writer(options, build_sinks(options, out, source), out)
     stop = StopOnSignal()
     reader.start()
     writer.start()
@@ -317,4 +331,4 @@ def _describe_problems(source: StereoSource, count: int) -> list[str]:
         problems.append(f"left has {p.length_mismatch[0]} frames, right has {p.length_mismatch[1]}: processed the {count} common frames")
     if p.truncated_at is not None:
         problems.append(f"{p.truncated_detail}; stopped there after {count} good frames")
-    return problems
+    return problems + p.others

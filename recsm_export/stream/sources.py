@@ -1,4 +1,4 @@
-"""Stereo input streams for recsm-run: a side-by-side video, a pair of videos, or image folders.
+"""Stereo input streams for recsm-run: a side-by-side video, a pair of videos, or image folders (and ROS bags: ros_bag.py).
 
 Each source yields (index, left RGB, right RGB) and records problems it met without losing the
 frames before them: `truncated_at` (a frame that failed to decode mid-stream) and
@@ -15,6 +15,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.errors import RunError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff"}
@@ -30,7 +31,7 @@ class StreamProblems:
     truncated_at: int | None = None  # index of the first frame that failed to decode
     truncated_detail: str = ""
     length_mismatch: tuple[int, int] | None = None  # (left frames, right frames)
-    notes: list[str] = field(default_factory=list)
+    others: list[str] = field(default_factory=list)  # what a source describes itself (a bag's frames without a partner)
 
 
 def _rgb(frame_bgr: np.ndarray) -> np.ndarray:
@@ -75,6 +76,7 @@ class StereoSource:
 
     kind = ""
     fps = 10.0
+    calibration: StereoCalibration | None = None  # the rig, where the source carries it (a bag's CameraInfo)
 
     def __init__(self):
         self.problems = StreamProblems()
@@ -183,10 +185,20 @@ def _read_image(path: Path):
     return cv2.imread(str(path), cv2.IMREAD_COLOR)
 
 
+def is_ros_bag(path: Path) -> bool:
+    """A ROS 1 .bag file or a ROS 2 bag's folder (its metadata.yaml)."""
+    path = Path(path)
+    return (path.is_file() and path.suffix == ".bag") or (path.is_dir() and (path / "metadata.yaml").is_file())
+
+
 def open_source(video: Path, right: Path | None = None) -> StereoSource:
     video = Path(video)
     if right is not None:
         return VideoPair(video, Path(right))
+    if is_ros_bag(video):
+        from .ros_bag import RosBag  # it builds on this module
+
+        return RosBag(video)
     if video.is_dir():
         return ImageFolders(video)
     return SideBySideVideo(video)
