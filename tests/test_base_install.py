@@ -140,3 +140,12 @@ def test_model_commands_in_the_base_install_name_the_extra_to_install(installs, 
     assert result.stderr.strip().splitlines() == [
         f"error: {command} needs the 'export' extra (torch, onnx, onnxsim, safetensors not installed): "
         "pip install 'recsm-deploy[export]'"]
+
+
+def test_a_bag_in_the_base_install_names_the_ros_extra(installs, tmp_path):
+    base, _ = installs
+    (tmp_path / "drive.bag").write_bytes(b"")
+    result = base.run("recsm-run", BUNDLE, "--bag", tmp_path / "drive.bag", "--out", tmp_path / "out", check=False)
+    assert result.returncode == 1 and not (tmp_path / "out").exists()
+    assert "needs the 'ros' extra (rosbags not installed): pip install 'recsm-deploy[ros]'" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

@@ -264,3 +264,29 @@ def test_many_streams_take_bags_as_sources(bags, tmp_path):
         job_files = sorted((tmp_path / "job" / name / "disp").iterdir())
         assert len(job_files) == FRAMES
         assert [p.read_bytes() for p in job_files] == [p.read_bytes() for p in sorted((tmp_path / name / "disp").iterdir())]
+
+
+def test_an_interrupted_bag_run_resumes_to_the_same_files(bags, tmp_path):
+    import os
+    import signal
+
+    from recsm_export.stream.job import RunOptions, run_stream
+    from recsm_export.stream.ros_bag import RosBag
+
+    reference = tmp_path / "reference"
+    assert run(BUNDLE, "--bag", bags[2], "--out", reference, "--npy", "--threads", "1").exit_code == 0
+    out = tmp_path / "out"
+
+    def interrupt_after_three(frames, fps):
+        if frames == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C does: the run stops after the frame in flight
+
+    source = RosBag(bags[2])
+    stopped = run_stream(StreamRunner.open(BUNDLE, threads=1), source,
+                         RunOptions(out=out, write_npy=True, calibration=source.calibration), progress=interrupt_after_three)
+    assert stopped.interrupted == signal.SIGINT and stopped.frames < FRAMES
+    result = run(BUNDLE, "--bag", bags[2], "--out", out, "--npy", "--threads", "1", "--resume")
+    assert result.exit_code == 0 and "resumed at frame" in result.output, result.output
+    for folder in ("disp", "npy"):
+        files = sorted((reference / folder).iterdir())
+        assert [p.read_bytes() for p in files] == [(out / folder / p.name).read_bytes() for p in files]

@@ -1,6 +1,7 @@
 import json
 import re
 import shutil
+from pathlib import Path
 from dataclasses import replace
 
 import cv2
@@ -379,3 +380,10 @@ def test_a_damaged_resume_file_is_one_line_and_nothing_changes(tiny_bundle, inpu
     assert len(errors) == 1 and errors[0].startswith("error: --resume:") and re.search(message, errors[0]), result.output
     assert "Traceback" not in result.output
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_an_error_naming_brackets_prints_them(tmp_path):
+    """Messages are not read as rich markup: '[1]' in a path, or an extra's name, stays in the line."""
+    bundle = Path(__file__).parent / "data" / "small-bundle"
+    result = run(bundle, "--video", tmp_path / "clip[1].mkv", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and "clip[1].mkv: no such file" in result.output, result.output

@@ -10,6 +10,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from recsm.data.aloe import aloe_clip, find_aloe
@@ -85,7 +86,7 @@ def run(
     try:
         model = load_checkpoint(checkpoint)
     except CheckpointError as error:
-        console.print(f"[red]error:[/red] {error}")
+        console.print(f"[red]error:[/red] {escape(str(error))}")
         raise typer.Exit(1)
     ks = _parse_ints(k) if k else list(range(1, model.cfg.num_scs + 1))
     bad = [v for v in ks if not 1 <= v <= model.cfg.num_scs]
@@ -97,7 +98,7 @@ def run(
             real_clips["aloe"] = aloe_clip(find_aloe(aloe))
         except (FileNotFoundError, ValueError) as error:
             if aloe is not None:
-                console.print(f"[red]error:[/red] {error}")
+                console.print(f"[red]error:[/red] {escape(str(error))}")
                 raise typer.Exit(1)
             console.print(f"note: real clip skipped: {error}")
     clips = [generate_clip(s, height, width, frames) for s in _parse_ints(seeds)]

@@ -6,6 +6,7 @@ import time
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from recsm.model.checkpoint import CheckpointError
@@ -35,7 +36,7 @@ def run(cfg: TrainConfig) -> None:
         try:
             result = train(cfg, progress=on_step, log=lambda m: bar.console.print(m))
         except (ValueError, FileNotFoundError, CheckpointError) as error:
-            console.print(f"[red]error:[/red] {error}")
+            console.print(f"[red]error:[/red] {escape(str(error))}")
             raise typer.Exit(1)
     console.print(f"done: {result.steps_done} steps in {result.seconds:.0f} s, final loss {result.final_loss:.3f}; weights at {result.checkpoint}")
 

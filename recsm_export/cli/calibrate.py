@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_pairs, save_calibration
 from recsm_export.camera.rectify import Rectifier
@@ -64,15 +65,15 @@ def calibrate(
     preview = preview or out.with_name(f"{out.stem}_preview.png")
     for path in (out, preview):
         if path.exists() and not overwrite:
-            console.print(f"[red]error:[/red] {path} exists; pass --overwrite to replace it")
+            console.print(f"[red]error:[/red] {escape(str(path))} exists; pass --overwrite to replace it")
             raise typer.Exit(1)
     try:
         result = calibrate_folder(folder, corners, square)
     except CalibrationError as error:
-        console.print(f"[red]error:[/red] {error}")
+        console.print(f"[red]error:[/red] {escape(str(error))}")
         raise typer.Exit(1)
     for name, why in result.skipped:
-        console.print(f"[yellow]skipped[/yellow] {name}: {why}")
+        console.print(f"[yellow]skipped[/yellow] {escape(name)}: {escape(why)}")
     calibration = result.calibration
     rectifier = Rectifier(calibration)
     first = next(p for p in find_pairs(folder) if p[0] == result.used[0])

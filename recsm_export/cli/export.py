@@ -8,6 +8,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from recsm_export.errors import ExportError
@@ -117,9 +118,9 @@ def run(
         except ValueError as error:
             raise typer.BadParameter(str(error), param_hint="--precision") from error
     try:
-        report = export_bundle(options, log=lambda m: console.print(f"[dim]{m}[/dim]"))
+        report = export_bundle(options, log=lambda m: console.print(f"[dim]{escape(m)}[/dim]"))
     except (ExportError, OSError) as error:  # OSError: a full or read-only disk too
-        console.print(f"[red]error:[/red] {error}")
+        console.print(f"[red]error:[/red] {escape(str(error))}")
         raise typer.Exit(1)
     for table in summary_tables(report):
         console.print(table)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -28,6 +29,7 @@ from recsm_export.errors import RunError
 from recsm_export.runtime import FITS, BundleError, StreamRunner
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import RunOptions, run_stream
+from recsm_export.stream.live_camera import LiveCamera
 from recsm_export.stream.ros_bag import RosBag, bag_topics, stereo_topics
 from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, FORMATS as BAG_FORMATS, BagOutput
 from recsm_export.stream.sources import open_source
@@ -46,7 +48,7 @@ def default_out(video: Path) -> Path:
 
 
 def fail(message: str, code: int = 1):
-    console.print(f"[red]error:[/red] {message}")
+    console.print(f"[red]error:[/red] {escape(message)}")
     raise typer.Exit(code)
 
 
@@ -67,6 +69,9 @@ class RunCommand:
     workers: int = option(1, "with --videos: Ray workers, one stream at a time each (locally each gets cores/N threads)", "--workers", min=1)
     ray_address: str | None = option(None, "with --videos: join this Ray cluster (default: a local Ray on 127.0.0.1)", "--ray-address")
     right: Path | None = option(None, "right-view video when --video is the left view", "--right")
+    camera: str | None = option(None, "a live side-by-side stereo camera: a V4L2 index or device (0, /dev/video2) or a stream URL "
+                                      "(rtsp://, udp://, http:// MJPEG); the newest frame is stepped, the others dropped and "
+                                      "counted; Ctrl-C or --max-frames ends it", "--camera")
     bag: Path | None = option(None, "a ROS 1 .bag or ROS 2 bag folder (.db3 or .mcap) with left and right image topics; their "
                                     "CameraInfo, when present, is the rig", "--bag")
     left_topic: str | None = option(None, "with --bag: the left image topic (default: the one left/right pair in the bag)",
@@ -108,7 +113,7 @@ class RunCommand:
     depth_preview: bool = option(False, "depth_preview.mp4: left frame beside its colourised depth (needs --calib)", "--depth-preview")
 
     # The options of one stream only, by field: what --videos refuses.
-    ONE_STREAM_ONLY = ("video", "right", "gt", "calib", "depth", "depth_npy", "ply_every", "depth_preview", "resume", "overwrite",
+    ONE_STREAM_ONLY = ("video", "right", "camera", "gt", "calib", "depth", "depth_npy", "ply_every", "depth_preview", "resume", "overwrite",
                        "bag", "out_bag", "list_topics")
 
     def given_for_one_stream(self) -> list[str]:
@@ -156,21 +161,25 @@ def list_bag_topics(command: RunCommand) -> int:
     topics = bag_topics(command.bag)
     table = Table("topic", "type", "messages")
     for topic in topics:
-        table.add_row(topic.name, topic.msgtype, str(topic.count))
+        table.add_row(escape(topic.name), escape(topic.msgtype), str(topic.count))
     Console().print(table)
     pairs = stereo_topics(topics)
-    Console().print(f"stereo pairs: {', '.join(f'{l} / {r}' for l, r in pairs) if pairs else 'none found by name'}")
+    Console().print(f"stereo pairs: {', '.join(f'{l} / {r}' for l, r in pairs) if pairs else 'none found by name'}", markup=False)
     return 0
 
 
 def open_stream_source(command: RunCommand):
     """The one stream's source: a bag (--bag) or a video / video pair / image folders (--video)."""
+    if command.camera is not None:
+        if command.video is not None or command.right is not None or command.bag is not None:
+            raise RunError("--camera is the input: drop --video, --right and --bag")
+        return LiveCamera(command.camera)
     if command.bag is not None:
         if command.video is not None or command.right is not None:
             raise RunError("--bag is the input: drop --video and --right")
         return RosBag(command.bag, command.left_topic, command.right_topic, command.stamp_tolerance_ms)
     if command.video is None:
-        raise RunError("name the input: --video PATH or --bag PATH (one stream), or --videos LIST_OR_DIR (many)")
+        raise RunError("name the input: --video PATH, --bag PATH or --camera DEVICE (one stream), or --videos LIST_OR_DIR (many)")
     given = [flag for flag, value in (("--left-topic", command.left_topic), ("--right-topic", command.right_topic),
                                       ("--out-bag", command.out_bag)) if value is not None]
     if given:
@@ -199,6 +208,8 @@ def one_stream(command: RunCommand) -> int:
     runner = open_runner(command)
     inputs = (command.video, command.right, command.bag, command.bundle, command.gt, command.calib)
     try:
+        if command.out is None and command.camera is not None:
+            raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
         options = RunOptions(out=command.out or default_out(command.video or command.bag), write_png=command.png, write_npy=command.npy,
                              preview=command.preview, overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt,
                              calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
@@ -223,19 +234,23 @@ def one_stream(command: RunCommand) -> int:
 
 def report_stream(result) -> None:
     for warning in result.stats.get("warnings", []):
-        console.print(f"[yellow]warning:[/yellow] {warning}")
+        console.print(f"[yellow]warning:[/yellow] {escape(warning)}")
     if result.stats.get("fallback"):
-        console.print(f"[yellow]fallback:[/yellow] {result.stats['fallback']}")
+        console.print(f"[yellow]fallback:[/yellow] {escape(result.stats['fallback'])}")
     console.print(f"{result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} fps) on {result.stats['provider']} "
                   f"({result.stats.get('precision', 'fp32')}), "
                   f"K={result.stats['k']}, {result.stats['keyframes']} keyframe(s): {result.stats['keyframe_reasons']}")
+    if result.live:
+        live, latency = result.live, result.live["latency_ms"]
+        console.print(f"live: {live['frames_read']} frames read, {live['frames_stepped']} stepped, {live['frames_dropped']} dropped; "
+                      f"latency capture to disparity p50 {latency['p50'] or 0:.0f} ms, p99 {latency['p99'] or 0:.0f} ms")
     if result.metrics:
         m = result.metrics["mean"]
         console.print(f"vs ground truth ({result.metrics['frames_scored']} frames): EPE {m['epe']:.3f} px, D1 {100 * m['d1']:.2f} %, "
                       f"bad-3 {100 * m['bad3']:.2f} %, TEPE {m['tepe']:.3f} px")
-    console.print(f"results in {result.out}")
+    console.print(f"results in {escape(str(result.out))}")
     for problem in result.problems:
-        console.print(f"[yellow]problem:[/yellow] {problem}")
+        console.print(f"[yellow]problem:[/yellow] {escape(problem)}")
     if result.resumed_at is not None:
         console.print(f"resumed at frame {result.resumed_at}")
     if result.interrupted:
@@ -277,9 +292,9 @@ def many_streams(command: RunCommand) -> int:
                   f"{result.frames_computed} frames in {result.seconds:.1f} s; job record {job.path}")
     for record in job.sources:
         if record.state == "failed":
-            console.print(f"[red]failed:[/red] {record.name}: {record.reason}")
+            console.print(f"[red]failed:[/red] {escape(record.name)}: {escape(record.reason)}")
         for problem in record.problems:
-            console.print(f"[yellow]problem:[/yellow] {record.name}: {problem}")
+            console.print(f"[yellow]problem:[/yellow] {escape(record.name)}: {escape(problem)}")
     if result.interrupted:
         console.print(f"[yellow]stopped[/yellow] by {signal.Signals(result.interrupted).name}; rerun the same command to resume")
     return result.exit_code

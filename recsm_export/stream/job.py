@@ -87,6 +87,7 @@ class RunResult:
     metrics: dict | None = None
     resumed_at: int | None = None  # the first frame this run computed, when it continued an earlier one
     interrupted: int | None = None  # the signal that stopped the run after its frame in flight
+    live: dict | None = None  # a live source: frames read, stepped, dropped; latency (live_summary)
 
     @property
     def exit_code(self) -> int:
@@ -157,31 +158,53 @@ def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[si
 
 
 class _Reader(threading.Thread):
-    """Decodes (and rectifies) frames from `first_frame` on into a bounded queue; ends it with _END."""
+    """Decodes (and rectifies) frames from `first_frame` on into a bounded queue; ends it with _END.
+
+    From a live source the queue holds one frame, the newest: a frame the runner has not taken when the next
+    one arrives is dropped (counted), so the runner never works through a backlog."""
 
     def __init__(self, source: StereoSource, options: RunOptions, first_frame: int):
         super().__init__(daemon=True)
-        self.source, self.first_frame, self.max_frames = source, first_frame, options.max_frames
+        self.source, self.first_frame = source, first_frame
+        self.max_frames = None if source.live else options.max_frames  # live: the main loop counts stepped frames
         self.rectify = Rectifier(options.calibration) if options.calibration is not None else None
-        self.frames: queue.Queue = queue.Queue(maxsize=options.queue_size)
+        self.frames: queue.Queue = queue.Queue(maxsize=1 if source.live else options.queue_size)
         self.error: BaseException | None = None
         self.stopping = threading.Event()
+        self.dropped = 0
 
     def run(self) -> None:
+        frames = iter(self.source)
         try:
-            for index, left, right in self.source:
+            for index, left, right in frames:
+                if self.stopping.is_set():
+                    break
                 if self.max_frames is not None and index >= self.max_frames:
                     break
                 if index < self.first_frame:  # decoded to reach the resume point, computed before
                     continue
+                captured = self.source.last_captured
                 if self.rectify is not None:  # here, so that remapping overlaps inference
                     left, right = self.rectify(left, right)
-                if not self._hand_over((index, left, right)):
+                if self.source.live:
+                    self._replace_newest((index, left, right, captured))
+                elif not self._hand_over((index, left, right, captured)):
                     return
         except BaseException as error:  # reported by the main thread
             self.error = error
         finally:
+            if hasattr(frames, "close"):  # a generator: its source lets go of the file, bag or camera now
+                frames.close()
             self._hand_over(_END)
+
+    def _replace_newest(self, item) -> None:
+        """This thread is the queue's only producer, so after taking out an untaken frame the put cannot block."""
+        try:
+            self.frames.get_nowait()
+            self.dropped += 1
+        except queue.Empty:
+            pass
+        self.frames.put_nowait(item)
 
     def _hand_over(self, item) -> bool:
         while not self.stopping.is_set():  # never blocks for ever on a consumer that has stopped
@@ -265,6 +288,8 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     scorer = GroundTruthScorer(ground_truth_files(options.gt_dir, source)) if options.gt_dir else None
     out = Path(options.out)
     first_frame = 0
+    if options.resume and source.live:
+        raise ValueError("a live camera cannot be continued: --resume is for files and bags (rerun to start again)")
     if options.resume:
         first_frame, snapshot = resume_point(out)
         try:
@@ -279,15 +304,17 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     reader.start()
     writer.start()
     started = time.perf_counter()
-    count = 0
+    count, latencies = 0, []
     try:
         with stop:
             while stop.signal is None:
                 item = reader.frames.get()
                 if item is _END:
                     break
-                index, left, right = item
+                index, left, right, captured = item
                 disparity = runner.step(left, right)
+                if captured is not None:
+                    latencies.append(time.perf_counter() - captured)
                 if writer.error is not None:
                     raise writer.error
                 writer.jobs.put((index, left, disparity, runner.snapshot()))
@@ -296,6 +323,8 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                 count += 1
                 if progress:
                     progress(first_frame + count, count / max(time.perf_counter() - started, 1e-9))
+                if source.live and options.max_frames is not None and count >= options.max_frames:
+                    break
     finally:
         reader.stopping.set()
         writer.jobs.put(_END)
@@ -311,17 +340,28 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
         if decoder_log.count:
             problems.append(f"the video decoder reported {decoder_log.count} error(s), so some frames may be damaged "
                             f"(first: {decoder_log.errors[0]})")
+    live = live_summary(source, count, reader.dropped, latencies) if source.live else None
     result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems,
                        resumed_at=first_frame if options.resume else None, interrupted=stop.signal,
-                       metrics=scorer.summary() if scorer is not None else None)
+                       metrics=scorer.summary() if scorer is not None else None, live=live)
     write_file_atomically(out / "stats.json", json.dumps({
         "frames": result.frames, "seconds": seconds, "fps": result.fps, "source": source.kind,
         "frame_size": list(source.frame_size), "runner": result.stats, "problems": problems, "metrics": result.metrics,
         "resumed_at": result.resumed_at, "interrupted": signal.Signals(stop.signal).name if stop.signal else None,
+        "live": live,
     }, indent=1, default=float).encode())
     if stop.signal is None and not problems:
         (out / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing left to continue
     return result
+
+
+def live_summary(source: StereoSource, stepped: int, dropped: int, latencies: list[float]) -> dict:
+    """What a live run kept up with: frames read, stepped and dropped, and capture-to-disparity latency."""
+    milliseconds = np.array(latencies) * 1000.0
+    return {"frames_read": source.frames_read, "frames_stepped": stepped, "frames_dropped": dropped,
+            "source_fps": source.fps,
+            "latency_ms": {"p50": float(np.percentile(milliseconds, 50)) if stepped else None,
+                           "p99": float(np.percentile(milliseconds, 99)) if stepped else None}}
 
 
 def _describe_problems(source: StereoSource, count: int) -> list[str]:

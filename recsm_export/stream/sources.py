@@ -77,6 +77,8 @@ class StereoSource:
     kind = ""
     fps = 10.0
     calibration: StereoCalibration | None = None  # the rig, where the source carries it (a bag's CameraInfo)
+    live = False  # a camera: frames come at its rate, the runner takes the newest (live_camera.py)
+    last_captured: float | None = None  # a live source: time.perf_counter() when the frame last yielded was read
 
     def __init__(self):
         self.problems = StreamProblems()
