@@ -108,6 +108,50 @@ def test_kitti_and_minimal_files(tmp_path):
         load_calibration(tmp_path / "bad.json")
 
 
+@pytest.mark.parametrize("arguments, code, message", [
+    (["--board", "2x2"], 2, "at least 3x3 inner corners"),
+    (["--square", "nan"], 2, "--square must be a positive length"),
+    (["--square", "inf"], 2, "--square must be a positive length"),
+    (["--out", "rig.txt"], 1, "must end in .yaml, .yml or .xml"),
+    (["--out", "missing/rig.yaml"], 1, "does not exist"),
+    (["--preview", "p.xyz"], 1, "no image writer for .xyz"),
+    (["--out", "folder.yaml", "--overwrite"], 1, "folder.yaml is a folder"),
+])
+def test_calibrate_refuses_bad_options_and_outputs_before_calibrating_and_writes_nothing(board_folder, tmp_path, arguments,
+                                                                                        code, message):
+    (tmp_path / "folder.yaml").mkdir()
+    arguments = [str(tmp_path / a) if a.endswith((".txt", ".yaml", ".xyz")) else a for a in arguments]
+    if "--out" not in arguments:
+        arguments += ["--out", str(tmp_path / "rig.yaml")]
+    result = CliRunner().invoke(calibrate_app, [str(board_folder), "--square", str(SQUARE), *arguments])
+    assert result.exit_code == code and message in " ".join(result.output.split()), result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.yaml"]  # nothing written, not even a partial file
+    assert not list((tmp_path / "folder.yaml").iterdir())
+
+
+KITTI_P2 = "7.215377e+02 0.000000e+00 6.095593e+02 4.485728e+01 0.000000e+00 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03"
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("zero.json", '{"fx": 100, "baseline": 0}', "must be positive"),
+    ("infinite.json", '{"fx": Infinity, "baseline": 0.1}', "fx (inf) must be a focal length"),
+    ("tiny.json", '{"fx": 100, "baseline": 1e-300}', "the baseline (1e-300 m) must be"),
+    ("huge.json", '{"fx": 100, "baseline": Infinity}', "the baseline (inf m) must be"),
+    ("string.json", '{"fx": "abc", "baseline": 0.1}', "fx must be a number, got 'abc'"),
+    ("null.json", '{"fx": null, "baseline": 0.1}', "fx must be a number, got None"),
+    ("wide.json", '{"fx": 100, "baseline": 0.1, "width": "wide", "height": 10}', "width must be a number, got 'wide'"),
+    ("number.json", "42", "a JSON calibration is an object"),
+    ("garbage.yaml", "%YAML:1.0\n---\nP1: !!opencv-matrix {rows: [\n", "not a readable calibration file"),
+    ("calib_cam_to_cam.txt", f"S_rect_02: 1242 375\nP_rect_02: {KITTI_P2}\nS_rect_03: 1242 375\nP_rect_03: {KITTI_P2}\n",
+     "the baseline (0 m) must be"),
+])
+def test_a_degenerate_or_malformed_calibration_is_refused_at_load_naming_the_file(tmp_path, name, text, message):
+    (tmp_path / name).write_text(text)
+    with pytest.raises(CalibrationError) as caught:
+        load_calibration(tmp_path / name)
+    assert str(caught.value).startswith(str(tmp_path / name)) and message in str(caught.value), str(caught.value)
+
+
 def test_frames_of_another_size_are_refused(board_folder):
     rectifier = Rectifier(calibrate_folder(board_folder, BOARD, SQUARE).calibration)
     frame = np.zeros((240, 320, 3), np.uint8)

@@ -201,6 +201,39 @@ def load_calibration(path: str | os.PathLike) -> StereoCalibration:
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"{path}: no such calibration file")
+    try:
+        calibration = _read_any(path)
+    except (cv2.error, SystemError) as error:  # OpenCV's YAML parser on a damaged file
+        raise CalibrationError(f"{path}: not a readable calibration file ({str(error).strip().splitlines()[-1]})") from error
+    _check_usable(path, calibration)
+    return calibration
+
+
+# What a rig can be: a focal length in pixels and a baseline in metres within these, every matrix finite.
+FX_RANGE = (1e-3, 1e6)
+BASELINE_RANGE = (1e-4, 1e3)
+
+
+def _check_usable(path: Path, c: StereoCalibration) -> None:
+    """CalibrationError naming the file for a rig no depth can come from (zero, negative, infinite, absurd)."""
+    if c.p1 is None or c.p2 is None:
+        raise CalibrationError(f"{path}: no rectified projections (P1, P2)")
+    fx = float(c.p1[0, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        baseline = float(-c.p2[0, 3] / c.p2[0, 0])
+    if not FX_RANGE[0] <= fx <= FX_RANGE[1]:
+        raise CalibrationError(f"{path}: fx ({fx:g}) must be a focal length in pixels, {FX_RANGE[0]:g} to {FX_RANGE[1]:g}")
+    if not BASELINE_RANGE[0] <= baseline <= BASELINE_RANGE[1]:
+        raise CalibrationError(f"{path}: the baseline ({baseline:g} m) must be {BASELINE_RANGE[0]:g} to {BASELINE_RANGE[1]:g} m "
+                               "(the right camera to the right of the left one)")
+    matrices = [getattr(c, name) for name in ("k1", "d1", "k2", "d2", "r", "t", "r1", "r2", "p1", "p2", "q")]
+    if not all(np.isfinite(np.asarray(m, np.float64)).all() for m in matrices if m is not None):
+        raise CalibrationError(f"{path}: a matrix holds a non-finite number")
+    if c.image_size is not None and min(c.image_size) < 1:
+        raise CalibrationError(f"{path}: the image size {c.image_size[0]}x{c.image_size[1]} is not a size")
+
+
+def _read_any(path: Path) -> StereoCalibration:
     text = path.read_text(errors="replace")
     if re.search(r"^\s*P_rect_02\s*:", text, re.MULTILINE) or re.search(r"^\s*K_02\s*:", text, re.MULTILINE):
         return _load_kitti(path, text)
@@ -209,6 +242,8 @@ def load_calibration(path: str | os.PathLike) -> StereoCalibration:
             data = json.loads(text)
         except json.JSONDecodeError as error:
             raise CalibrationError(f"{path}: not valid JSON ({error})") from error
+        if not isinstance(data, dict):
+            raise CalibrationError(f"{path}: a JSON calibration is an object with fx and baseline, got {type(data).__name__}")
         return _minimal(path, data)
     storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     if not storage.isOpened():
@@ -255,6 +290,12 @@ def _minimal(path: Path, data: dict) -> StereoCalibration:
     for key in ("fx", "baseline"):
         if key not in data:
             raise CalibrationError(f"{path}: missing key {key!r} (a minimal calibration needs fx and baseline, in pixels and metres)")
+    for key, value in data.items():
+        if key in ("fx", "baseline", "cx", "cy", "width", "height") and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise CalibrationError(f"{path}: {key} must be a number, got {value!r}")
+    for key in ("width", "height"):
+        if key in data and (data[key] != int(data[key]) or data[key] < 1):
+            raise CalibrationError(f"{path}: {key} must be a whole number of pixels, got {data[key]!r}")
     fx, baseline = float(data["fx"]), float(data["baseline"])
     if not (fx > 0 and baseline > 0):
         raise CalibrationError(f"{path}: fx ({fx}) and baseline ({baseline}) must be positive")
@@ -290,7 +331,8 @@ def _load_kitti(path: Path, text: str) -> StereoCalibration:
     p1_left = np.array([[fx, 0, cx, 0], [0, p1[1, 1], cy, 0], [0, 0, 1, 0]], np.float64)
     p2_left = p1_left.copy()
     p2_left[0, 3] = -fx * baseline
-    q = reprojection_matrix(fx, cx, cy, baseline)
+    with np.errstate(divide="ignore"):  # a zero baseline is refused once loaded, naming the file
+        q = reprojection_matrix(fx, cx, cy, baseline)
     size = tuple(int(v) for v in need("S_rect_02", 2))
     raw = all(k in values for k in ("K_02", "D_02", "R_rect_02", "K_03", "D_03", "R_rect_03", "S_02"))
     if not raw:

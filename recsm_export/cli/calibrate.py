@@ -5,6 +5,7 @@ Exit codes: 0 written; 1 bad input (nothing written).
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Optional
@@ -15,6 +16,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from recsm.staging import write_file_atomically
 from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_pairs, save_calibration
 from recsm_export.camera.rectify import Rectifier
 
@@ -27,9 +29,30 @@ def parse_board(text: str) -> tuple[int, int]:
         cols, rows = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise typer.BadParameter(f"{text!r}: give the inner corners as COLSxROWS, e.g. 9x6") from None
-    if cols < 2 or rows < 2:
-        raise typer.BadParameter(f"{text!r}: a board needs at least 2x2 inner corners")
+    if cols < 3 or rows < 3:  # OpenCV's corner finder needs more than two corners each way
+        raise typer.BadParameter(f"{text!r}: a board needs at least 3x3 inner corners")
     return cols, rows
+
+
+CALIBRATION_SUFFIXES = (".yaml", ".yml", ".xml")
+
+
+def check_outputs(out: Path, preview: Path, overwrite: bool) -> None:
+    """CalibrationError for an output that could not be written, before anything is computed."""
+    if out.suffix.lower() not in CALIBRATION_SUFFIXES:
+        raise CalibrationError(f"{out}: the calibration file must end in .yaml, .yml or .xml (OpenCV FileStorage)")
+    if not cv2.haveImageWriter(str(preview)):
+        raise CalibrationError(f"{preview}: OpenCV has no image writer for {preview.suffix or 'a name without a suffix'} "
+                               "(use .png or .jpg)")
+    for path in (out, preview):
+        if path.is_dir():
+            raise CalibrationError(f"{path} is a folder; name a file")
+        if path.exists() and not overwrite:
+            raise CalibrationError(f"{path} exists; pass --overwrite to replace it")
+        if not path.parent.is_dir():
+            raise CalibrationError(f"{path}: its folder {path.parent} does not exist")
+        if not os.access(path.parent, os.W_OK):
+            raise CalibrationError(f"{path}: its folder {path.parent} is not writable")
 
 
 def rectified_preview(left: np.ndarray, right: np.ndarray, rectifier: Rectifier, spacing: int = 32) -> np.ndarray:
@@ -41,13 +64,11 @@ def rectified_preview(left: np.ndarray, right: np.ndarray, rectifier: Rectifier,
     return picture
 
 
-def write_image(path: Path, image: np.ndarray) -> None:
-    ok, data = cv2.imencode(path.suffix or ".png", image)
+def encode_image(path: Path, image: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(path.suffix, image)
     if not ok:
-        raise OSError(f"{path}: cannot encode the preview")
-    temporary = path.with_name(f".{path.name}.partial")
-    temporary.write_bytes(data.tobytes())
-    os.replace(temporary, path)
+        raise CalibrationError(f"{path}: cannot encode the preview")
+    return data.tobytes()
 
 
 @app.command()
@@ -60,26 +81,23 @@ def calibrate(
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing calibration file"),
 ) -> None:
     corners = parse_board(board)
-    if square <= 0:
-        raise typer.BadParameter(f"--square must be positive (metres), got {square}")
+    if not (math.isfinite(square) and square > 0):
+        raise typer.BadParameter(f"--square must be a positive length in metres, got {square}")
     preview = preview or out.with_name(f"{out.stem}_preview.png")
-    for path in (out, preview):
-        if path.exists() and not overwrite:
-            console.print(f"[red]error:[/red] {escape(str(path))} exists; pass --overwrite to replace it")
-            raise typer.Exit(1)
     try:
+        check_outputs(out, preview, overwrite)
         result = calibrate_folder(folder, corners, square)
-    except CalibrationError as error:
+        for name, why in result.skipped:
+            console.print(f"[yellow]skipped[/yellow] {escape(name)}: {escape(why)}")
+        calibration = result.calibration
+        first = next(p for p in find_pairs(folder) if p[0] == result.used[0])
+        picture = encode_image(preview, rectified_preview(cv2.imread(str(first[1])), cv2.imread(str(first[2])),
+                                                          Rectifier(calibration)))
+        save_calibration(out, calibration)  # both outputs are ready: only a full disk can stop them now
+        write_file_atomically(preview, picture)
+    except (CalibrationError, OSError) as error:
         console.print(f"[red]error:[/red] {escape(str(error))}")
         raise typer.Exit(1)
-    for name, why in result.skipped:
-        console.print(f"[yellow]skipped[/yellow] {escape(name)}: {escape(why)}")
-    calibration = result.calibration
-    rectifier = Rectifier(calibration)
-    first = next(p for p in find_pairs(folder) if p[0] == result.used[0])
-    picture = rectified_preview(cv2.imread(str(first[1])), cv2.imread(str(first[2])), rectifier)
-    save_calibration(out, calibration)
-    write_image(preview, picture)
     fx, baseline = calibration.fx, calibration.baseline
     console.print(f"{len(result.used)} of {len(result.used) + len(result.skipped)} pairs used; RMS reprojection error "
                   f"{calibration.rms:.3f} px (left {result.left_rms:.3f}, right {result.right_rms:.3f}); "

@@ -124,13 +124,26 @@ class VideoPair(StereoSource):
             raise StreamError(f"left {left} is {self.left.first.shape[1]}x{self.left.first.shape[0]}, "
                               f"right {right} is {self.right.first.shape[1]}x{self.right.first.shape[0]}: sizes must match")
         self.frame_size = self.left.first.shape[:2]
-        if self.left.declared and self.right.declared and self.left.declared != self.right.declared:
-            self.problems.length_mismatch = (self.left.declared, self.right.declared)
 
     def __iter__(self):
+        """Pairs until either view ends; then the frames the other still holds are counted (demuxed, not decoded):
+        containers can declare a frame count other than what they hold, so only what is read counts."""
         lefts, rights = self.left.frames(self.problems), self.right.frames(self.problems)
-        for index, (l, r) in enumerate(zip(lefts, rights)):
+        index = 0
+        while True:
+            l, r = next(lefts, None), next(rights, None)
+            if l is None or r is None:
+                break
             yield index, _rgb(l), _rgb(r)
+            index += 1
+        if (l is None) != (r is None):
+            longer = self.left if r is None else self.right
+            extra = 1
+            while longer.capture.grab():
+                extra += 1
+            self.problems.length_mismatch = (index, index + extra) if l is None else (index + extra, index)
+        lefts.close()
+        rights.close()
 
 
 class ImageFolders(StereoSource):
