@@ -12,13 +12,16 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 pytest.importorskip("ray")
 pytestmark = [pytest.mark.ray, pytest.mark.slow]  # each test starts a local Ray
 
 from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
 from recsm.data.synthetic import generate_clip
+from recsm_export.cli.run import app as run_app
 from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+from recsm_export.fleet.job_lock import LOCK_FILE, JobLock
 from recsm_export.fleet.job_manifest import JOB_FILE
 from recsm_export.fleet.source_list import SourceListError, SourceSpec, read_sources
 from recsm_export.runtime.runner import StreamRunner
@@ -260,3 +263,44 @@ def test_many_stream_options_that_do_not_fit_are_one_line_errors(tiny_bundle, lo
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 1 and message in result.output, result.output
     assert not (tmp_path / "job").exists()
+
+
+SMALL_BUNDLE = os.path.join(os.path.dirname(__file__), "data", "small-bundle")
+
+
+@pytest.fixture()
+def one_video(tmp_path):
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    write_side_by_side_video(generate_clip(920_100, 64, 128, 2), folder / "a.mkv")
+    return folder
+
+
+@pytest.mark.parametrize("address, message", [
+    ("127.0.0.1:1", "--ray-address 127.0.0.1:1: nothing answers there within 5 s"),
+    ("not-an-address", "--ray-address 'not-an-address': expected HOST:PORT"),
+])
+def test_a_ray_address_nobody_answers_at_is_one_line_in_seconds(one_video, tmp_path, address, message):
+    started = time.monotonic()
+    result = CliRunner().invoke(run_app, [SMALL_BUNDLE, "--videos", str(one_video), "--out", str(tmp_path / "job"),
+                                          "--ray-address", address])
+    assert result.exit_code == 1 and time.monotonic() - started < 30, result.output
+    assert message in result.output and len(result.output.strip().splitlines()) == 1, result.output
+    assert not (tmp_path / "job").exists()
+
+
+def test_a_second_driver_on_a_job_in_use_is_refused_and_a_dead_drivers_lock_is_taken_over(one_video, tmp_path):
+    job = tmp_path / "job"
+    job.mkdir()
+    owner = subprocess.Popen(["sleep", "60"])
+    try:
+        (job / LOCK_FILE).write_text(str(owner.pid))
+        result = CliRunner().invoke(run_app, [SMALL_BUNDLE, "--videos", str(one_video), "--out", str(job)])
+        assert result.exit_code == 1 and f"in use by another recsm-run --videos (process {owner.pid})" in result.output
+        assert sorted(p.name for p in job.iterdir()) == [LOCK_FILE]  # nothing else touched
+    finally:
+        owner.kill()
+        owner.wait()
+    with JobLock(job):  # its owner is dead now: taken over, and given back at the end
+        assert (job / LOCK_FILE).read_text() == str(os.getpid())
+    assert not (job / LOCK_FILE).exists()

@@ -261,6 +261,7 @@ def report_stream(result) -> None:
 def many_streams(command: RunCommand) -> int:
     """--videos: every source on Ray workers, one stream per worker at a time. Returns the exit code."""
     from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+    from recsm_export.fleet.ray_workers import check_ray_address
     from recsm_export.fleet.source_list import read_sources
 
     given = command.given_for_one_stream()
@@ -271,6 +272,8 @@ def many_streams(command: RunCommand) -> int:
                        "the command resumes the job")
     if command.out is None:
         raise RunError("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
+    if command.ray_address is not None:
+        check_ray_address(command.ray_address)  # here too, so that its one line comes before the progress bar
     try:
         request = ManyStreamsRequest(command.bundle, read_sources(command.videos), command.out, workers=command.workers,
                                      ray_address=command.ray_address, providers=comma_list(command.providers) or None,

@@ -36,7 +36,8 @@ from recsm_export.stream.output_folder import OutputExistsError, is_run_output, 
 from recsm_export.stream.signals import EXIT_CODES, StopOnSignal
 
 from .job_manifest import JOB_FILE, JobManifest, folder_checksum
-from .ray_workers import RayWorkers
+from .job_lock import LOCK_FILE, JobLock
+from .ray_workers import RayWorkers, check_ray_address
 from .source_list import SourceSpec
 
 
@@ -111,7 +112,8 @@ class ManyStreamsResult:
         return 3 if troubled else 0
 
 
-def prepare_job_folder(request: ManyStreamsRequest, log) -> JobManifest:
+def make_job_folder(request: ManyStreamsRequest) -> Path:
+    """The job's folder, checked (not over or inside an input, empty or a job) and made."""
     out = Path(request.out)
     inputs = (request.bundle, *[p for s in request.sources for p in s.inputs()])
     refuse_output_over_inputs(out, inputs)
@@ -120,9 +122,15 @@ def prepare_job_folder(request: ManyStreamsRequest, log) -> JobManifest:
             raise OutputExistsError(f"--out {out} is inside the input {path}; choose a folder outside the inputs")
     if out.exists() and not out.is_dir():
         raise OutputExistsError(f"--out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / JOB_FILE).is_file():
+    if out.is_dir() and any(p.name != LOCK_FILE for p in out.iterdir()) and not (out / JOB_FILE).is_file():
         raise OutputExistsError(f"{out} is not empty and holds no {JOB_FILE}: not a recsm-run job; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def open_job(request: ManyStreamsRequest, log) -> JobManifest:
+    """The job's manifest (new, or the earlier run's with the same settings), leftovers of a killed run cleaned up."""
+    out = Path(request.out)
     manifest = JobManifest.open(out, request.settings(), request.sources)
     for record in manifest.sources:
         recover_leftovers(out / record.name, log)
@@ -154,7 +162,13 @@ def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] |
         load_manifest(request.bundle)  # a bad bundle fails here, before any worker starts or any folder changes
     except BundleError as error:
         raise RunError(f"bundle failed verification: {error}") from error
-    manifest = prepare_job_folder(request, log)
+    if request.ray_address is not None:
+        check_ray_address(request.ray_address)
+    with JobLock(make_job_folder(request)):  # one driver per job: before the manifest is read or anything cleaned up
+        return _run_job(request, open_job(request, log), progress, log)
+
+
+def _run_job(request: ManyStreamsRequest, manifest: JobManifest, progress, log) -> ManyStreamsResult:
     out = manifest.path.parent
     skipped = verify_done(manifest, log)
     manifest.save()

@@ -5,8 +5,26 @@ of the toolkit works without the `[ray]` extra."""
 from __future__ import annotations
 
 import os
+import socket
 import time
 from pathlib import Path
+
+from recsm_export.errors import RunError
+
+
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """RunError unless `address` is HOST:PORT (or ray://HOST:PORT, or 'auto') and something answers there:
+    ray.init would wait for ever on an address nobody listens at."""
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise RunError(f"--ray-address {address!r}: expected HOST:PORT of a Ray head (or ray://HOST:PORT, or auto)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        raise RunError(f"--ray-address {address}: nothing answers there within {timeout_s:g} s ({error.strerror or error}); "
+                       "start the head with 'ray start --head' or check the address") from error
 
 
 class RayWorkers:
