@@ -213,21 +213,6 @@ def test_an_interrupted_job_resumes_skipping_the_done_source(tiny_bundle, long_s
         _assert_same_as_single_stream(bundle, spec, out / spec.name, tmp_path / "single" / spec.name)
 
 
-def test_a_rerun_redoes_a_changed_result_and_tries_a_failed_source_again(tiny_bundle, long_sources, tmp_path):
-    bundle, out = tiny_bundle.bundle, tmp_path / "job"
-    (tmp_path / "broken.mkv").write_bytes(b"no video")
-    specs = read_sources(long_sources)[:1] + [SourceSpec("broken", str(tmp_path / "broken.mkv"))]
-    first = run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=lambda m: None)
-    assert first.exit_code == 3 and first.failed == ["broken"]
-    (out / "a_short" / "disp" / "000001.png").write_bytes(b"damaged")
-    notes = []
-    result = run_many(ManyStreamsRequest(bundle, specs, out, workers=1, threads=1), log=notes.append)
-    assert result.frames_computed == 3 and any("changed" in n for n in notes)
-    _assert_same_as_single_stream(bundle, specs[0], out / "a_short", tmp_path / "single")
-    broken = json.loads((out / JOB_FILE).read_text())["sources"][1]
-    assert broken["state"] == "failed" and broken["attempts"] == 2 and broken["notes"][0].startswith("failed before")
-
-
 def test_a_job_folder_is_not_reused_with_other_settings_or_over_foreign_files(tiny_bundle, long_sources, tmp_path):
     from recsm_export.fleet.job_manifest import JobError
     from recsm_export.stream.output_folder import OutputExistsError
@@ -304,3 +289,34 @@ def test_a_second_driver_on_a_job_in_use_is_refused_and_a_dead_drivers_lock_is_t
     with JobLock(job):  # its owner is dead now: taken over, and given back at the end
         assert (job / LOCK_FILE).read_text() == str(os.getpid())
     assert not (job / LOCK_FILE).exists()
+
+
+def test_a_rerun_sets_aside_an_edited_result_redoes_replaced_footage_and_a_name_clash_fails_alone(tmp_path):
+    clips, out = tmp_path / "clips", tmp_path / "job"
+    clips.mkdir()
+    for name, seed in (("a", 1), ("job.json", 2)):
+        write_side_by_side_video(generate_clip(920_200 + seed, 64, 128, 2), clips / f"{name}.mkv")
+    (clips / "c.mkv").write_bytes(b"not yet a video")
+    specs = read_sources(clips)
+    assert [s.name for s in specs] == ["a", "c", "job.json-2"]  # never the job record's own name
+    request = ManyStreamsRequest(SMALL_BUNDLE, specs, out, workers=1, threads=1)
+    first = run_many(request, log=lambda m: None)
+    assert first.exit_code == 3 and first.failed == ["c"] and json.loads((out / JOB_FILE).read_text())["format"]
+
+    (out / "a" / "notes.txt").write_text("mine")  # the user's file in a done result
+    (out / "c").mkdir()  # the user's own folder under a result's name
+    (out / "c" / "mine.txt").write_text("mine too")
+    write_side_by_side_video(generate_clip(920_203, 64, 128, 2), clips / "c.mkv")
+    write_side_by_side_video(generate_clip(920_204, 64, 128, 3), clips / "job.json.mkv")  # other footage, same path
+    notes = []
+    second = run_many(request, log=notes.append)
+    assert (out / "a.changed-1" / "notes.txt").read_text() == "mine" and not (out / "a" / "notes.txt").exists()
+    assert (out / "c" / "mine.txt").read_text() == "mine too" and sorted(p.name for p in (out / "c").iterdir()) == ["mine.txt"]
+    records = {r["name"]: r for r in json.loads((out / JOB_FILE).read_text())["sources"]}
+    assert records["c"]["state"] == "failed" and "cannot be put in place" in records["c"]["reason"]
+    assert records["c"]["attempts"] == 2 and records["c"]["notes"][0].startswith("failed before")  # tried again
+    _assert_same_as_single_stream(SMALL_BUNDLE, specs[0], out / "a", tmp_path / "single")
+    assert records["a"]["state"] == records["job.json-2"]["state"] == "done"
+    assert records["job.json-2"]["frames"] == 3 and any("its source changed" in n for n in records["job.json-2"]["notes"])
+    assert second.exit_code == 3 and second.frames_computed == 2 + 3
+    assert any("set aside as a.changed-1" in n for n in notes)

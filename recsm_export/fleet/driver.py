@@ -29,13 +29,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from recsm.staging import commit, process_alive, recover_leftovers
+from recsm.staging import NotOursError, commit, process_alive, recover_leftovers
 from recsm_export.errors import RunError
 from recsm_export.runtime import FITS, BundleError, load_manifest, sha256_file
 from recsm_export.stream.output_folder import OutputExistsError, is_run_output, refuse_output_over_inputs
 from recsm_export.stream.signals import EXIT_CODES, StopOnSignal
 
-from .job_manifest import JOB_FILE, JobManifest, folder_checksum
+from .job_manifest import JOB_FILE, JobManifest, folder_checksum, source_identity
 from .job_lock import LOCK_FILE, JobLock
 from .ray_workers import RayWorkers, check_ray_address
 from .source_list import SourceSpec
@@ -144,10 +144,19 @@ def verify_done(manifest: JobManifest, log) -> list[str]:
     for record in manifest.sources:
         folder = manifest.path.parent / record.name
         if record.state == "done":
-            if folder.is_dir() and folder_checksum(folder) == record.checksum:
+            unchanged = folder.is_dir() and folder_checksum(folder) == record.checksum
+            same_source = record.source_id in (None, source_identity(record.spec))  # None: recorded before identities
+            if unchanged and same_source:
                 skipped.append(record.name)
                 continue
-            record.notes.append(f"{folder} changed or went missing after it was done; redone")
+            if not folder.is_dir():
+                record.notes.append(f"{folder} went missing after it was done; redone")
+            elif not unchanged:  # edited, or holding the user's own files: set aside whole, never deleted
+                aside = _free_name(folder, "changed")
+                os.rename(folder, aside)
+                record.notes.append(f"{folder} changed after it was done; set aside as {aside.name} (nothing deleted) and redone")
+            if not same_source:
+                record.notes.append("its source changed since it was done (another file under the same path); redone")
             log(f"{record.name}: {record.notes[-1]}")
         if record.state == "failed":
             record.notes.append(f"failed before ({record.reason}); tried again")
@@ -221,6 +230,7 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
             (actor, pid), record = idle.pop(), pending.pop(0)
             staging = tempfile.mkdtemp(prefix=f".{record.name}.partial-{os.getpid()}-", dir=out)
             record.state, record.worker_pid, record.attempts = "running", pid, record.attempts + 1
+            record.source_id = source_identity(record.spec)
             manifest.save()
             in_flight[actor.process.remote(record.spec, staging)] = (actor, pid, record, Path(staging))
         ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.2)
@@ -248,7 +258,7 @@ def _schedule(request, manifest, pending, workers, stop, result, progress, log) 
                 continue
             idle.append((actor, pid))
             _finish(record, outcome, staging, out / record.name)
-            if outcome["ok"]:
+            if record.state == "done":  # frames put in place (a result that could not be is not counted)
                 result.frames_computed += outcome["frames"]
             manifest.save()
         report()
@@ -300,13 +310,26 @@ def _replace_worker(workers, stop, idle, in_flight, log) -> None:
         idle.append((actor, pid))
 
 
+def _free_name(folder: Path, word: str) -> Path:
+    """`folder`'s sibling NAME.WORD-N with the first N that is free."""
+    n = 1
+    while (candidate := folder.with_name(f"{folder.name}.{word}-{n}")).exists():
+        n += 1
+    return candidate
+
+
 def _finish(record, outcome: dict, staging: Path, destination: Path) -> None:
     record.worker_pid = None
     if not outcome["ok"]:
         shutil.rmtree(staging, ignore_errors=True)
         record.state, record.reason = "failed", outcome["reason"]
         return
-    commit(staging, destination, is_run_output, "a recsm-run result")
+    try:
+        commit(staging, destination, is_run_output, "a recsm-run result")
+    except (NotOursError, OSError) as error:  # the user's own folder or file under the result's name: this source alone fails
+        shutil.rmtree(staging, ignore_errors=True)
+        record.state, record.reason = "failed", f"its result cannot be put in place: {error}"
+        return
     record.state, record.reason = "done", None
     record.frames, record.problems, record.metrics = outcome["frames"], outcome["problems"], outcome["metrics"]
     record.checksum = folder_checksum(destination)

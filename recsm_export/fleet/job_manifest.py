@@ -39,6 +39,30 @@ def folder_checksum(folder: Path) -> str:
     return digest.hexdigest()
 
 
+def source_identity(spec: SourceSpec, sample: int = 1 << 20) -> str:
+    """What a source's inputs are now: for each file its resolved path, size, and its first and last MiB hashed;
+    for a folder (images, a ROS 2 bag) every file's relative path, size and modification time. Footage replaced
+    under the same path changes it."""
+    digest = hashlib.sha256()
+    for value in (spec.video, spec.right):
+        if value is None:
+            continue
+        path = Path(value).resolve()
+        digest.update(str(path).encode() + b"\0")
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path] if path.is_file() else []
+        for file in files:
+            stat = file.stat()
+            digest.update(f"{file.relative_to(path) if path.is_dir() else ''}:{stat.st_size}".encode())
+            if path.is_dir():
+                digest.update(str(stat.st_mtime_ns).encode())
+                continue
+            with open(file, "rb") as f:
+                digest.update(f.read(sample))
+                f.seek(max(0, stat.st_size - sample))
+                digest.update(f.read(sample))
+    return digest.hexdigest()
+
+
 @dataclass
 class SourceRecord:
     name: str
@@ -55,6 +79,7 @@ class SourceRecord:
     worker_deaths: int = 0  # of those, how many ended with the worker lost (an interrupted job's stops do not count)
     worker_pid: int | None = None  # the process running it, while running
     metrics: dict | None = None  # the --gt means, when ground truth was given
+    source_id: str | None = None  # source_identity() when it was last dispatched: a replaced video is redone
 
     @property
     def spec(self) -> SourceSpec:
@@ -64,7 +89,7 @@ class SourceRecord:
 _FIELD_TYPES = {"name": str, "video": str, "right": (str, type(None)), "gt": (str, type(None)), "state": str,
                 "frames": (int, type(None)), "checksum": (str, type(None)), "reason": (str, type(None)), "notes": list,
                 "problems": list, "attempts": int, "worker_deaths": int, "worker_pid": (int, type(None)),
-                "metrics": (dict, type(None))}
+                "metrics": (dict, type(None)), "source_id": (str, type(None))}
 
 
 def _check_types(record: SourceRecord) -> None:

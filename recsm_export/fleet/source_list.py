@@ -18,6 +18,7 @@ from recsm_export.errors import RunError
 from recsm_export.stream.sources import FOLDER_LAYOUTS, is_ros_bag
 
 VIDEO_SUFFIXES = {".mp4", ".mkv", ".avi", ".mov", ".m4v", ".webm"}
+RESERVED_NAMES = ("job.json", ".recsm-job.lock")  # what the job folder holds beside the sources' folders
 
 
 class SourceListError(RunError, ValueError):
@@ -90,7 +91,7 @@ def read_sources(videos: Path) -> list[SourceSpec]:
         entries = _from_list_file(videos)
     else:
         raise SourceListError(f"{videos}: no such folder or list file")
-    specs, taken = [], set()
+    specs, taken = [], set(RESERVED_NAMES)  # a source named job.json.mkv gets job.json-2, not the job record's name
     for video, right, gt in entries:
         stem = video.stem if video.suffix.lower() in (*VIDEO_SUFFIXES, ".bag") else video.name
         name, n = stem, 1
