@@ -1,8 +1,8 @@
 import json
 import re
 import shutil
-from pathlib import Path
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,6 +13,7 @@ from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
 from recsm.data.disparity_io import read_kitti_png
 from recsm.data.synthetic import generate_clip
 from recsm_export.cli.run import app
+from recsm_export.runtime import StreamRunner
 
 from .processes import cli_process
 
@@ -344,18 +345,10 @@ def test_sigterm_finishes_the_frame_in_flight_and_exits_143(tiny_bundle, long_vi
 
 
 def _resumable(bundle, video, out):
-    """A result folder as a run stopped after frame 1 leaves it: its files, and the resume point after them."""
-    from recsm_export.runtime import StreamRunner
-    from recsm_export.stream.sources import open_source
-
-    assert run(bundle, "--video", video, "--out", out, "--max-frames", "2").exit_code == 0
-    runner = StreamRunner.open(bundle)
-    for index, left, right in open_source(video, None):
-        runner.step(left, right)
-        if index == 1:
-            break
-    np.savez(out / ".recsm-resume.npz", next_frame=np.int64(2), **runner.snapshot())
-    return runner.snapshot()
+    """A result folder as a run stopped after frame 1 leaves it: its files, and the resume file's contents."""
+    _interrupted_run(bundle, video, out, 2)
+    with np.load(out / ".recsm-resume.npz") as data:
+        return {key: data[key] for key in data.files if key != "next_frame"}
 
 
 @pytest.mark.parametrize("damage, message", [
@@ -411,3 +404,49 @@ def test_frame_counts_are_what_was_decoded_not_what_a_container_declares(tmp_pat
     short = _video(tmp_path / "short.mkv", 4)
     result = run(bundle, "--video", joined, "--right", short, "--out", tmp_path / "short", "--threads", "1")
     assert result.exit_code == 3 and "left has 11 frames, right has 4: processed the 4 common frames" in result.output
+
+
+def _interrupted_run(bundle, video, out, after: int, **options):
+    """A run stopped by SIGINT (what Ctrl-C does) after `after` frames: its resume file is left for --resume."""
+    import os
+    import signal
+
+    from recsm_export.stream.job import RunOptions, run_stream
+    from recsm_export.stream.sources import open_source
+
+    def interrupt(frames, fps):
+        if frames == after:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    runner = StreamRunner.open(bundle, threads=1, **{k: options.pop(k) for k in ("k", "keyframe_every") if k in options})
+    result = run_stream(runner, open_source(video), RunOptions(out=out, **options), progress=interrupt)
+    assert result.interrupted == signal.SIGINT and result.frames == after
+
+
+@pytest.mark.slow
+def test_resume_refuses_another_bundle_source_or_outputs_naming_the_difference(tiny_bundle, inputs, long_video, tmp_path):
+    small = Path(__file__).parent / "data" / "small-bundle"  # also 64x128 and K=1: only its weights differ
+    out = tmp_path / "out"
+    _interrupted_run(small, long_video, out, 3, write_npy=True)
+    before = _files(out)
+    for extra, named in ((["--k", "1"], "bundle"), ([], "source"), (["--no-png"], "png"), (["--keyframe-every", "5"], "keyframe_every")):
+        bundle = tiny_bundle.bundle if named == "bundle" else small
+        video = inputs / "sbs.mkv" if named == "source" else long_video
+        result = run(bundle, "--video", video, "--out", out, "--npy", "--threads", "1", "--resume", *extra)
+        assert result.exit_code == 1 and f"its {named} differ(s)" in result.output, (named, result.output)
+        assert _files(out) == before  # nothing written
+    result = run(small, "--video", long_video, "--out", out, "--threads", "1", "--resume")  # without --npy
+    assert result.exit_code == 1 and "its npy differ(s)" in result.output
+
+
+def test_metrics_after_a_resume_with_ground_truth_cover_every_frame(inputs, tmp_path, clip):
+    small = Path(__file__).parent / "data" / "small-bundle"
+    video, gt = inputs / "sbs.mkv", inputs / "folders" / "disp"
+    reference, out = tmp_path / "reference", tmp_path / "out"
+    assert run(small, "--video", video, "--out", reference, "--gt", gt, "--threads", "1").exit_code == 0
+    _interrupted_run(small, video, out, 2, gt_dir=gt)
+    result = run(small, "--video", video, "--out", out, "--gt", gt, "--threads", "1", "--resume")
+    assert result.exit_code == 0, result.output
+    resumed, whole = (json.loads((folder / "stats.json").read_text())["metrics"] for folder in (out, reference))
+    assert resumed["frames_scored"] == whole["frames_scored"] == len(clip)
+    assert resumed == whole  # every frame's EPE, D1, bad-3 and TEPE (the first resumed frame's too)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from recsm.staging import write_file_atomically
 from recsm_export.errors import RunError
+from recsm_export.stream.run_identity import inputs_identity
 
 from .source_list import SourceSpec
 
@@ -39,28 +40,9 @@ def folder_checksum(folder: Path) -> str:
     return digest.hexdigest()
 
 
-def source_identity(spec: SourceSpec, sample: int = 1 << 20) -> str:
-    """What a source's inputs are now: for each file its resolved path, size, and its first and last MiB hashed;
-    for a folder (images, a ROS 2 bag) every file's relative path, size and modification time. Footage replaced
-    under the same path changes it."""
-    digest = hashlib.sha256()
-    for value in (spec.video, spec.right):
-        if value is None:
-            continue
-        path = Path(value).resolve()
-        digest.update(str(path).encode() + b"\0")
-        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path] if path.is_file() else []
-        for file in files:
-            stat = file.stat()
-            digest.update(f"{file.relative_to(path) if path.is_dir() else ''}:{stat.st_size}".encode())
-            if path.is_dir():
-                digest.update(str(stat.st_mtime_ns).encode())
-                continue
-            with open(file, "rb") as f:
-                digest.update(f.read(sample))
-                f.seek(max(0, stat.st_size - sample))
-                digest.update(f.read(sample))
-    return digest.hexdigest()
+def source_identity(spec: SourceSpec) -> str:
+    """What a source's inputs are now (stream/run_identity.py): footage replaced under the same path changes it."""
+    return inputs_identity((spec.video, spec.right))
 
 
 @dataclass

@@ -32,6 +32,7 @@ from . import sinks
 from .output_folder import RESUME_FILE, OutputExistsError, ResumeFileError, is_run_output, prepare_output
 from .ros_bag import RosBag
 from .ros_bag_writer import BagOutput
+from .run_identity import encode, identity_differences, run_identity
 from .signals import EXIT_CODES, StopOnSignal
 from .sources import StereoSource
 
@@ -113,6 +114,21 @@ def resume_point(out: Path) -> tuple[int, dict]:
     for partial in out.rglob(".*.partial*"):  # a write that a kill interrupted; its frame is redone
         partial.unlink()
     return int(next_frame), snapshot
+
+
+def _check_same_run(out: Path, recorded, identity: dict) -> None:
+    """ResumeFileError naming what differs when --resume is asked of another bundle, source or outputs."""
+    try:
+        before = json.loads(str(recorded)) if recorded is not None else None
+    except ValueError:
+        before = None
+    if not isinstance(before, dict):
+        raise ResumeFileError(f"--resume: {out / RESUME_FILE} does not say which run wrote it (damaged, or written by an "
+                              "older recsm-run); rerun with --overwrite")
+    changed = identity_differences(before, identity)
+    if changed:
+        raise ResumeFileError(f"--resume: {out} was written by another run: its {', '.join(changed)} differ(s) from this "
+                              "command's; resume with the same bundle, input and outputs, or rerun with --overwrite")
 
 
 def ground_truth_files(gt_dir: Path, source: StereoSource) -> dict[str, Path]:
@@ -258,6 +274,24 @@ class GroundTruthScorer:
         self.rows: list[dict] = []
         self.previous = None  # (disparity, (gt, valid)) of the frame before, when it had ground truth
 
+    def to_state(self) -> dict[str, np.ndarray]:
+        """The rows so far and the disparity TEPE needs next, for the resume file: a resumed run's metrics are
+        an uninterrupted run's."""
+        previous = np.zeros((0, 0), np.float32) if self.previous is None else self.previous[0]
+        return {"scorer_rows": np.array(json.dumps(self.rows, default=float)), "scorer_previous": previous}
+
+    def load_state(self, state: dict) -> None:
+        try:
+            self.rows = json.loads(str(state["scorer_rows"]))
+            previous = np.asarray(state["scorer_previous"], np.float32)
+            if not isinstance(self.rows, list) or (previous.size and not self.rows):
+                raise ValueError("rows and the previous disparity disagree")
+            self.previous = None
+            if previous.size and self.rows[-1].get("gt", True) is not None:
+                self.previous = (previous, read_kitti_png(self.gt_files[self.rows[-1]["name"]]))
+        except (KeyError, ValueError, TypeError, AttributeError) as error:
+            raise ResumeFileError(f"--resume: the metrics so far are missing or damaged ({error}); rerun with --overwrite") from error
+
     def score(self, index: int, name: str, disparity: np.ndarray) -> None:
         if name not in self.gt_files:
             self.rows.append({"frame": index, "name": name, "gt": None})
@@ -290,8 +324,13 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     first_frame = 0
     if options.resume and source.live:
         raise ValueError("a live camera cannot be continued: --resume is for files and bags (rerun to start again)")
+    identity = run_identity(runner.bundle_dir, source, options, runner.keyframe_every)
     if options.resume:
         first_frame, snapshot = resume_point(out)
+        _check_same_run(out, snapshot.pop("run_identity", None), identity)
+        scorer_state = {key: snapshot.pop(key) for key in ("scorer_rows", "scorer_previous") if key in snapshot}
+        if scorer is not None:
+            scorer.load_state(scorer_state)
         try:
             runner.restore(snapshot)
         except ValueError as error:  # a snapshot of another bundle's size, or edited: nothing is written
@@ -317,9 +356,11 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                     latencies.append(time.perf_counter() - captured)
                 if writer.error is not None:
                     raise writer.error
-                writer.jobs.put((index, left, disparity, runner.snapshot()))
+                resume_state = {**runner.snapshot(), "run_identity": np.array(encode(identity))}
                 if scorer is not None:
                     scorer.score(index, source.frame_name(index), disparity)
+                    resume_state.update(scorer.to_state())
+                writer.jobs.put((index, left, disparity, resume_state))
                 count += 1
                 if progress:
                     progress(first_frame + count, count / max(time.perf_counter() - started, 1e-9))

@@ -78,6 +78,7 @@ class StereoSource:
     fps = 10.0
     calibration: StereoCalibration | None = None  # the rig, where the source carries it (a bag's CameraInfo)
     live = False  # a camera: frames come at its rate, the runner takes the newest (live_camera.py)
+    inputs: tuple[Path, ...] = ()  # the files or folders it reads (what a resumed run must still read)
     last_captured: float | None = None  # a live source: time.perf_counter() when the frame last yielded was read
 
     def __init__(self):
@@ -101,6 +102,7 @@ class SideBySideVideo(StereoSource):
     def __init__(self, path: Path):
         super().__init__()
         self.video = _Video(path)
+        self.inputs = (Path(path),)
         self.fps = self.video.fps
         h, w = self.video.first.shape[:2]
         if w % 2:
@@ -119,6 +121,7 @@ class VideoPair(StereoSource):
     def __init__(self, left: Path, right: Path):
         super().__init__()
         self.left, self.right = _Video(left), _Video(right)
+        self.inputs = (Path(left), Path(right))
         self.fps = self.left.fps
         if self.left.first.shape != self.right.first.shape:
             raise StreamError(f"left {left} is {self.left.first.shape[1]}x{self.left.first.shape[0]}, "
@@ -156,6 +159,7 @@ class ImageFolders(StereoSource):
                 break
         else:
             raise StreamError(f"{root}: expected left/ + right/ or image_2/ + image_3/ folders")
+        self.inputs = (Path(root),)
         self.left_files = _images(root / left_name)
         self.right_files = _images(root / right_name)
         if not self.left_files or not self.right_files:
