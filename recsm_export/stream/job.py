@@ -15,6 +15,7 @@ import signal
 import threading
 import time
 import zipfile
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -337,13 +338,14 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
             raise ResumeFileError(f"--resume: {out / RESUME_FILE}: {error}") from error
     else:
         prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
+    recorded_identity = np.array(encode(identity))  # written with every frame's resume point
     reader = _Reader(source, options, first_frame)
     writer = _Writer(options, build_sinks(options, out, source), out)
     stop = StopOnSignal()
     reader.start()
     writer.start()
     started = time.perf_counter()
-    count, latencies = 0, []
+    count, latencies = 0, deque(maxlen=LATENCY_WINDOW)
     try:
         with stop:
             while stop.signal is None:
@@ -356,7 +358,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                     latencies.append(time.perf_counter() - captured)
                 if writer.error is not None:
                     raise writer.error
-                resume_state = {**runner.snapshot(), "run_identity": np.array(encode(identity))}
+                resume_state = {**runner.snapshot(), "run_identity": recorded_identity}
                 if scorer is not None:
                     scorer.score(index, source.frame_name(index), disparity)
                     resume_state.update(scorer.to_state())
@@ -396,7 +398,10 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     return result
 
 
-def live_summary(source: StereoSource, stepped: int, dropped: int, latencies: list[float]) -> dict:
+LATENCY_WINDOW = 10_000  # a live run's latency percentiles are over its last this many stepped frames: memory stays flat
+
+
+def live_summary(source: StereoSource, stepped: int, dropped: int, latencies) -> dict:
     """What a live run kept up with: frames read, stepped and dropped, and capture-to-disparity latency."""
     milliseconds = np.array(latencies) * 1000.0
     return {"frames_read": source.frames_read, "frames_stepped": stepped, "frames_dropped": dropped,
