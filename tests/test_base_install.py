@@ -1,7 +1,7 @@
 """The base install is what a robot gets: a wheel built with `pip wheel --no-deps .`, installed into a
-fresh virtual environment with its base dependencies (and the `ray` extra for --videos) and no torch.
-recsm-run, StreamRunner, recsm-calibrate and --videos must give the same files there, byte for byte,
-as in the full install that runs this test; the model-side commands name the extra they need.
+fresh virtual environment with its base dependencies (and the `ray` and `ros` extras: --videos over videos and
+a bag) and no torch. recsm-run, StreamRunner, recsm-calibrate and --videos must give the same files there, byte
+for byte, as in the full install that runs this test; the model-side commands name the extra they need.
 
 The committed bundle (tests/data/small-bundle, see tests/data/README.md) is read by both installs.
 Installing takes a minute or two from PyPI."""
@@ -55,15 +55,26 @@ class Install:
         return result
 
 
+def _has_setuptools(major: int) -> bool:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return int(version("setuptools").split(".")[0]) >= major
+    except (PackageNotFoundError, ValueError):
+        return False
+
+
 @pytest.fixture(scope="module")
 def installs(tmp_path_factory):
     root = tmp_path_factory.mktemp("base-install")
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "wheel", "--no-deps", "-w", root / "wheel", ROOT], check=True, capture_output=True)
+    # The full install's setuptools builds it when it is recent enough: an isolated build fetches its own first.
+    subprocess.run([*pip, "wheel", "--no-deps", *(["--no-build-isolation"] if _has_setuptools(68) else []), "-w",
+                    root / "wheel", ROOT], check=True, capture_output=True)
     wheel = next((root / "wheel").glob("recsm_deploy-*.whl"))
     venv.create(root / "venv")  # no pip of its own: this pip installs into it (--python), a venv's ensurepip costs more
     base_bin = root / "venv" / "bin"
-    subprocess.run([*pip, "--python", base_bin / "python", "install", "--no-compile", f"{wheel}[ray]"],
+    subprocess.run([*pip, "--python", base_bin / "python", "install", "--no-compile", f"{wheel}[ray,ros]"],
                    check=True, capture_output=True)
     work = root / "work"
     work.mkdir()
@@ -72,10 +83,14 @@ def installs(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def clips(tmp_path_factory):
+    from .test_ros_bags import BagBuilder
+
     root = tmp_path_factory.mktemp("base-clips")
     (root / "videos").mkdir()
     for index, name in enumerate(("a", "b")):
         write_side_by_side_video(generate_clip(31 + index, 64, 128, 5), root / "videos" / f"{name}.mkv")
+    builder = BagBuilder(1)  # a raw bag with its rig's CameraInfo, as a robot records it
+    builder.write(root / "videos" / "drive.bag", builder.stereo_messages(generate_clip(33, 64, 128, 4)))
     clip = generate_clip(31, 64, 128, 5)
     np.savez(root / "frames.npz", left=clip.left, right=clip.right)
     (root / "rig.json").write_text(json.dumps({"fx": 120.0, "baseline": 0.12}))
@@ -123,12 +138,13 @@ def test_recsm_calibrate_in_the_base_install_matches_the_full_install(installs, 
 
 @pytest.mark.ray
 def test_many_streams_in_the_base_install_match_single_stream_runs(installs, clips, tmp_path):
+    """Videos and a bag as sources (the bag rectified by its CameraInfo), against the full install's single runs."""
     base, full = installs
     base.run("recsm-run", BUNDLE, "--videos", clips / "videos", "--out", tmp_path / "job", "--workers", "1",
              "--threads", "1")
-    for name in ("a", "b"):
-        full.run("recsm-run", BUNDLE, "--video", clips / "videos" / f"{name}.mkv", "--out", tmp_path / name,
-                 "--threads", "1")
+    for name, source in (("a", "a.mkv"), ("b", "b.mkv"), ("drive", "drive.bag")):
+        flag = "--bag" if source.endswith(".bag") else "--video"
+        full.run("recsm-run", BUNDLE, flag, clips / "videos" / source, "--out", tmp_path / name, "--threads", "1")
         assert output_files(tmp_path / "job" / name) == output_files(tmp_path / name) != {}
 
 
@@ -140,12 +156,3 @@ def test_model_commands_in_the_base_install_name_the_extra_to_install(installs, 
     assert result.stderr.strip().splitlines() == [
         f"error: {command} needs the 'export' extra (torch, onnx, onnxsim, safetensors not installed): "
         "pip install 'recsm-deploy[export]'"]
-
-
-def test_a_bag_in_the_base_install_names_the_ros_extra(installs, tmp_path):
-    base, _ = installs
-    (tmp_path / "drive.bag").write_bytes(b"")
-    result = base.run("recsm-run", BUNDLE, "--bag", tmp_path / "drive.bag", "--out", tmp_path / "out", check=False)
-    assert result.returncode == 1 and not (tmp_path / "out").exists()
-    assert "needs the 'ros' extra (rosbags not installed): pip install 'recsm-deploy[ros]'" in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1

@@ -251,19 +251,16 @@ def test_image_encodings_decode_to_rgb():
         image_to_rgb(4, 6, "rgb8", 18, rgb.tobytes()[:-1])
 
 
-@pytest.mark.ray
-def test_many_streams_take_bags_as_sources(bags, tmp_path):
-    sources = tmp_path / "sources"
-    sources.mkdir()
-    (sources / "drive.bag").symlink_to(bags[1])
-    (sources / "robot").symlink_to(bags[2], target_is_directory=True)
-    result = run(BUNDLE, "--videos", sources, "--out", tmp_path / "job", "--workers", "1", "--threads", "1")
-    assert result.exit_code == 0, result.output
-    for name, bag in (("drive", bags[1]), ("robot", bags[2])):
-        assert run(BUNDLE, "--bag", bag, "--out", tmp_path / name, "--threads", "1").exit_code == 0
-        job_files = sorted((tmp_path / "job" / name / "disp").iterdir())
-        assert len(job_files) == FRAMES
-        assert [p.read_bytes() for p in job_files] == [p.read_bytes() for p in sorted((tmp_path / name / "disp").iterdir())]
+def test_without_rosbags_a_bag_names_the_ros_extra(bags, tmp_path, monkeypatch):
+    import importlib.util
+
+    import recsm.extras
+
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(recsm.extras.importlib.util, "find_spec", lambda name, *a: None if name == "rosbags" else real_find_spec(name, *a))
+    one_line_error(run(BUNDLE, "--bag", bags[1], "--out", tmp_path / "out"),
+                   "needs the 'ros' extra (rosbags not installed): pip install 'recsm-deploy[ros]'")
+    assert not (tmp_path / "out").exists()
 
 
 def test_an_interrupted_bag_run_resumes_to_the_same_files(bags, tmp_path):

@@ -382,18 +382,10 @@ def test_an_error_naming_brackets_prints_them(tmp_path):
     assert result.exit_code == 1 and "clip[1].mkv: no such file" in result.output, result.output
 
 
-def _video(path, frames, fourcc="FFV1", fps=25):
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (128, 64))
-    for index in range(frames):
-        writer.write(np.full((64, 128, 3), 10 + 20 * index, np.uint8))
-    writer.release()
-    return path
-
-
 def test_frame_counts_are_what_was_decoded_not_what_a_container_declares(tmp_path):
     """Two MPEG-TS files end to end: the container declares the first one's 6 frames and holds 11."""
     bundle = Path(__file__).parent / "data" / "small-bundle"
-    parts = [_video(tmp_path / f"part{i}.ts", n, "mpg2") for i, n in enumerate((6, 5))]
+    parts = [_video(tmp_path / f"part{i}.ts", n, fourcc="mpg2") for i, n in enumerate((6, 5))]
     joined = tmp_path / "left.ts"
     joined.write_bytes(parts[0].read_bytes() + parts[1].read_bytes())
     assert cv2.VideoCapture(str(joined)).get(cv2.CAP_PROP_FRAME_COUNT) == 6
