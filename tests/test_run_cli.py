@@ -442,3 +442,14 @@ def test_metrics_after_a_resume_with_ground_truth_cover_every_frame(inputs, tmp_
     resumed, whole = (json.loads((folder / "stats.json").read_text())["metrics"] for folder in (out, reference))
     assert resumed["frames_scored"] == whole["frames_scored"] == len(clip)
     assert resumed == whole  # every frame's EPE, D1, bad-3 and TEPE (the first resumed frame's too)
+
+
+def test_one_input_at_a_time_and_bag_options_only_with_a_bag(inputs, tmp_path):
+    bundle = Path(__file__).parent / "data" / "small-bundle"
+    result = run(bundle, "--video", inputs / "sbs.mkv", "--camera", "0", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and "name the input once" in result.output and "--video, --camera" in result.output
+    result = run(bundle, "--video", inputs / "sbs.mkv", "--out-bag", tmp_path / "o.bag", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and "--out-bag belong to a bag input" in result.output
+    result = run(bundle, "--camera", "0")
+    assert result.exit_code == 1 and "--camera needs --out DIR" in result.output
+    assert not (tmp_path / "out").exists()

@@ -32,7 +32,7 @@ from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.live_camera import LiveCamera
 from recsm_export.stream.ros_bag import RosBag, bag_topics, stereo_topics
 from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, FORMATS as BAG_FORMATS, BagOutput
-from recsm_export.stream.sources import open_source
+from recsm_export.stream.sources import is_ros_bag, open_source
 
 from .arguments import comma_list
 
@@ -169,22 +169,28 @@ def list_bag_topics(command: RunCommand) -> int:
 
 
 def open_stream_source(command: RunCommand):
-    """The one stream's source: a bag (--bag) or a video / video pair / image folders (--video)."""
+    """The one stream's source: a live camera (--camera), a bag (--bag), or a video / video pair / image folders
+    (--video, where a .bag file or a ROS 2 bag folder is a bag too)."""
+    inputs = [flag for flag, value in (("--video", command.video), ("--bag", command.bag), ("--camera", command.camera))
+              if value is not None]
+    if len(inputs) != 1:
+        raise RunError("name the input once: --video PATH, --bag PATH or --camera DEVICE (one stream), or --videos "
+                       f"LIST_OR_DIR (many){'; got ' + ', '.join(inputs) if inputs else ''}")
+    if command.right is not None and command.video is None:
+        raise RunError("--right is the right view of --video: give --video LEFT --right RIGHT")
     if command.camera is not None:
-        if command.video is not None or command.right is not None or command.bag is not None:
-            raise RunError("--camera is the input: drop --video, --right and --bag")
-        return LiveCamera(command.camera)
-    if command.bag is not None:
-        if command.video is not None or command.right is not None:
-            raise RunError("--bag is the input: drop --video and --right")
-        return RosBag(command.bag, command.left_topic, command.right_topic, command.stamp_tolerance_ms)
-    if command.video is None:
-        raise RunError("name the input: --video PATH, --bag PATH or --camera DEVICE (one stream), or --videos LIST_OR_DIR (many)")
-    given = [flag for flag, value in (("--left-topic", command.left_topic), ("--right-topic", command.right_topic),
-                                      ("--out-bag", command.out_bag)) if value is not None]
-    if given:
-        raise RunError(f"{', '.join(given)} belong to a bag input (--bag PATH)")
-    return open_source(command.video, command.right)
+        if command.out is None:
+            raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
+        source = LiveCamera(command.camera)
+    elif command.bag is not None or (command.right is None and is_ros_bag(command.video)):
+        source = RosBag(command.bag or command.video, command.left_topic, command.right_topic, command.stamp_tolerance_ms)
+    else:
+        source = open_source(command.video, command.right)
+    bag_only = [flag for flag, value in (("--left-topic", command.left_topic), ("--right-topic", command.right_topic),
+                                         ("--out-bag", command.out_bag)) if value is not None]
+    if bag_only and not isinstance(source, RosBag):
+        raise RunError(f"{', '.join(bag_only)} belong to a bag input (--bag PATH)")
+    return source
 
 
 def bag_output(command: RunCommand, source, calibration) -> BagOutput | None:
@@ -208,8 +214,6 @@ def one_stream(command: RunCommand) -> int:
     runner = open_runner(command)
     inputs = (command.video, command.right, command.bag, command.bundle, command.gt, command.calib)
     try:
-        if command.out is None and command.camera is not None:
-            raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
         options = RunOptions(out=command.out or default_out(command.video or command.bag), write_png=command.png, write_npy=command.npy,
                              preview=command.preview, overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt,
                              calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
