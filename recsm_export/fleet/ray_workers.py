@@ -9,6 +9,7 @@ import socket
 import time
 from pathlib import Path
 
+from recsm.extras import require_extra
 from recsm_export.errors import RunError
 
 
@@ -35,11 +36,10 @@ class RayWorkers:
             # Ray swaps 127.0.0.1 for a routable address unless it runs as a single-machine "cluster";
             # that switch is read from the environment when Ray is imported (and kept in ray_constants).
             os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
-        try:
-            import ray
-            from ray._private import ray_constants
-        except ImportError as error:
-            raise RuntimeError("many streams run on Ray: pip install 'recsm-deploy[ray]'") from error
+        require_extra("ray", "many streams (--videos)")  # a MissingExtraError, a RuntimeError, naming the extra
+        import ray
+        from ray._private import ray_constants
+
         if request.ray_address is None:
             ray_constants.ENABLE_RAY_CLUSTER = False  # when Ray was imported before the environment said so
         from .worker import StreamWorker

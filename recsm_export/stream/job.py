@@ -32,7 +32,7 @@ from recsm_export.runtime.runner import StreamRunner
 from . import sinks
 from .output_folder import RESUME_FILE, OutputExistsError, ResumeFileError, is_run_output, prepare_output
 from .ros_bag import RosBag
-from .ros_bag_writer import BagOutput
+from .ros_bag_writer import BagOutput, BagSink
 from .run_identity import encode, identity_differences, run_identity
 from .signals import EXIT_CODES, StopOnSignal
 from .sources import StereoSource
@@ -166,8 +166,6 @@ def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[si
     if options.depth_preview:
         chosen.append(sinks.DepthPreviewSink(out, fps, calibration))
     if options.out_bag is not None:
-        from .ros_bag_writer import BagSink
-
         if not isinstance(source, RosBag):
             raise ValueError("--out-bag needs a ROS bag as the input (--bag): its messages carry the source frames' stamps")
         chosen.append(BagSink(options.out_bag, source.stamps, calibration))

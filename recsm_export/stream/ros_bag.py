@@ -23,6 +23,7 @@ from .sources import StereoSource, StreamError
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+STAMPS_KEPT = 256  # frames; the reader and writer queues hold 8 each
 
 
 @dataclass(frozen=True)
@@ -132,7 +133,6 @@ class RosBag(StereoSource):
         topics = bag_topics(self.path)
         self.left_topic, self.right_topic = self._choose_topics(topics, left_topic, right_topic)
         self.stamps: dict[int, FrameStamp] = {}
-        self.unpaired = [0, 0]
         by_name = {t.name: t for t in topics}
         self.msgtypes = (by_name[self.left_topic].msgtype, by_name[self.right_topic].msgtype)
         self.calibration = self._camera_info(topics)
@@ -238,6 +238,8 @@ class RosBag(StereoSource):
                 return
             header = pair[0].header
             self.stamps[index] = FrameStamp(int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id), pair[2])
+            # Only the bag writer reads them, a few frames behind (the run's queues): older ones are let go.
+            self.stamps.pop(index - STAMPS_KEPT, None)
             yield index, left, right
         if any(self.unpaired):
             self.problems.others.append(
