@@ -17,6 +17,10 @@ against that round's rate, and StereoSGBM is one more, so its ratio to every ste
 
 With --variants-bundle (a bundle exported with `--precision fp32,bf16,int8,fp16`) every precision
 variant it lists is timed in the same rounds, and run end to end through recsm-run on the sample clip.
+
+With --compare CHECKPOINT (repeatable; another preset's weights, e.g. `cpu`) each one's K=3 step is timed in the
+same rounds, and every RecSM beside StereoSGBM is scored on the Aloe clip (closed loop, K=3, recsm-eval's
+protocol): one table and one picture of speed against accuracy (OUT/benchmarks-speed-accuracy.png).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.evaluation.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
+from recsm.staging import write_file_atomically  # noqa: E402
 from recsm_export.export.cpu_layout import align_for_blocked_layout  # noqa: E402
 from recsm_export.export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
 from recsm_export.export.pipeline import export_unvalidated  # noqa: E402
@@ -139,6 +144,74 @@ def graph_timers(model: RecSM, resolutions, tmp: Path, threads: int) -> tuple[di
 OP_GROUPS = {"convolutions": ("Conv", "FusedConv"), "correlation matmuls": ("MatMul", "FusedMatMul"),
              "cost lookups (gathers)": ("GatherElements", "Gather"),
              "layout (reorders, transposes, slices, concats)": ("ReorderInput", "ReorderOutput", "Transpose", "Slice", "Concat", "Split", "Pad", "DepthToSpace")}
+
+
+def compared_timers(paths: list[Path], tmp: Path, threads: int) -> tuple[dict, dict, dict]:
+    """The K=3 step graph of each checkpoint at the main size -> (key -> timer, key -> row, key -> model)."""
+    timers, rows, models = {}, {}, {}
+    spec = step_spec(3)
+    for index, checkpoint in enumerate(paths):
+        model = load_checkpoint(checkpoint)
+        key = f"compare_{index}"
+        path = tmp / f"{key}.onnx"
+        export_unvalidated(model, spec, path, *MAIN)
+        session, feeds = ort_session(path, threads), as_feeds(spec, example_inputs(spec, *MAIN, seed=1))
+        timers[key] = lambda session=session, feeds=feeds: session.run(None, feeds)
+        rows[key] = {"checkpoint": str(checkpoint), "preset": model.cfg.preset, "conv_matmul_gflop": count_flops(path).conv_matmul_flops / 1e9}
+        models[key] = model
+    return timers, rows, models
+
+
+def aloe_scores(models: dict[str, RecSM]) -> dict | None:
+    """Aloe D1 % (closed loop, K=3, means over all frames, holes count as errors) per model and for StereoSGBM; None without the clip."""
+    from recsm.data.aloe import aloe_clip, find_aloe
+    from recsm.evaluation.closed_loop import real_clip_report
+
+    try:
+        clip = aloe_clip(find_aloe())
+    except (FileNotFoundError, ValueError) as error:
+        print(f"note: no speed-accuracy figures: {error}")
+        return None
+    scores = {}
+    for key, model in models.items():
+        summary = real_clip_report(model, clip, [3])["summary"]
+        scores[key] = 100 * summary["recsm_k3"]["d1"]
+        scores["sgbm"] = 100 * summary["sgbm"]["d1"]
+    return scores
+
+
+def speed_accuracy_plot(points: list[tuple[str, float, float | None]], path: Path) -> None:
+    """ms per frame (x) against Aloe D1 % (y); a method without a D1 (an untrained reference) is a dashed vertical line."""
+    canvas = np.full((440, 720, 3), 255, np.uint8)
+    left, top, w, h = 50, 40, 620, 320
+    cv2.putText(canvas, "speed against accuracy: 384x1248, ORT CPU fp32 / StereoSGBM, same cores and rounds", (10, 22),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.rectangle(canvas, (left, top), (left + w, top + h), (0, 0, 0), 1)
+    xmax = max(ms for _, ms, _ in points) * 1.1
+    ymax = max([d1 for _, _, d1 in points if d1 is not None] + [1.0]) * 1.2
+    at = lambda ms, d1: (int(left + ms / xmax * w), int(top + h - d1 / ymax * h))  # noqa: E731
+    for name, ms, d1 in points:
+        if d1 is None:
+            x = at(ms, 0)[0]
+            for y in range(top, top + h, 8):
+                cv2.line(canvas, (x, y), (x, y + 4), (150, 150, 150), 1)
+            cv2.putText(canvas, f"{name} (untrained)", (x + 4, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (110, 110, 110), 1)
+            continue
+        colour = (40, 40, 200) if name == "StereoSGBM" else (200, 60, 20)
+        x, y = at(ms, d1)
+        cv2.circle(canvas, (x, y), 5, colour, -1)
+        label = f"{name} {ms:.0f} ms, {d1:.1f} %"
+        width = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0]
+        cv2.putText(canvas, label, (x + 8 if x + 8 + width < left + w else x - 8 - width, y - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+    cv2.putText(canvas, "ms per frame (left is faster)", (left + w // 2 - 110, top + h + 30), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(canvas, "Aloe D1 % (lower is better)", (left, top + h + 52), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    for fraction in (0.0, 0.5, 1.0):
+        cv2.putText(canvas, f"{fraction * xmax:.0f}", (left + int(fraction * w) - 10, top + h + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+        cv2.putText(canvas, f"{fraction * ymax:.0f}", (left - 28, top + h - int(fraction * h) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+    ok, encoded = cv2.imencode(".png", canvas)
+    if not ok:
+        raise RuntimeError(f"could not encode {path.name}")
+    write_file_atomically(path, encoded.tobytes())
 
 
 def where_time_goes(path: Path, feeds: dict, threads: int, runs: int = 5) -> dict:
@@ -273,6 +346,8 @@ def markdown(results: dict) -> str:
               f"| RecSM keyframe (ORT CPU) | {main('init.onnx')['ort_s'] * 1e3:.0f} | - |",
               *(f"| {name} (ORT CPU, untrained; {ref['conv_matmul_gflop']:.0f} GFLOP) | {ref['ort_s'] * 1e3:.0f} | - |" for name, ref in references.items()),
               f"| StereoSGBM | {sg['s'] * 1e3:.0f} | {results['accuracy'].get('sgbm', '-')} |"]
+    if results.get("speed_accuracy"):
+        lines += speed_accuracy_markdown(results)
     if results.get("variants"):
         lines += variants_markdown(results)
     if results.get("stream"):
@@ -285,6 +360,38 @@ def markdown(results: dict) -> str:
                   f"{100 * s['io_share_of_cores']:.0f} % ({s['ratio_ceiling']:.2f}) |",
                   f"| RSS growth 50 -> {s['memory_frames']} frames (< 5 MB) | {s['growth_mb']:.2f} MB |"]
     return "\n".join(lines) + "\n"
+
+
+def speed_accuracy_points(results: dict) -> list[tuple[str, float, float | None]]:
+    """(name, ms per frame, Aloe D1 % or None) for the picture: the main weights' K=3 step, each compared one's, SGBM, the references."""
+    scores = results["speed_accuracy"]["aloe_d1_percent"] or {}
+    k3 = next(r for r in results["graphs"] if r["file"] == "recsm_k3.onnx" and (r["height"], r["width"]) == MAIN)
+    points = [(f"RecSM {results['preset']} K=3", 1e3 * k3["ort_s"], scores.get("main"))]
+    points += [(f"RecSM {row['preset']} K=3", 1e3 * row["ort_s"], scores.get(row["checkpoint"])) for row in results["speed_accuracy"]["rows"]]
+    points.append(("StereoSGBM", 1e3 * results["sgbm"]["s"], scores.get("sgbm")))
+    points += [(name, 1e3 * ref["ort_s"], None) for name, ref in results["full_range_references"].items()]
+    return points
+
+
+def speed_accuracy_markdown(results: dict) -> list[str]:
+    sa, ratios = results["speed_accuracy"], results["ratios"]  # "main K=3 / step" > 1: that step is faster than the main one
+    scores = sa["aloe_d1_percent"] or {}
+    cell = lambda value: "-" if value is None else f"{value:.2f}"  # noqa: E731
+    lines = ["", "## Speed against accuracy (384x1248, ORT CPU fp32, same rounds; Aloe: closed loop K=3, recsm-eval's protocol)", "",
+             "![speed against accuracy](benchmarks-speed-accuracy.png)", "",
+             "| method | K=3 step ms | StereoSGBM / step (>= 1.5) | main K=3 / step | GFLOP | Aloe D1 % |", "|---|---:|---:|---:|---:|---:|"]
+    k3 = next(r for r in results["graphs"] if r["file"] == "recsm_k3.onnx" and (r["height"], r["width"]) == MAIN)
+    lines.append(f"| {results['weights']} ({results['preset']}) | {1e3 * k3['ort_s']:.0f} | {ratio_cell(ratios['sgbm_over_k3'])} | 1 | "
+                 f"{k3['conv_matmul_gflop']:.2f} | {cell(scores.get('main'))} |")
+    for row in sa["rows"]:
+        lines.append(f"| {row['checkpoint']} ({row['preset']}) | {1e3 * row['ort_s']:.0f} | {ratio_cell(row['sgbm_over_step'])} | "
+                     f"{ratio_cell(row['lite_k3_over_step'])} | {row['conv_matmul_gflop']:.2f} | {cell(scores.get(row['checkpoint']))} |")
+    lines.append(f"| StereoSGBM | {1e3 * results['sgbm']['s']:.0f} | 1 | {ratio_cell(per_round(k3['ort_rounds_s'], results['sgbm']['rounds_s']))} | "
+                 f"- | {cell(scores.get('sgbm'))} |")
+    for name, ref in results["full_range_references"].items():
+        lines.append(f"| {name} (untrained) | {1e3 * ref['ort_s']:.0f} | {ratio_cell(per_round(results['sgbm']['rounds_s'], ref['ort_rounds_s']))} | "
+                     f"{ratio_cell(per_round(k3['ort_rounds_s'], ref['ort_rounds_s']))} | {ref['conv_matmul_gflop']:.0f} | - |")
+    return lines
 
 
 def variants_markdown(results: dict) -> list[str]:
@@ -321,6 +428,8 @@ def main() -> None:
     parser.add_argument("--variants-bundle", type=Path, default=None, help="bundle with precision variants: each timed in the rounds, and run end to end on --video")
     parser.add_argument("--memory-frames", type=int, default=1000)
     parser.add_argument("--skip-largest", action="store_true", help="leave out 768x2496")
+    parser.add_argument("--compare", type=Path, action="append", default=[], metavar="CHECKPOINT",
+                        help="another checkpoint (e.g. another preset) whose K=3 step is timed in the same rounds and scored on Aloe")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)  # StereoSGBM on the same cores as the graphs
@@ -331,13 +440,19 @@ def main() -> None:
         model, weights = RecSM(RecSMConfig.preset("lite")).eval(), "random init (no checkpoint found; timing is the same)"
     results = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'cpu'}",
                "threads": args.threads, "rounds": args.rounds, "runs": args.runs, "created": time.strftime("%Y-%m-%d %H:%M"), "weights": weights,
+               "preset": model.cfg.preset,
                "versions": {"torch": torch.__version__, "onnxruntime": ort.__version__}, "graphs": []}
     resolutions = RESOLUTIONS[:2] if args.skip_largest else RESOLUTIONS
+    missing = [path for path in args.compare if not path.is_file()]
+    if missing:
+        parser.error(f"--compare {missing[0]}: no such checkpoint")
     with tempfile.TemporaryDirectory() as tmp:
         timers, rows = graph_timers(model, resolutions, Path(tmp), args.threads)
         sgbm_left = (np.random.default_rng(0).random((*MAIN, 3)) * 255).astype(np.uint8)
         matcher = sgbm_matcher(128)
         timers = {"matmul": matmul_timer(), "sgbm": lambda: sgbm_disparity(matcher, sgbm_left, sgbm_left), **timers}
+        compare_timers, compare_rows, compared = compared_timers(args.compare, Path(tmp), args.threads)
+        timers.update(compare_timers)
         variant_rows, refused = [], []
         if args.variants_bundle:
             extra, variant_rows, refused = variant_timers(args.variants_bundle, args.threads)
@@ -377,6 +492,15 @@ def main() -> None:
         results["variants"] = {"bundle": str(args.variants_bundle), "margin_points": 0.3, "rows": variant_rows, "refused": refused,
                                "end_to_end": end_to_end(args.variants_bundle, args.video, args.video_gt if args.video_gt.is_dir() else None,
                                                         args.threads, variant_rows)}
+    if args.compare:
+        for key, row in compare_rows.items():
+            row["ort_s"], row["ort_rounds_s"] = float(np.median(times[key])), times[key]
+            row["sgbm_over_step"], row["lite_k3_over_step"] = per_round(times["sgbm"], times[key]), per_round(k3, times[key])
+        scores = aloe_scores({"main": model, **compared})
+        results["speed_accuracy"] = {"rows": list(compare_rows.values()),
+                                     "aloe_d1_percent": None if scores is None else {
+                                         "main": scores["main"], "sgbm": scores["sgbm"],
+                                         **{row["checkpoint"]: scores[key] for key, row in compare_rows.items()}}}
     results["accuracy"] = {}
     if args.eval_report.is_file():
         summary = json.loads(args.eval_report.read_text())["summary"]
@@ -388,6 +512,8 @@ def main() -> None:
     (args.out / "benchmarks.md").write_text(text)
     (args.out / "benchmarks.json").write_text(json.dumps(results, indent=1))
     plot(results, args.out / "benchmarks.png")
+    if args.compare:
+        speed_accuracy_plot(speed_accuracy_points(results), args.out / "benchmarks-speed-accuracy.png")
     print(text)
 
 

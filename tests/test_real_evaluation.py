@@ -9,11 +9,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from recsm import RecSM, StepResult
+from recsm import RecSM, RecSMConfig, StepResult
 from recsm.cli.evaluate import app as eval_app
 from recsm.evaluation.closed_loop import filled_ground_truth, real_clip_report, run_closed_loop
 from recsm.evaluation.figures import comparison_figure
-from recsm.evaluation.stability import perturbation_growth, static_convergence
+from recsm.evaluation.stability import noisy_still_flicker, noisy_still_frames, perturbation_growth, static_convergence
 from recsm.model.checkpoint import save_checkpoint
 from recsm.training.synthetic_source import SyntheticSource
 from recsm.training.trainer import TrainConfig, context_noise, sequence_loss
@@ -95,6 +95,39 @@ def test_closed_loops_feed_back_the_state_and_score_what_is_shown(tiny_cfg, smal
     assert 0 < growth["p99_last"] <= 0.01  # shown = state + 1 carries the seed's noise unchanged
 
 
+def test_noisy_still_frames_draw_fresh_sensor_noise_of_the_asked_size():
+    image = np.full((40, 60, 3), 100, np.uint8)
+    frames = noisy_still_frames(image, 4, 2.0, np.random.default_rng(0))
+    assert frames.shape == (4, 40, 60, 3) and frames.dtype == np.uint8
+    assert not np.array_equal(frames[0], frames[1])  # fresh noise per frame
+    assert abs(frames.astype(float).std() - 2.0) < 0.2 and abs(frames.mean() - 100) < 0.1
+    assert noisy_still_frames(np.full((4, 4, 3), 255, np.uint8), 2, 50.0, np.random.default_rng(0)).max() == 255  # clipped
+
+
+def test_noisy_still_flicker_measures_what_moves_under_sensor_noise(small_clip):
+    class Copies(torch.nn.Module):
+        """A memoryless matcher that shows what it is given as the left image's green channel, scaled."""
+
+        def __init__(self, cfg, scale):
+            super().__init__()
+            self.cfg, self.scale = cfg, scale
+
+        def step(self, left, right, previous, k=None):
+            shown = left[:, 1:2] * self.scale
+            return StepResult(shown, shown)
+
+    cfg = RecSMConfig.preset("tiny")
+    quiet = noisy_still_flicker(Copies(cfg, 0.0), small_clip, sigma=2.0, frames=6, first_measured=3)
+    assert quiet["recsm_p99_per_frame"] == [0.0] * 3 and len(quiet["sgbm_p99_per_frame"]) == 3
+    loud = noisy_still_flicker(Copies(cfg, 1.0), small_clip, sigma=2.0, frames=6, first_measured=3)
+    assert 4.0 < loud["recsm_p99_mean"] < 12.0  # |n1 - n2| of two N(0, 2) draws, rounded: p99 near 2.58 * 2 * sqrt(2)
+    assert loud["sgbm_p99_per_frame"] == quiet["sgbm_p99_per_frame"]  # the same noise draws for both
+    still = noisy_still_flicker(Copies(cfg, 1.0), small_clip, sigma=0.0, frames=4, first_measured=2)
+    assert still["recsm_p99_mean"] == 0.0 and still["sgbm_p99_mean"] == 0.0  # no noise, a matcher without state is still
+    with pytest.raises(ValueError, match="first_measured"):
+        noisy_still_flicker(Copies(cfg, 1.0), small_clip, frames=4, first_measured=4)
+
+
 def test_comparison_figure_is_written_whole(tmp_path, small_clip):
     path = comparison_figure(small_clip, small_clip.disparity, small_clip.disparity * 0, tmp_path / "fig.png",
                              scores={"recsm": [0.0] * len(small_clip), "sgbm": [1.0] * len(small_clip)})
@@ -143,6 +176,7 @@ def test_recsm_eval_with_a_real_clip_writes_report_and_pictures(tmp_path, tiny_c
     assert report["real"]["aloe"]["frames"] == 30
     assert set(report["real"]["aloe"]["summary"]) == {"recsm_k1", "recsm_k1_gt_seeded", "sgbm"}
     assert set(report["stability"]) == {"aloe", "synthetic 900001"}
+    assert all(len(row["noisy_still"]["recsm_p99_per_frame"]) == 10 for row in report["stability"].values())
     assert (out.parent / "eval-aloe.png").is_file() and (out.parent / "eval-synthetic-900001.png").is_file()
     missing = CliRunner().invoke(eval_app, ["--checkpoint", str(tmp_path / "tiny.safetensors"), "--aloe", str(tmp_path / "none")])
     assert missing.exit_code == 1 and "aloeL.jpg" in missing.output

@@ -53,12 +53,13 @@ def render_real_table(name: str, report: dict) -> Table:
 
 def render_stability_table(stability: dict) -> Table:
     table = Table(title="stability of the recursion (largest K)")
-    for column in ("clip", "seed +-0.01 px: p99 gap at last frame", "max gap", "static: p99 |d10 - d9|", "D1 step 1 %", "D1 step 10 %"):
+    for column in ("clip", "seed +-0.01 px: p99 gap at last frame", "max gap", "static: p99 |d10 - d9|", "D1 step 1 %", "D1 step 10 %",
+                   "noisy still: p99 flicker RecSM px", "StereoSGBM px"):
         table.add_column(column, justify="right")
     for clip, row in stability.items():
-        g, c = row["perturbation"], row["static"]
+        g, c, n = row["perturbation"], row["static"], row["noisy_still"]
         table.add_row(clip, f"{g['p99_last']:.4f}", f"{g['max_last']:.3f}", f"{c['change_p99_last']:.4f}",
-                      f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}")
+                      f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}", f"{n['recsm_p99_mean']:.3f}", f"{n['sgbm_p99_mean']:.3f}")
     return table
 
 
@@ -74,12 +75,13 @@ def run(
     threads: int = typer.Option(0, help="torch threads (0: default)"),
     aloe: Optional[Path] = typer.Option(None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png (default: OpenCV's sample data, opencv-doc)"),
     real: bool = typer.Option(True, help="evaluate the real Aloe clip too (skipped with a note when it is not installed)"),
-    stability: bool = typer.Option(True, help="measure perturbation growth and static-scene convergence"),
+    stability: bool = typer.Option(True, help="measure perturbation growth, static-scene convergence and the flicker of a still "
+                                              "frame under sensor noise (sigma 2, 20 frames, frames 10-19)"),
 ) -> None:
     import torch
 
     from recsm.evaluation.figures import comparison_figure
-    from recsm.evaluation.stability import perturbation_growth, static_convergence
+    from recsm.evaluation.stability import noisy_still_flicker, perturbation_growth, static_convergence
 
     if threads:
         torch.set_num_threads(threads)
@@ -127,7 +129,8 @@ def run(
         report["stability"] = {}
         for name, clip in [*real_clips.items(), (f"synthetic {clips[0].seed}", clips[0])]:
             report["stability"][name] = {"perturbation": perturbation_growth(model, clip, k=ks[-1]),
-                                         "static": static_convergence(model, clip, k=ks[-1])}
+                                         "static": static_convergence(model, clip, k=ks[-1]),
+                                         "noisy_still": noisy_still_flicker(model, clip, k=ks[-1])}
         console.print(render_stability_table(report["stability"]))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)

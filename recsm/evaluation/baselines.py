@@ -26,6 +26,11 @@ def sgbm_matcher(max_disparity: float, block_size: int = 5) -> cv2.StereoSGBM:
     )
 
 
+def sgbm_for_width(width: int) -> cv2.StereoSGBM:
+    """The real-clip protocol's matcher: 128 disparities where an image `width` px wide allows them."""
+    return sgbm_matcher(min(128.0, 16.0 * ((width - 1) // 16 - 1)))
+
+
 def sgbm_disparity(matcher: cv2.StereoSGBM, left_rgb: np.ndarray, right_rgb: np.ndarray) -> np.ndarray:
     """HxW float32 px; holes (no match) are 0, which the metrics count as errors."""
     raw = matcher.compute(cv2.cvtColor(left_rgb, cv2.COLOR_RGB2BGR), cv2.cvtColor(right_rgb, cv2.COLOR_RGB2BGR))

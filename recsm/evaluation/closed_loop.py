@@ -69,12 +69,11 @@ def real_clip_report(model: RecSM, clip: StereoClip, ks: list[int]) -> dict:
     """A real clip scored by its protocol (means over *all* frames, frame 0 included; holes are errors):
     RecSM closed loop for each k, a run seeded with the (inpainted) ground truth of frame 0 at the
     largest k, and StereoSGBM with the protocol's settings. Also returns the predictions for pictures."""
-    from .baselines import sgbm_disparity, sgbm_matcher
+    from .baselines import sgbm_disparity, sgbm_for_width
 
     runs = {f"recsm_k{k}": run_closed_loop(model, clip, k=k) for k in ks}
     runs[f"recsm_k{ks[-1]}_gt_seeded"] = run_closed_loop(model, clip, k=ks[-1], seed=filled_ground_truth(clip.disparity[0], clip.valid[0]))
-    width = clip.left.shape[2]
-    matcher = sgbm_matcher(min(128.0, 16.0 * ((width - 1) // 16 - 1)))  # the protocol's 128 where the width allows
+    matcher = sgbm_for_width(clip.left.shape[2])
     runs["sgbm"] = np.stack([sgbm_disparity(matcher, l, r) for l, r in zip(clip.left, clip.right)])
     summary = {}
     for name, predictions in runs.items():

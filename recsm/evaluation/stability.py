@@ -7,6 +7,10 @@
 - Static scene: one frame fed again and again (a parked car, a robot standing still). The output
   should settle (|d_n - d_(n-1)| -> 0) and not get worse than after the first step; otherwise
   sensor noise on a live stream shows as flicker.
+- Noisy still scene: one frame seen again and again through a camera's sensor noise (fresh Gaussian noise
+  per view and frame, rounded to 8 bits), as a camera on a parked robot delivers it. How far the shown
+  output moves from frame to frame, beside StereoSGBM on the same frames: a recursive video model should
+  move less than a memoryless per-frame matcher.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 import torch
 
 from recsm.data.synthetic import StereoClip
+from recsm.evaluation.baselines import sgbm_disparity, sgbm_for_width
 from recsm.model.network import RecSM
 
 from . import metrics
@@ -60,3 +65,39 @@ def static_convergence(model: RecSM, clip: StereoClip, frame: int = 0, k: int | 
         current = following
     return {"frame": frame, "steps": steps, "change_p99_per_step": change_p99, "d1_per_step": d1,
             "change_p99_last": change_p99[-1], "d1_first": d1[0], "d1_last": d1[-1]}
+
+
+def noisy_still_frames(image: np.ndarray, frames: int, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """[frames, H, W, 3] uint8: `image` with fresh Gaussian noise of `sigma` gray levels in each frame, rounded and clipped."""
+    noise = rng.normal(0.0, sigma, (frames, *image.shape))
+    return np.clip(np.rint(image[None].astype(np.float64) + noise), 0, 255).astype(np.uint8)
+
+
+@torch.no_grad()
+def noisy_still_flicker(model: RecSM, clip: StereoClip, frame: int = 0, k: int | None = None, sigma: float = 2.0,
+                        frames: int = 20, first_measured: int = 10, seed: int = 0) -> dict:
+    """One frame of `clip` seen `frames` times with fresh sensor noise (noisy_still_frames, left and right drawn
+    apart): the keyframe path on the first, the step on the rest. Flicker at frame n is the p99 of |d_n - d_(n-1)|
+    over frames first_measured..frames-1 (the recursion has settled by then): RecSM's shown output on every pixel,
+    StereoSGBM's on the pixels it keeps in both frames (its holes are not motion)."""
+    if not 1 <= first_measured < frames:
+        raise ValueError(f"first_measured must lie in 1..frames-1={frames - 1}, got {first_measured}")
+    model.eval()
+    rng = np.random.default_rng(seed)
+    lefts = noisy_still_frames(clip.left[frame], frames, sigma, rng)
+    rights = noisy_still_frames(clip.right[frame], frames, sigma, rng)
+    matcher = sgbm_for_width(lefts.shape[2])  # as the real clip's report runs it
+    recsm_flicker, sgbm_flicker = [], []
+    state, shown, previous_sgbm = None, None, None
+    for index, (left, right) in enumerate(zip(lefts, rights)):
+        result = model.step(to_tensor(left), to_tensor(right), state, k=None if state is None else k)
+        previous_shown, state, shown = shown, result.state, result.shown[0, 0].numpy()
+        sgbm = sgbm_disparity(matcher, left, right)
+        if index >= first_measured:
+            recsm_flicker.append(float(np.percentile(np.abs(shown - previous_shown), 99)))
+            kept = (sgbm > 0) & (previous_sgbm > 0)
+            sgbm_flicker.append(float(np.percentile(np.abs(sgbm - previous_sgbm)[kept], 99)) if kept.any() else float("nan"))
+        previous_sgbm = sgbm
+    return {"frame": frame, "sigma": sigma, "frames": frames, "first_measured": first_measured, "seed": seed,
+            "recsm_p99_per_frame": recsm_flicker, "sgbm_p99_per_frame": sgbm_flicker,
+            "recsm_p99_mean": float(np.mean(recsm_flicker)), "sgbm_p99_mean": float(np.nanmean(sgbm_flicker))}
