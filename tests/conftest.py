@@ -1,3 +1,7 @@
+import fcntl
+import os
+import pickle
+
 import numpy as np
 import pytest
 import torch
@@ -45,14 +49,29 @@ def stereo_batch(clip, index: int = 0):
 
 
 def tiny_options(out, **overrides) -> ExportOptions:
-    settings = dict(k=[1, 2, 3], opset=17, height=64, width=128, out=out, frames=3, random_init=True, preset="tiny",
-                    profile=False)
+    # gate_frames=2: the accuracy gate's synthetic clips at their shortest; only the precision-variant tests judge by it.
+    settings = dict(k=[1, 2, 3], opset=17, height=64, width=128, out=out, frames=3, gate_frames=2, random_init=True,
+                    preset="tiny", profile=False)
     settings.update(overrides)
     return ExportOptions(**settings)
 
 
 @pytest.fixture(scope="session")
 def tiny_bundle(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bundles") / "tiny"
-    report = export_bundle(tiny_options(out, profile=True, profile_runs=2, providers=["cpu", "cuda"]), log=lambda m: None)
-    return report
+    """Exported once per test run. Under pytest-xdist the workers share it: the first to ask exports it while the
+    others wait on a lock (a second export at once would only halve the cores each gets), then read its report."""
+    def export(root):
+        return export_bundle(tiny_options(root / "tiny", profile=True, profile_runs=2, providers=["cpu", "cuda"]), log=lambda m: None)
+
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return export(tmp_path_factory.mktemp("bundles"))
+    shared = tmp_path_factory.getbasetemp().parent / "shared-bundles"  # this run's, common to its workers
+    shared.mkdir(exist_ok=True)
+    with open(shared / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        saved = shared / "tiny-report.pickle"  # written by this run's own fixture, nobody else's
+        if saved.exists():
+            return pickle.loads(saved.read_bytes())
+        report = export(shared)
+        saved.write_bytes(pickle.dumps(report))
+        return report

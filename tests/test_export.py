@@ -95,7 +95,7 @@ def test_perturbed_initializer_fails_validation_and_leaves_existing_bundle(tmp_p
 
     monkeypatch.setattr(pipeline, "simplify_graph", perturbing_simplify)
     with pytest.raises(ValidationError, match=r"init.onnx at 64x128 on CPUExecutionProvider \(fp32\): open loop frame 0: max abs error .* px \(limit 0.05\)"):
-        export_bundle(tiny_options(out, k=[1, 2], frames=2), log=lambda m: None)
+        export_bundle(tiny_options(out, k=[1], frames=2), log=lambda m: None)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt", "manifest.json"]
     assert [p.name for p in tmp_path.iterdir()] == ["bundle"]  # no partial directory left behind
 

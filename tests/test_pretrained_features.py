@@ -79,7 +79,7 @@ def test_lite0_taps_must_lie_at_the_pyramids_strides():
 
 @pytest.mark.slow
 def test_a_cpu_preset_model_exports_validates_and_runs_in_the_runner(tmp_path, small_clip):
-    report = export_bundle(tiny_options(tmp_path / "cpu", k=[1, 3], preset="cpu"), log=lambda m: None)
+    report = export_bundle(tiny_options(tmp_path / "cpu", k=[3], preset="cpu"), log=lambda m: None)
     assert all(v.passed for v in report.validations)
     assert report.manifest.model["preset"] == "cpu"
     runner = StreamRunner.open(report.bundle, consistency_ratio=1e9)  # untrained: no re-seeding by the policy

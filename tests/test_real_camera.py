@@ -53,7 +53,8 @@ def write_folders(root, lefts, rights):
 def shipped_bundle(tmp_path_factory):
     """The shipped checkpoint at this test's size: rectification errors show in a model that matches."""
     out = tmp_path_factory.mktemp("shipped") / "bundle"
-    export_bundle(ExportOptions(k=[1], height=H, width=W, out=out, frames=2, profile=False, providers=["cpu"]), log=lambda m: None)
+    export_bundle(ExportOptions(k=[1], height=H, width=W, out=out, frames=2, gate_frames=2, profile=False, providers=["cpu"]),
+                  log=lambda m: None)
     return out
 
 
