@@ -152,6 +152,8 @@ def compared_timers(paths: list[Path], tmp: Path, threads: int) -> tuple[dict, d
     spec = step_spec(3)
     for index, checkpoint in enumerate(paths):
         model = load_checkpoint(checkpoint)
+        if model.cfg.num_scs < 3:
+            raise SystemExit(f"--compare {checkpoint}: {model.cfg.num_scs} SCS blocks, and the comparison is of K=3 steps")
         key = f"compare_{index}"
         path = tmp / f"{key}.onnx"
         export_unvalidated(model, spec, path, *MAIN)
@@ -175,8 +177,7 @@ def aloe_scores(models: dict[str, RecSM]) -> dict | None:
     scores = {}
     for key, model in models.items():
         summary = real_clip_report(model, clip, [3])["summary"]
-        scores[key] = 100 * summary["recsm_k3"]["d1"]
-        scores["sgbm"] = 100 * summary["sgbm"]["d1"]
+        scores[key], scores["sgbm"] = 100 * summary["recsm_k3"]["d1"], 100 * summary["sgbm"]["d1"]  # SGBM the same each time
     return scores
 
 
@@ -385,7 +386,7 @@ def speed_accuracy_markdown(results: dict) -> list[str]:
                  f"{k3['conv_matmul_gflop']:.2f} | {cell(scores.get('main'))} |")
     for row in sa["rows"]:
         lines.append(f"| {row['checkpoint']} ({row['preset']}) | {1e3 * row['ort_s']:.0f} | {ratio_cell(row['sgbm_over_step'])} | "
-                     f"{ratio_cell(row['lite_k3_over_step'])} | {row['conv_matmul_gflop']:.2f} | {cell(scores.get(row['checkpoint']))} |")
+                     f"{ratio_cell(row['main_k3_over_step'])} | {row['conv_matmul_gflop']:.2f} | {cell(scores.get(row['checkpoint']))} |")
     lines.append(f"| StereoSGBM | {1e3 * results['sgbm']['s']:.0f} | 1 | {ratio_cell(per_round(k3['ort_rounds_s'], results['sgbm']['rounds_s']))} | "
                  f"- | {cell(scores.get('sgbm'))} |")
     for name, ref in results["full_range_references"].items():
@@ -495,7 +496,7 @@ def main() -> None:
     if args.compare:
         for key, row in compare_rows.items():
             row["ort_s"], row["ort_rounds_s"] = float(np.median(times[key])), times[key]
-            row["sgbm_over_step"], row["lite_k3_over_step"] = per_round(times["sgbm"], times[key]), per_round(k3, times[key])
+            row["sgbm_over_step"], row["main_k3_over_step"] = per_round(times["sgbm"], times[key]), per_round(k3, times[key])
         scores = aloe_scores({"main": model, **compared})
         results["speed_accuracy"] = {"rows": list(compare_rows.values()),
                                      "aloe_d1_percent": None if scores is None else {
