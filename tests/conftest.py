@@ -10,7 +10,9 @@ from recsm import RecSM, RecSMConfig
 from recsm.data.synthetic import generate_clip
 from recsm_export.export.pipeline import ExportOptions, export_bundle
 
-torch.set_num_threads(2)
+# One torch thread per pytest-xdist worker, two workers on CI's two cores: more would only make the threads of the
+# two workers wait on each other (spinning threads on an oversubscribed core run at a fraction of their speed).
+torch.set_num_threads(1 if "PYTEST_XDIST_WORKER" in os.environ else 2)
 
 # Fixtures that export a bundle (tens of seconds each on a 2-core machine): every test that needs one is slow.
 EXPORTING_FIXTURES = {"tiny_bundle", "badly_calibrated", "shipped_bundle"}
