@@ -92,6 +92,8 @@ def noisy_still_flicker(model: RecSM, clip: StereoClip, frame: int = 0, k: int |
     for index, (left, right) in enumerate(zip(lefts, rights)):
         result = model.step(to_tensor(left), to_tensor(right), state, k=None if state is None else k)
         previous_shown, state, shown = shown, result.state, result.shown[0, 0].numpy()
+        if index < first_measured - 1:
+            continue  # the recursion still settling: StereoSGBM's first frame compared is the one before first_measured
         sgbm = sgbm_disparity(matcher, left, right)
         if index >= first_measured:
             recsm_flicker.append(float(np.percentile(np.abs(shown - previous_shown), 99)))
