@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 
 from recsm import RecSM, RecSMConfig, load_checkpoint
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.export.graphs import KEYFRAME_SPEC, step_spec
 from recsm_export.export.pipeline import export_unvalidated
 from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
@@ -55,7 +56,7 @@ def table(title: str, totals: dict[str, float], runs: int) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", type=Path, default=Path("artifacts/recsm-lite.safetensors"))
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
     parser.add_argument("--preset", default="lite", help="random-init preset when the checkpoint is absent")
     parser.add_argument("--k", type=int, default=3, help="0 profiles the keyframe graph")
     parser.add_argument("--size", type=int, nargs=2, default=(384, 1248), metavar=("H", "W"))

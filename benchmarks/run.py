@@ -47,6 +47,7 @@ from precision_variants import end_to_end, variant_timers  # noqa: E402
 from profile_layers import profile  # noqa: E402
 
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT  # noqa: E402
 from recsm.evaluation.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
 from recsm.staging import write_file_atomically  # noqa: E402
 from recsm_export.export.cpu_layout import align_for_blocked_layout  # noqa: E402
@@ -417,7 +418,7 @@ def variants_markdown(results: dict) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", type=Path, default=Path("artifacts/recsm-lite.safetensors"))
+    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
     parser.add_argument("--out", type=Path, default=Path("artifacts"))
     parser.add_argument("--runs", type=int, default=5, help="timed runs per block")
     parser.add_argument("--rounds", type=int, default=9, help="rounds over all graphs (ratios are taken within a round)")

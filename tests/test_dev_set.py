@@ -1,5 +1,4 @@
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,10 +12,9 @@ from recsm.data.texture_bank import TextureBank
 from recsm.evaluation.closed_loop import run_closed_loop
 from recsm.evaluation.dev_set import DevSetConfig, compare, dev_clips, paired_difference, score_checkpoints
 from recsm.evaluation.metrics import d1
-from recsm.model.checkpoint import load_checkpoint, save_checkpoint
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint, save_checkpoint
 from recsm.training.synthetic_source import training_seeds
 
-SHIPPED = Path(__file__).resolve().parents[1] / "artifacts" / "recsm-lite.safetensors"
 SMALL = dict(flying_clips=3, road_clips=2, frames=3, height=64, width=128, stability_clips=1)
 
 
@@ -69,8 +67,8 @@ def test_paired_difference_takes_the_spread_of_the_differences():
 def test_every_checkpoint_is_scored_on_the_same_clips(tiny_cfg, bank):
     cfg = DevSetConfig(**SMALL)
     # The shipped weights against an untrained model: figures that differ from clip to clip.
-    a, b = load_checkpoint(SHIPPED), tiny(tiny_cfg, 1)
-    scores = score_checkpoints({"a": a, "b": b, "a again": load_checkpoint(SHIPPED)}, cfg, bank)
+    a, b = load_checkpoint(SHIPPED_CHECKPOINT), tiny(tiny_cfg, 1)
+    scores = score_checkpoints({"a": a, "b": b, "a again": load_checkpoint(SHIPPED_CHECKPOINT)}, cfg, bank)
     comparison = compare(scores, cfg)
     assert comparison.flying[2].mean == 0 and comparison.flying[2].standard_error == 0
     # Each clip's figure is the closed loop's mean D1 over frames 1..N-1, and differences are taken clip by clip.

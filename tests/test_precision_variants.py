@@ -9,7 +9,8 @@ import onnx
 import pytest
 
 from recsm import RecSM, load_checkpoint, save_checkpoint
-from recsm_export.export.pipeline import DEFAULT_CHECKPOINT, export_bundle
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT
+from recsm_export.export.pipeline import export_bundle
 from recsm_export.export.precision import table as precisions
 from recsm_export.runtime.runner import StreamRunner, load_manifest
 
@@ -41,7 +42,7 @@ def badly_calibrated(tmp_path_factory):
     every real activation. Without the photometric term on the shown output: at 64x128 it repairs most of
     such a step's error in what is shown (+0.03 D1 points, where without it the gate sees +0.75)."""
     folder = tmp_path_factory.mktemp("variants")
-    shipped = load_checkpoint(DEFAULT_CHECKPOINT)
+    shipped = load_checkpoint(SHIPPED_CHECKPOINT)
     plain = RecSM(dataclasses.replace(shipped.cfg, upsample_photometric=0.0))
     plain.load_state_dict(shipped.state_dict())
     checkpoint = save_checkpoint(plain, folder / "without-term.safetensors")

@@ -16,7 +16,7 @@ from rich.table import Table
 from recsm.data.aloe import aloe_clip, find_aloe
 from recsm.data.synthetic import EVAL_SEEDS, generate_clip
 from recsm.evaluation.closed_loop import evaluate_clips, real_clip_report
-from recsm.model.checkpoint import CheckpointError, load_checkpoint
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint
 from recsm.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -65,7 +65,7 @@ def render_stability_table(stability: dict) -> Table:
 
 @app.command()
 def run(
-    checkpoint: Path = typer.Option(Path("artifacts/recsm-lite.safetensors"), help="weights to evaluate"),
+    checkpoint: Optional[Path] = typer.Option(None, help=f"weights to evaluate (default: the shipped artifacts/{SHIPPED_CHECKPOINT.name})"),
     seeds: str = typer.Option(",".join(map(str, EVAL_SEEDS[:4])), help="clip seeds (default: the reserved evaluation seeds)"),
     frames: int = typer.Option(30),
     height: int = typer.Option(256),
@@ -85,6 +85,7 @@ def run(
 
     if threads:
         torch.set_num_threads(threads)
+    checkpoint = checkpoint or SHIPPED_CHECKPOINT
     try:
         model = load_checkpoint(checkpoint)
     except CheckpointError as error:

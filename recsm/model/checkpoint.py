@@ -16,6 +16,9 @@ from .network import RecSM
 
 FORMAT = "recsm-weights/1"
 
+# The weights every command defaults to (the model card: artifacts/README.md); the one place that names them.
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[2] / "artifacts" / "recsm-lite.safetensors"
+
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be loaded; the message names the file and the first problem."""

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.errors import ExportError
 from recsm_export.export.pipeline import ExportOptions, ExportReport, export_bundle
 from recsm_export.export.precision.table import spec as precision_spec
@@ -82,7 +83,7 @@ def summary_tables(report: ExportReport) -> list[Table]:
 def run(
     k: str = typer.Option(",".join(map(str, DEFAULTS.k)), help="K per step graph: one value or a list such as 1,2,3"),
     opset: int = typer.Option(DEFAULTS.opset, help="ONNX opset; the export fails if the file has another"),
-    checkpoint: Optional[Path] = typer.Option(None, help="weights (default: the shipped artifacts/recsm-lite.safetensors)"),
+    checkpoint: Optional[Path] = typer.Option(None, help=f"weights (default: the shipped artifacts/{SHIPPED_CHECKPOINT.name})"),
     height: int = typer.Option(DEFAULTS.height, min=16),
     width: int = typer.Option(DEFAULTS.width, min=16),
     dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),

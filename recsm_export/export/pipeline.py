@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from recsm import CheckpointError, RecSM, RecSMConfig, load_checkpoint
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.errors import ExportError
 from recsm_export.runtime.manifest import SCHEMA_VERSION, FileEntry, Graph, InputConvention, Manifest, Port, Session, sha256_file
 from recsm_export.runtime.providers import CPU, ProviderStatus, create_session, resolve
@@ -39,7 +40,6 @@ from .validate import GraphValidation, ValidationError, validate_graph, validati
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 # The graphs need opset 13 or newer (Pad, Slice, DepthToSpace as written); torch's exporter stops at 20.
 MIN_OPSET, MAX_OPSET = 13, 20
-DEFAULT_CHECKPOINT = PROJECT_ROOT / "artifacts" / "recsm-lite.safetensors"
 
 
 @dataclass
@@ -95,7 +95,7 @@ def load_model(options: ExportOptions) -> tuple[RecSM, dict]:
         model = RecSM(RecSMConfig.preset(options.preset)).eval()
         return model, {"weights": "UNTRAINED (random init, --random-init): for profiling only, outputs are meaningless",
                        "trained": False, "checkpoint": None}
-    path = Path(options.checkpoint) if options.checkpoint else DEFAULT_CHECKPOINT
+    path = Path(options.checkpoint) if options.checkpoint else SHIPPED_CHECKPOINT
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} not found; pass --checkpoint PATH (or --random-init to profile an untrained preset)")
     model = load_checkpoint(path)
