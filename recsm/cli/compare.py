@@ -82,6 +82,8 @@ def run(
     camera_effects: bool = typer.Option(DevSetConfig.camera_effects, help="see each flying clip through a camera rig drawn from its seed"),
     threads: int = typer.Option(0, help="torch threads (0: default)"),
     out: Optional[Path] = typer.Option(None, help="write the per-clip figures and the differences here (JSON)"),
+    reuse: Optional[Path] = typer.Option(None, help="an earlier --out report: its figures of the same checkpoint files on the same dev "
+                                                    "set and bank are taken once the first flying and road clip score the same again"),
 ) -> None:
     import time
 
@@ -119,9 +121,14 @@ def run(
             fail(str(error))
         inputs["texture_bank"] = {"folder": str(texture_bank), "bank_json_sha256": file_sha256(texture_bank / "bank.json")}
     started = time.perf_counter()
-    with Progress(console=console, transient=True) as progress:
-        task = progress.add_task("dev clips", total=cfg.flying_clips + cfg.road_clips)
-        scores = score_checkpoints(models, cfg, bank, progress=lambda: progress.advance(task))
+    reused = _reused_scores(reuse, models, cfg, bank, inputs) if reuse else {}
+    to_score = {name: model for name, model in models.items() if name not in reused}
+    scored = {}
+    if to_score:
+        with Progress(console=console, transient=True) as progress:
+            task = progress.add_task("dev clips", total=cfg.flying_clips + cfg.road_clips)
+            scored = {s.name: s for s in score_checkpoints(to_score, cfg, bank, progress=lambda: progress.advance(task))}
+    scores = [reused.get(name) or scored[name] for name in models]
     inputs["seconds"] = round(time.perf_counter() - started, 1)
     comparison = compare(scores, cfg)
     console.print(render_table(comparison))
@@ -131,6 +138,27 @@ def run(
         out.parent.mkdir(parents=True, exist_ok=True)
         write_file_atomically(out, json.dumps(comparison_json(comparison, inputs), indent=1, allow_nan=False).encode())
         console.print(f"report written to {out}")
+
+
+def _reused_scores(report_path: Path, models: dict, cfg: DevSetConfig, bank, inputs: dict) -> dict:
+    """The stored figures --reuse confirms, by checkpoint name; says which were taken and why the others were not."""
+    from recsm.evaluation.stored_scores import StoredScoresError, confirm_stored, load_stored_report
+
+    try:
+        report = load_stored_report(report_path)
+    except StoredScoresError as error:
+        fail(str(error))
+    bank_sha256 = inputs["texture_bank"]["bank_json_sha256"] if inputs["texture_bank"] else None
+    stored = report.matching(cfg, bank_sha256, inputs["checkpoint_sha256"])
+    confirmed, refused = confirm_stored({name: models[name] for name in stored}, stored, cfg, bank)
+    for name in confirmed:
+        console.print(f"{name}: figures taken from {report_path} (the first flying and road clip score the same again)", soft_wrap=True)
+    for name, why in refused.items():
+        console.print(f"{name}: scored again, not taken from {report_path}: {why}", soft_wrap=True)
+    if not stored:
+        console.print(f"note: {report_path} holds none of these files on this dev set and bank; every checkpoint is scored", soft_wrap=True)
+    inputs["reused_from"] = {name: str(report_path) for name in confirmed}
+    return confirmed
 
 
 def main() -> None:
