@@ -40,7 +40,7 @@ def test_stored_figures_are_taken_only_when_the_first_clips_score_the_same_again
     confirmed, refused = confirm_stored(models, {"a": stored["a"], "b": changed}, cfg, bank)
     assert set(confirmed) == {"a"} and "still_p99" in refused["b"]
 
-    report = StoredReport(path=None, dev_set=dataclasses.asdict(cfg), bank_sha256="x", scores={"sha-a": stored["a"]})
+    report = StoredReport(dev_set=dataclasses.asdict(cfg), bank_sha256="x", scores={"sha-a": stored["a"]})
     assert set(report.matching(cfg, "x", {"first.safetensors": "sha-a", "other": "sha-c"})) == {"first.safetensors"}
     assert report.matching(dataclasses.replace(cfg, frames=4), "x", {"first.safetensors": "sha-a"}) == {}
     assert report.matching(cfg, "another bank", {"first.safetensors": "sha-a"}) == {}

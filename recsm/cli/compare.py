@@ -150,7 +150,7 @@ def _reused_scores(report_path: Path, models: dict, cfg: DevSetConfig, bank, inp
         fail(str(error))
     bank_sha256 = inputs["texture_bank"]["bank_json_sha256"] if inputs["texture_bank"] else None
     stored = report.matching(cfg, bank_sha256, inputs["checkpoint_sha256"])
-    confirmed, refused = confirm_stored({name: models[name] for name in stored}, stored, cfg, bank)
+    confirmed, refused = confirm_stored(models, stored, cfg, bank)
     for name in confirmed:
         console.print(f"{name}: figures taken from {report_path} (the first flying and road clip score the same again)", soft_wrap=True)
     for name, why in refused.items():

@@ -30,7 +30,6 @@ class StoredScoresError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class StoredReport:
-    path: Path
     dev_set: dict
     bank_sha256: str | None
     scores: dict[str, CheckpointScore]  # by the checkpoint file's sha256
@@ -52,7 +51,7 @@ def load_stored_report(path: str | Path) -> StoredReport:
         for entry in report["checkpoints"]:
             figures = [np.asarray(entry[key], np.float64) for key in FIGURES]
             scores[sha256_by_name[entry["name"]]] = CheckpointScore(entry["name"], *figures)
-        return StoredReport(path, dict(report["dev_set"]), None if bank is None else bank["bank_json_sha256"], scores)
+        return StoredReport(dict(report["dev_set"]), None if bank is None else bank["bank_json_sha256"], scores)
     except FileNotFoundError:
         raise StoredScoresError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
