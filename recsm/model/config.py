@@ -96,6 +96,9 @@ class RecSMConfig:
     # drawn again from the image by the upsampler every step, so the recursion cannot accumulate it.
     recursion_state: str = "full"
     keyframe_channels: int = 32
+    # The network runs on the frame average-pooled frame_pooling x frame_pooling (issue 37: 71 % of a step's CPU time
+    # lies at 1/4 of the frame); the state and the shown disparity return to the frame's size (network.py). 1: off.
+    frame_pooling: int = 1
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
     scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
@@ -110,6 +113,8 @@ class RecSMConfig:
             raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
+        if self.frame_pooling not in (1, 2):
+            raise ValueError(f"frame_pooling must be 1 or 2, got {self.frame_pooling}")
         if self.dom_stride not in (1, 2, 4):
             raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
         if not 0 <= self.dom_image_blocks <= len(self.dom_dilations):
@@ -150,8 +155,8 @@ class RecSMConfig:
 
     @property
     def size_multiple(self) -> int:
-        """H and W must be multiples of this (the coarsest feature stride)."""
-        return max(16, self.backbone.stride)
+        """H and W must be multiples of this (the coarsest feature stride, in pixels of the frame)."""
+        return max(16, self.backbone.stride) * self.frame_pooling
 
     # --- presets and serialisation ------------------------------------------------------------
     @staticmethod
@@ -234,6 +239,10 @@ _PRESETS: dict[str, RecSMConfig] = {
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
                         upsample_guidance=2.0, upsample_photometric=32.0),
+    # lite on the frame pooled 2x2 (issue 37): the same modules and weights, a step about 3.9x faster at 384x1248.
+    "lite-half": RecSMConfig(preset="lite-half", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
+                             dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
+                             upsample_guidance=2.0, upsample_photometric=32.0, frame_pooling=2),
     # lite with ImageNet-trained features (docs/design.md, issue 37): the first five blocks of EfficientNet-Lite0 on
     # the half-size image give 1/4, 1/8 and 1/16 for about 0.4x the lite pyramid's time; the rest is lite's, so
     # a run can start from the shipped lite weights (every module but the features) and the trunk's ImageNet weights.
