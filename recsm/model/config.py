@@ -239,10 +239,6 @@ _PRESETS: dict[str, RecSMConfig] = {
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
                         upsample_guidance=2.0, upsample_photometric=32.0),
-    # lite on the frame pooled 2x2 (issue 37): the same modules and weights, a step about 3.9x faster at 384x1248.
-    "lite-half": RecSMConfig(preset="lite-half", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
-                             dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                             upsample_guidance=2.0, upsample_photometric=32.0, frame_pooling=2),
     # lite with ImageNet-trained features (docs/design.md, issue 37): the first five blocks of EfficientNet-Lite0 on
     # the half-size image give 1/4, 1/8 and 1/16 for about 0.4x the lite pyramid's time; the rest is lite's, so
     # a run can start from the shipped lite weights (every module but the features) and the trunk's ImageNet weights.
@@ -269,3 +265,6 @@ _PRESETS: dict[str, RecSMConfig] = {
     ),
 }
 
+# lite on the frame pooled 2x2 (issue 37): the same modules, so it starts from lite's weights; a K=3 step about 3.9x
+# faster at 384x1248.
+_PRESETS["lite-half"] = dataclasses.replace(_PRESETS["lite"], preset="lite-half", frame_pooling=2)
