@@ -197,32 +197,3 @@ def test_a_coarse_state_forgets_context_detail_finer_than_the_dom_scale(tiny_cfg
 def test_an_unknown_recursion_state_is_refused():
     with pytest.raises(ValueError, match="recursion_state must be 'full' or 'coarse'"):
         RecSMConfig.preset("tiny", recursion_state="half")
-
-
-def test_frame_pooling_runs_the_same_network_on_the_pooled_frame_and_hands_its_state_back_exactly(tiny_cfg, small_clip):
-    """A pooled model is the plain one on the 2x2-pooled frame: the state it returns pools back to the plain model's
-    state bit for bit (so a stream recurses as at the pooled size), and what it shows is that output upsampled."""
-    from recsm.model.resample import downsample_disparity, upsample_disparity, upsample_nearest_disparity
-
-    torch.manual_seed(0)
-    plain = RecSM(dataclasses.replace(tiny_cfg, upsample_photometric=32.0)).eval()
-    pooled = RecSM(dataclasses.replace(plain.cfg, frame_pooling=2)).eval()
-    pooled.load_state_dict(plain.state_dict())
-    assert not pooled.shows_state and pooled.cfg.size_multiple == 2 * plain.cfg.size_multiple
-    left, right, disp = stereo_batch(small_clip, 1)
-    pool = lambda x: torch.nn.functional.avg_pool2d(x, 2)  # noqa: E731
-    with torch.no_grad():
-        for prev in (None, disp):
-            mine = pooled.step(left, right, prev)
-            theirs = plain.step(pool(left), pool(right), None if prev is None else downsample_disparity(prev, 2))
-            assert mine.state.shape == mine.shown.shape == (1, 1, 64, 128)
-            torch.testing.assert_close(downsample_disparity(mine.state, 2), theirs.state, rtol=0, atol=0)
-            torch.testing.assert_close(mine.shown, upsample_disparity(theirs.shown, 2))
-            # Each pooled pixel's state fills its 2x2 block unblurred: the next frame's pooling reads it back as it was.
-            torch.testing.assert_close(mine.state, upsample_nearest_disparity(theirs.state, 2), rtol=0, atol=0)
-        _, stages = pooled.train().forward_with_intermediates(left, right, disp)
-    assert all(t.shape == (1, 1, 64, 128) for s in stages.scs for t in [s.dom, s.shown, s.mrem, *s.branches.values()])
-    with pytest.raises(ValueError, match="frame_pooling must be 1 or 2, got 3"):
-        dataclasses.replace(tiny_cfg, frame_pooling=3)
-    with pytest.raises(ValueError, match=r"48x128 is not a multiple of 32"):
-        pooled(left[..., :48, :], right[..., :48, :], disp[..., :48, :])

@@ -96,9 +96,6 @@ class RecSMConfig:
     # drawn again from the image by the upsampler every step, so the recursion cannot accumulate it.
     recursion_state: str = "full"
     keyframe_channels: int = 32
-    # The network runs on the frame average-pooled frame_pooling x frame_pooling (issue 37: 71 % of a step's CPU time
-    # lies at 1/4 of the frame); the state and the shown disparity return to the frame's size (network.py). 1: off.
-    frame_pooling: int = 1
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
     scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
@@ -113,8 +110,6 @@ class RecSMConfig:
             raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
-        if self.frame_pooling not in (1, 2):
-            raise ValueError(f"frame_pooling must be 1 or 2, got {self.frame_pooling}")
         if self.dom_stride not in (1, 2, 4):
             raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
         if not 0 <= self.dom_image_blocks <= len(self.dom_dilations):
@@ -155,8 +150,8 @@ class RecSMConfig:
 
     @property
     def size_multiple(self) -> int:
-        """H and W must be multiples of this (the coarsest feature stride, in pixels of the frame)."""
-        return max(16, self.backbone.stride) * self.frame_pooling
+        """H and W must be multiples of this (the coarsest feature stride)."""
+        return max(16, self.backbone.stride)
 
     # --- presets and serialisation ------------------------------------------------------------
     @staticmethod
@@ -265,6 +260,3 @@ _PRESETS: dict[str, RecSMConfig] = {
     ),
 }
 
-# lite on the frame pooled 2x2 (issue 37): the same modules, so it starts from lite's weights; a K=3 step about 3.9x
-# faster at 384x1248.
-_PRESETS["lite-half"] = dataclasses.replace(_PRESETS["lite"], preset="lite-half", frame_pooling=2)

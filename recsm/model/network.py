@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
@@ -26,7 +25,6 @@ from .dom import DOM
 from .extractor import FeaturePyramid
 from .keyframe import KeyframeHead
 from .mrem import MREM
-from .resample import downsample_disparity, upsample_disparity, upsample_nearest_disparity
 
 
 @dataclass
@@ -103,8 +101,8 @@ class RecSM(nn.Module):
 
     @property
     def shows_state(self) -> bool:
-        """True when what a user sees is the state itself (no display-only term, no pooled frame)."""
-        return not self.dom.upsample_photometric and self.cfg.frame_pooling == 1
+        """True when what a user sees is the state itself (no display-only term)."""
+        return not self.dom.upsample_photometric
 
     def forward_with_intermediates(self, left, right, prev_disp=None, k: int | None = None):
         """(state, Intermediates) in any mode; prev_disp None runs the keyframe path."""
@@ -114,22 +112,6 @@ class RecSM(nn.Module):
 
     # --- internals ----------------------------------------------------------------------------
     def _run(self, left, right, context, k: int, keep_branches: bool, tiled: bool = True):
-        pooling = self.cfg.frame_pooling
-        if pooling == 1:
-            return self._run_network(left, right, context, k, keep_branches, tiled)
-        left, right = F.avg_pool2d(left, pooling), F.avg_pool2d(right, pooling)
-        if context is not None:
-            context = downsample_disparity(context, pooling)
-        result, stages = self._run_network(left, right, context, k, keep_branches, tiled)
-        # The state returns by nearest neighbour, so the next frame's pooling gives it back exactly and the
-        # recursion runs as it would at the pooled size; what is shown, and what the loss sees, bilinearly.
-        up = lambda d: None if d is None else upsample_disparity(d, pooling)  # noqa: E731
-        stages = Intermediates(scs=[SCSOutput(branches={name: up(d) for name, d in stage.branches.items()}, mrem=up(stage.mrem),
-                                              dom=up(stage.dom), shown=up(stage.shown)) for stage in stages.scs],
-                               keyframe=up(stages.keyframe))
-        return StepResult(upsample_nearest_disparity(result.state, pooling), up(result.shown)), stages
-
-    def _run_network(self, left, right, context, k: int, keep_branches: bool, tiled: bool = True):
         left_n = (left - self.mean) / self.std
         right_n = (right - self.mean) / self.std
         # One pass through the shared backbone for both views.

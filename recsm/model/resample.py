@@ -80,14 +80,6 @@ def upsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
     return upsample_bilinear(disparity, factor, scale=float(factor))
 
 
-def upsample_nearest_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
-    """Each pixel repeated factor x factor times, values multiplied by factor: downsample_disparity gives the input
-    back exactly. A DepthToSpace of the repeated map, which ONNX Runtime runs without a Resize's layout reorders."""
-    if factor == 1:
-        return disparity
-    return F.pixel_shuffle(torch.cat([disparity * float(factor)] * (factor * factor), dim=1), factor)
-
-
 @lru_cache(maxsize=None)
 def _space_to_depth_kernel(channels: int, factor: int, scale: float = 1.0) -> torch.Tensor:
     """[C*f*f, C, f, f] one-hot weights (times scale): output channel c*f*f + i*f + j reads channel c at row i, column j.
