@@ -69,32 +69,6 @@ def test_fine_tuning_into_a_grown_model_loads_what_fits_and_names_the_rest(tmp_p
     assert all(torch.equal(before[k], v) for k, v in grown.state_dict().items())
 
 
-def test_a_trained_upsampler_initialises_one_that_returns_to_half_resolution(tmp_path):
-    """Fine-tuning into convex_output_stride=2: each half-resolution sub-pixel's logits are the trained ones averaged
-    over the 2x2 full-resolution sub-pixels it covers, and every other tensor loads as it is."""
-    torch.manual_seed(0)
-    full = RecSM(RecSMConfig.preset("tiny"))
-    torch.nn.init.normal_(full.dom.upsampler.mask.weight)
-    torch.nn.init.normal_(full.dom.upsampler.mask.bias)
-    path = save_checkpoint(full, tmp_path / "m.safetensors")
-    half = RecSM(RecSMConfig.preset("tiny", convex_output_stride=2))
-    assert load_matching_weights(half, path) == []
-    features = torch.randn(1, full.cfg.dom_channels, 3, 5)
-    with torch.no_grad():
-        fine = full.dom.upsampler.logits(features).view(1, 9, 2, 2, 2, 2, 3, 5)  # neighbour, row, row inside, column, column inside
-        torch.testing.assert_close(half.dom.upsampler.logits(features), fine.mean(dim=(3, 5)).reshape(1, 36, 3, 5))
-    torch.testing.assert_close(half.dom.head[0].weight, full.dom.head[0].weight, rtol=0, atol=0)
-    # The other way round, and a mask that is no finer version of the model's, are refused by name.
-    with pytest.raises(CheckpointError, match=r"'dom\.upsampler\.mask\.[a-z]+' has shape \(36, .*model expects \(144, "):
-        load_matching_weights(RecSM(RecSMConfig.preset("tiny")), save_checkpoint(half, tmp_path / "half.safetensors"))
-    state = {n: t.contiguous() for n, t in full.state_dict().items()}
-    state["dom.upsampler.mask.weight"] = torch.zeros(81, full.cfg.dom_channels, 1, 1)
-    odd = tmp_path / "odd.safetensors"
-    save_file(state, str(odd), metadata={"format": "recsm-weights/1", "recsm_config": full.cfg.to_json()})
-    with pytest.raises(CheckpointError, match=r"'dom\.upsampler\.mask\.weight' has shape \(81, "):
-        load_matching_weights(half, odd)
-
-
 def test_fine_tuning_into_a_partly_replaced_model_reinitialises_only_the_named_modules(tmp_path):
     torch.manual_seed(0)
     uniform = RecSM(RecSMConfig.preset("tiny", aggregation_channels=(8,)))

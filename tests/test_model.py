@@ -135,25 +135,6 @@ def test_upsample_photometric_shapes_only_what_a_user_sees_and_is_refused_withou
             dataclasses.replace(tiny_cfg, upsample_photometric=weight)
 
 
-def test_an_upsampler_returning_to_half_resolution_keeps_the_outputs_full_size_and_the_display_split(tiny_cfg, small_clip):
-    """convex_output_stride=2: the upsampler's softmax and fixed terms work at half resolution, a fixed bilinear x2
-    finishes; the state and what a user sees stay full-resolution, and the photometric term still shapes only the latter."""
-    half = dataclasses.replace(tiny_cfg, convex_output_stride=2, upsample_photometric=32.0)
-    matched, plain = assert_fixed_term_has_no_parameters_and_changes_the_output(half, "upsample_photometric", small_clip)
-    assert matched.dom.upsampler.mask.out_channels == 9 * 2 * 2
-    left, right, disp = stereo_batch(small_clip)
-    with torch.no_grad():
-        for k in (1, 3):
-            mine, theirs = matched.step(left, right, disp, k=k), plain.step(left, right, disp, k=k)
-            assert mine.shown.shape == mine.state.shape == disp.shape
-            torch.testing.assert_close(mine.state, theirs.state, rtol=0, atol=0)
-            assert torch.isfinite(mine.shown).all() and (mine.shown >= 0).all()
-    for refused in ({"convex_output_stride": 4}, {"convex_output_stride": 3},
-                    {"convex_output_stride": 2, "dom_upsample": "bilinear", "upsample_guidance": 0.0}):
-        with pytest.raises(ValueError, match="convex_output_stride must be 1, or a divisor of dom_stride smaller than it"):
-            dataclasses.replace(tiny_cfg, **refused)
-
-
 def test_gradients_reach_every_parameter(tiny_cfg, small_clip):
     torch.manual_seed(0)
     model = RecSM(tiny_cfg).train()

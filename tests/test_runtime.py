@@ -82,13 +82,11 @@ def test_state_carries_over_and_matches_torch_closed_loop(tiny_bundle, clip, tmp
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("convex_output_stride", [1, 2])
-def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_path, convex_output_stride):
+def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_path):
     """With the photometric term the graphs output what to show and, apart, the state: the runner shows the
-    first and steps from the second, as torch's step() does; with the upsampler at full or half resolution."""
+    first and steps from the second, as torch's step() does."""
     torch.manual_seed(0)
-    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), upsample_photometric=32.0,
-                                      convex_output_stride=convex_output_stride)).eval()
+    model = RecSM(dataclasses.replace(RecSMConfig.preset("tiny"), upsample_photometric=32.0)).eval()
     save_checkpoint(model, tmp_path / "shown.safetensors")
     report = export_bundle(tiny_options(tmp_path / "bundle", k=[2], random_init=False, checkpoint=tmp_path / "shown.safetensors"),
                            log=lambda m: None)

@@ -12,7 +12,6 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from .config import RecSMConfig
-from .convex_upsample import average_sub_pixels
 from .network import RecSM
 
 FORMAT = "recsm-weights/1"
@@ -90,9 +89,7 @@ def load_matching_weights(model: RecSM, path: str | os.PathLike, reinitialise: t
     Tensors under a module named in `reinitialise` (e.g. "mrems.1") are not read: those modules keep
     their fresh initialisation, so they may differ in shape. Every other checkpoint tensor must exist
     in the model with the same shape (a CheckpointError names the first that does not); the model may
-    have more. One exception: a convex upsampler's mask trained for a finer output initialises the
-    model's coarser one (convex_upsample.average_sub_pixels). Returns the names of the model's tensors
-    that were not loaded.
+    have more. Returns the names of the model's tensors that were not loaded.
     """
     path = Path(path)
     _recsm_metadata(path)
@@ -101,34 +98,9 @@ def load_matching_weights(model: RecSM, path: str | os.PathLike, reinitialise: t
         if not any(in_module(name, prefix) for name in state_dict):
             raise CheckpointError(f"cannot reinitialise {prefix!r}: the model has no module of that name")
     expected = {name: t for name, t in state_dict.items() if not any(in_module(name, p) for p in reinitialise)}
-    coarser = _coarser_upsampler_mask(path, model, expected)
-    expected = {name: t for name, t in expected.items() if name not in coarser}
-    state = {**_read_fitting_state(path, expected, allow_missing=True, ignore=reinitialise + tuple(coarser)), **coarser}
+    state = _read_fitting_state(path, expected, allow_missing=True, ignore=reinitialise)
     model.load_state_dict(state, strict=False)
     return sorted(set(state_dict) - set(state))
-
-
-def _coarser_upsampler_mask(path: Path, model: RecSM, expected: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The model's convex-upsampler mask tensors, averaged from the file's where the file's upsampler returns to a
-    finer scale (more sub-pixels per cell); {} where the shapes agree or either has no upsampler."""
-    if model.dom.upsampler is None:
-        return {}
-    names = [name for name in ("dom.upsampler.mask.weight", "dom.upsampler.mask.bias") if name in expected]
-    adapted = {}
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            for name in names:
-                if name not in f.keys() or tuple(f.get_slice(name).get_shape()) == tuple(expected[name].shape):
-                    continue
-                try:
-                    averaged = average_sub_pixels(f.get_tensor(name), model.dom.upsampler.factor)
-                except ValueError:
-                    continue  # not a finer mask of this upsampler: the shape check refuses it by name
-                if averaged.shape == expected[name].shape:
-                    adapted[name] = averaged
-    except (SafetensorError, OSError, RuntimeError) as error:
-        raise CheckpointError(f"{path}: cannot read tensors ({error})") from error
-    return adapted
 
 
 def in_module(name: str, module: str) -> bool:

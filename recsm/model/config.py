@@ -88,10 +88,6 @@ class RecSMConfig:
     upsample_photometric: float = 0.0
     # The DOM runs at full resolution / dom_stride; full-resolution convolutions dominate CPU time.
     dom_stride: int = 2
-    # The scale (1/n of full resolution) the convex upsampler returns to; a fixed bilinear x n takes its output the
-    # rest of the way. 1: the upsampler's softmax and fixed terms work on every full-resolution pixel; 2: on a quarter
-    # of them, where a depth edge is still placed to within a pixel (docs/design.md).
-    convex_output_stride: int = 1
     # How the DOM's residual returns to full resolution: "bilinear" or "convex" (learned, RAFT).
     dom_upsample: str = "bilinear"
     # What an SCS's output is built from. "full": the full-resolution context plus upsampled residuals,
@@ -118,12 +114,6 @@ class RecSMConfig:
             raise ValueError(f"dom_stride must be 1, 2 or 4, got {self.dom_stride}")
         if not 0 <= self.dom_image_blocks <= len(self.dom_dilations):
             raise ValueError(f"dom_image_blocks must be between 0 and len(dom_dilations)={len(self.dom_dilations)}, got {self.dom_image_blocks}")
-        stride = self.convex_output_stride
-        if stride != 1 and (self.dom_upsample != "convex" or stride >= self.dom_stride or self.dom_stride % stride):
-            raise ValueError(f"convex_output_stride must be 1, or a divisor of dom_stride smaller than it with dom_upsample='convex'; "
-                             f"got {stride} with dom_upsample={self.dom_upsample!r}, dom_stride={self.dom_stride}")
-        if self.upsample_photometric and stride > 2:
-            raise ValueError(f"upsample_photometric scores at half resolution: it needs convex_output_stride 1 or 2, got {stride}")
         if self.recursion_state not in ("full", "coarse"):
             raise ValueError(f"recursion_state must be 'full' or 'coarse', got {self.recursion_state!r}")
         if self.dom_upsample not in ("bilinear", "convex"):

@@ -1,9 +1,7 @@
 """Learned convex upsampling (RAFT, Teed & Deng 2020) of a coarse disparity map.
 
-Each fine pixel (f x f of them per coarse cell) is a convex combination of the 3x3 coarse neighbours around
-its coarse pixel, with weights predicted from features at the coarse scale. The fine scale is full resolution
-or, with RecSMConfig.convex_output_stride, a coarser one that a fixed bilinear upsampling takes further
-(dom.py). Unlike bilinear upsampling it
+Each full-resolution pixel is a convex combination of the 3x3 coarse neighbours around its coarse
+pixel, with weights predicted from features at the coarse scale. Unlike bilinear upsampling it
 can put a depth edge exactly where the image has one, so a refinement at 1/4 still gives sharp
 full-resolution edges. Built from Pad, Slice, the written-out soft-argmin and DepthToSpace: exportable at any
 opset ONNX Runtime and TensorRT run.
@@ -11,7 +9,6 @@ opset ONNX Runtime and TensorRT run.
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 
 import torch
@@ -33,7 +30,7 @@ def neighbours_3x3(x: torch.Tensor) -> torch.Tensor:
 
 def colour_distances(pixels: torch.Tensor, cells: torch.Tensor, factor: int) -> torch.Tensor:
     """What a joint-bilateral upsampling weighs, in the upsampler's logit order: ||I(p) - cells(n)||^2 for
-    every fine pixel p of a cell (the upsampler's output scale) and each of the cell's 3x3 neighbour cells n.
+    every full-resolution pixel p of a cell and each of the cell's 3x3 neighbour cells n.
 
     pixels [B, C * f * f, h, w] an image I rearranged by resample.space_to_depth (f = factor), cells [B, C, h, w]
     its f x f averages -> [B, 9 * f * f, h, w].
@@ -53,7 +50,7 @@ def colour_distances(pixels: torch.Tensor, cells: torch.Tensor, factor: int) -> 
 
 def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor, factor: int, sub: int, weight: float,
                 window: int = 3) -> torch.Tensor:
-    """A photometric term for the upsampler's weight logits, in its logit order: for every fine pixel
+    """A photometric term for the upsampler's weight logits, in its logit order: for every full-resolution pixel
     p of a cell and each of the cell's 3x3 neighbour cells n, -weight times how badly n's disparity matches
     around p.
 
@@ -61,7 +58,7 @@ def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
     candidates), left/right [B, C, sub*h, sub*w] the normalised images at a matching scale `sub` times finer
     than the estimate (sub divides factor) -> [B, 9 * factor^2, h, w]. The cost is the mean absolute colour
     difference between the left image and the right one sampled at x - d_n (linear between columns, borders
-    replicated), box-filtered window x window at the matching scale; every fine pixel reads the
+    replicated), box-filtered window x window at the matching scale; every full-resolution pixel reads the
     matching pixel it lies in. The learned logits and the colour guidance can only say which neighbour looks
     alike; this says which neighbour's depth the right view confirms, so where a cell straddles a depth edge
     each pixel takes the side that matches. Nothing here is learned (docs/design.md)."""
@@ -101,7 +98,7 @@ def match_costs(disparity: torch.Tensor, left: torch.Tensor, right: torch.Tensor
     # space_to_depth's one-hot convolution (a constant, so the int8 export keeps it fp32) where there is one.
     scale = -weight / channels
     cost = space_to_depth(cost, sub, scale) if sub > 1 else cost * scale  # [B, 9 * sub^2, h, w]
-    return cost if sub == factor else cost[:, _full_resolution_order(factor, sub)]
+    return cost[:, _full_resolution_order(factor, sub)]
 
 
 @lru_cache(maxsize=None)
@@ -110,20 +107,6 @@ def _full_resolution_order(factor: int, sub: int) -> list[int]:
     the cell) reads neighbour n's cost at the matching pixel (i, j) lies in."""
     ratio = factor // sub
     return [n * sub * sub + (i // ratio) * sub + j // ratio for n in range(9) for i in range(factor) for j in range(factor)]
-
-
-def average_sub_pixels(mask_tensor: torch.Tensor, factor: int) -> torch.Tensor:
-    """A mask tensor (weight or bias) of an upsampler with a finer factor F -> one with `factor` f (f divides F): each
-    coarse sub-pixel's logits are the mean of the (F/f)^2 fine sub-pixels it covers, neighbour by neighbour. So a
-    trained upsampler initialises one that returns to a coarser scale (RecSMConfig.convex_output_stride), its logits
-    the mean of the old ones over each new sub-pixel, and the rest of a trained network carries over unchanged."""
-    rest = tuple(mask_tensor.shape[1:])
-    fine = math.isqrt(mask_tensor.shape[0] // 9)
-    if 9 * fine * fine != mask_tensor.shape[0] or fine % factor:
-        raise ValueError(f"average_sub_pixels: a mask of {mask_tensor.shape[0]} channels is not 9 x F^2 with F a multiple of {factor}")
-    ratio = fine // factor
-    cells = mask_tensor.reshape(9, factor, ratio, factor, ratio, *rest)  # neighbour, row, row inside, column, column inside
-    return cells.mean(dim=(2, 4)).reshape(9 * factor * factor, *rest)
 
 
 class ConvexUpsampler(nn.Module):
@@ -136,7 +119,7 @@ class ConvexUpsampler(nn.Module):
 
     def forward(self, values: torch.Tensor, features: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
         """values [B, 1, h, w] (pixels of the coarse scale), features [B, C, h, w], bias per-frame
-        weight logits (the colour guidance) or None -> [B, 1, f*h, f*w] in pixels of that fine scale."""
+        weight logits (the colour guidance) or None -> [B, 1, f*h, f*w] in full-resolution pixels."""
         return self.combine(values, self.logits(features, bias))
 
     def logits(self, features: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
@@ -145,7 +128,7 @@ class ConvexUpsampler(nn.Module):
         return logits if bias is None else logits + bias
 
     def combine(self, values: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
-        """The convex combination of values' 3x3 neighbours that logits weigh -> [B, 1, f*h, f*w] in pixels of the fine scale."""
+        """The convex combination of values' 3x3 neighbours that logits weigh -> [B, 1, f*h, f*w] full-resolution pixels."""
         b, _, h, w = values.shape
         logits = logits.view(b, 9, self.factor * self.factor, h, w)
         combined = soft_argmin(logits, neighbours_3x3(values).unsqueeze(2)).squeeze(1)  # [B, f2, h, w]

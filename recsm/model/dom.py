@@ -21,10 +21,6 @@ from the full-resolution left image) and the photometric one (per step, from the
 see convex_upsample.py). The photometric term shapes only what a user sees: the recursion's state is the
 same estimate upsampled without it, because inside the recursion its choices amplify a small change of the
 state into a different choice (docs/design.md).
-
-With `output_stride` 2 the upsampler returns to half resolution and a fixed bilinear x2 finishes, for the state
-and the shown output alike: its softmax and both fixed terms then work on a quarter of the pixels, and a depth
-edge is still placed to within a full-resolution pixel.
 """
 
 from __future__ import annotations
@@ -65,7 +61,7 @@ class DOMFrame:
     left: torch.Tensor
     right: torch.Tensor
     image_features: torch.Tensor | None
-    upsample_bias: torch.Tensor | None = None  # the upsampler's weight logits drawn from the image at its output scale
+    upsample_bias: torch.Tensor | None = None  # the upsampler's weight logits drawn from the full-resolution image
     # The normalised images at half resolution, where match_costs scores the output's candidates (None: off).
     match_left: torch.Tensor | None = None
     match_right: torch.Tensor | None = None
@@ -78,10 +74,9 @@ def _head(cin: int, channels: int) -> nn.Sequential:
 class DOM(nn.Module):
     def __init__(self, channels: int, dilations: tuple[int, ...], stride: int, max_disparity: int,
                  upsample: str = "bilinear", image_blocks: int = 0, upsample_guidance: float = 0.0,
-                 upsample_photometric: float = 0.0, output_stride: int = 1):
+                 upsample_photometric: float = 0.0):
         super().__init__()
         self.stride = stride
-        self.output_stride = output_stride  # where the convex upsampler's output lies; bilinear from there on
         if upsample_guidance and not (upsample == "convex" and stride > 1):
             raise ValueError("upsample_guidance weighs the convex upsampler's neighbours: it needs upsample='convex' and stride > 1")
         self.upsample_guidance = float(upsample_guidance)
@@ -101,24 +96,22 @@ class DOM(nn.Module):
         near_zero_(self.residual)  # starts as the identity: relu(d + ~0)
         self.upsampler = None
         if upsample == "convex" and stride > 1:
-            self.upsampler = ConvexUpsampler(channels, stride // output_stride)
+            self.upsampler = ConvexUpsampler(channels, stride)
 
     def prepare(self, left: torch.Tensor, right: torch.Tensor) -> DOMFrame:
         """Normalised full-resolution images -> what every SCS of this frame shares (computed once)."""
-        # The left image at the upsampler's output scale, in each cell's channels: what the colour guidance compares.
-        fine_left = left if self.output_stride == 1 else F.avg_pool2d(left, self.output_stride)
-        pixels = space_to_depth(fine_left, self.stride // self.output_stride) if self.upsample_guidance else None
+        # The full-resolution left image in each cell's channels: what the colour guidance compares.
+        pixels = space_to_depth(left, self.stride) if self.upsample_guidance else None
         match_left, match_right = None, None
         if self.upsample_photometric:
-            match_left = fine_left if self.output_stride == 2 else F.avg_pool2d(left, 2)
-            match_right = F.avg_pool2d(right, 2)
+            match_left, match_right = F.avg_pool2d(left, 2), F.avg_pool2d(right, 2)
         if self.stride > 1:
             left, right = F.avg_pool2d(left, self.stride), F.avg_pool2d(right, self.stride)
         image_features, upsample_bias = None, None
         if self.image_blocks is not None:
             image_features = self.image_blocks(self.image_head(left))
         if self.upsample_guidance:
-            upsample_bias = -self.upsample_guidance * colour_distances(pixels, left, self.stride // self.output_stride)
+            upsample_bias = -self.upsample_guidance * colour_distances(pixels, left, self.stride)
         return DOMFrame(left, right, image_features, upsample_bias, match_left, match_right)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
@@ -151,26 +144,22 @@ class DOM(nn.Module):
             coarse = estimate.coarse + residual
             if sharp and self.upsampler is not None:
                 logits = self.upsampler.logits(features, frame.upsample_bias)
-                state = self._to_full_resolution(F.relu(self.upsampler.combine(coarse, logits)))
+                state = F.relu(self.upsampler.combine(coarse, logits))
                 if not shown:
                     return state
                 # Scored at half resolution: as good as full resolution on the dev clips, a quarter of the work.
-                costs = match_costs(coarse, frame.match_left, frame.match_right, self.upsampler.factor, self.stride // 2,
+                costs = match_costs(coarse, frame.match_left, frame.match_right, self.stride, self.stride // 2,
                                     self.upsample_photometric)
-                return state, self._to_full_resolution(F.relu(self.upsampler.combine(coarse, logits + costs)))
+                return state, F.relu(self.upsampler.combine(coarse, logits + costs))
             return F.relu(upsample_disparity(coarse, self.stride))
         if frame.match_left is not None:
             raise ValueError("upsample_photometric scores whole disparities: it needs the coarse recursion state at the DOM's stride")
         if sharp and self.upsampler is not None:
-            return F.relu(estimate.disparity + self._to_full_resolution(self.upsampler(residual, features, frame.upsample_bias)))
+            return F.relu(estimate.disparity + self.upsampler(residual, features, frame.upsample_bias))
         if estimate.stride == self.stride:
             # Both residuals live at one scale and upsampling is linear: add them first, upsample once.
             return F.relu(estimate.context + upsample_disparity(estimate.residual + residual, self.stride))
         return F.relu(estimate.disparity + upsample_disparity(residual, self.stride))
-
-    def _to_full_resolution(self, upsampled: torch.Tensor) -> torch.Tensor:
-        """The convex upsampler's output (at 1/output_stride, its pixels) -> full resolution, bilinearly."""
-        return upsample_disparity(upsampled, self.output_stride)
 
     def _estimate_at_dom_scale(self, estimate: MREMOutput) -> torch.Tensor:
         """downsample_disparity(estimate.disparity, stride), from the coarse parts when the MREM's

@@ -59,7 +59,7 @@ class RecSM(nn.Module):
             for i in range(cfg.num_scs)
         )
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.max_disparity, cfg.dom_upsample,
-                       cfg.dom_image_blocks, cfg.upsample_guidance, cfg.upsample_photometric, cfg.convex_output_stride)
+                       cfg.dom_image_blocks, cfg.upsample_guidance, cfg.upsample_photometric)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
         # The part of each scale's correlation volume any lookup reads: estimates in 0..max_disparity
         # with the widest radius used at that scale as slack each side (a branch's estimate carries the

@@ -60,7 +60,6 @@ class TrainConfig:
     # The upsampler's fixed terms (RecSMConfig); the shipped recipe's runs before them set them to 0 (artifacts/recipe.sh).
     upsample_guidance: float | None = option(None, "weight of the convex upsampler's fixed joint-bilateral term (0: off); default: the preset's")
     upsample_photometric: float | None = option(None, "weight of the photometric term in the output's convex upsampling (0: off); default: the preset's")
-    convex_output_stride: int | None = option(None, "scale (1/n) the convex upsampler returns to, bilinear from there on; default: the preset's")
     k: int = option(3, "number of stacked SCS blocks to train")
     data: str = option("synthetic", "'synthetic' (generated clips) or 'kitti'")
     data_root: str | None = option(None, "KITTI training folder (with --data kitti)")
@@ -120,8 +119,7 @@ class TrainConfig:
             raise ValueError("--train-only keeps the other modules as a checkpoint left them: it needs --init-from (or --resume)")
 
     def model_config(self) -> RecSMConfig:
-        overrides = {name: getattr(self, name) for name in ("upsample_guidance", "upsample_photometric", "convex_output_stride")
-                     if getattr(self, name) is not None}
+        overrides = {name: getattr(self, name) for name in ("upsample_guidance", "upsample_photometric") if getattr(self, name) is not None}
         return RecSMConfig.preset(self.preset, num_scs=self.k, **overrides)
 
 
