@@ -49,7 +49,7 @@ from profile_layers import profile  # noqa: E402
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT  # noqa: E402
 from recsm.evaluation.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
-from recsm.staging import write_file_atomically  # noqa: E402
+from recsm_export.files.staging import write_file_atomically  # noqa: E402
 from recsm_export.export.cpu_layout import align_for_blocked_layout  # noqa: E402
 from recsm_export.export.graphs import KEYFRAME_SPEC, graph_module, step_spec  # noqa: E402
 from recsm_export.export.pipeline import export_unvalidated  # noqa: E402
@@ -257,7 +257,7 @@ def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, 
 
     manifest = load_manifest(bundle)
     k = max(manifest.step_graphs)
-    frames = [(l, r) for _, l, r in open_source(video)]
+    frames = [(record.left, record.right) for record in open_source(video)]
     throughput = paired_throughput(bundle, manifest, video, frames, k, threads, pairs)
     io = io_cpu_ms(bundle, video, frames, k, threads)
     at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)

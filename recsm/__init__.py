@@ -2,7 +2,7 @@
 
 Folders: `model/` the network (paper section 3), `data/` generated and real clips, `training/` recsm-train,
 `evaluation/` metrics, closed-loop evaluation, stability and dev-set comparison; `cli/` the commands.
-The model API needs torch; `recsm.evaluation.metrics`, `recsm.data.disparity_io` and `recsm.data.synthetic`
+The model API needs torch; `recsm_export.metrics.stereo`, `recsm_export.files.disparity_io` and `recsm.data.synthetic`
 do not, so the names below are imported on first use (PEP 562) rather than at package import.
 """
 

@@ -11,7 +11,7 @@ from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, is_held_out_s
 from recsm.data.texture_bank import TextureBank
 from recsm.evaluation.closed_loop import run_closed_loop
 from recsm.evaluation.dev_set import DevSetConfig, compare, dev_clips, paired_difference, score_checkpoints
-from recsm.evaluation.metrics import d1
+from recsm_export.metrics.stereo import d1
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint, save_checkpoint
 from recsm.training.synthetic_source import training_seeds
 

@@ -43,7 +43,8 @@ def test_every_k_and_the_keyframe_graph_export_at_opset_17_and_validate(tiny_bun
     assert manifest.model["residual_ranges"] == [[4, 8, 16], [2, 4, 8], [1, 2, 4]]
     for carried, module in bundle_io.RUNTIME_FILES.items():  # the runtime's modules, verbatim
         assert (tiny_bundle.bundle / carried).read_text() == Path(module.__file__).read_text()
-    assert set(bundle_io.RUNTIME_FILES) == {"runner.py", "recsm_manifest.py", "recsm_providers.py", "recsm_depth.py"}
+    assert set(bundle_io.RUNTIME_FILES) >= {"runner.py", "recsm_manifest.py", "recsm_providers.py", "recsm_depth.py",
+                                            "recsm_graph_sessions.py", "recsm_keyframe_policy.py", "recsm_frame_geometry.py"}
 
 
 def test_the_profile_times_every_graph_on_the_cpu_provider(tiny_bundle):
@@ -207,6 +208,9 @@ def test_an_error_that_compounds_through_the_recursion_fails_the_closed_loop(tin
         def __init__(self, path, settings):
             self.session = exact(path, settings)
 
+        def get_outputs(self):
+            return self.session.get_outputs()
+
         def run(self, names, feeds):
             return [out + 0.03 for out in self.session.run(names, feeds)]
 
@@ -233,9 +237,12 @@ def test_a_wrong_state_output_fails_validation_and_is_named(tmp_path, monkeypatc
         def __init__(self, path, settings):
             self.session = exact(path, settings)
 
+        def get_outputs(self):
+            return self.session.get_outputs()
+
         def run(self, names, feeds):
-            shown, state = self.session.run(names, feeds)
-            return [shown, state + 0.2]
+            shown, state, confidence = self.session.run(names, feeds)
+            return [shown, state + 0.2, confidence]
 
     monkeypatch.setattr(validate, "create_session", StateOff)
     result = validate.validate_graph(model, step_spec(1), report.bundle / "recsm_k1.onnx", validate.validation_clip(64, 128, 3), 0.05)

@@ -90,7 +90,9 @@ def test_an_opset_the_exporter_cannot_write_is_a_clear_error_before_any_work(tmp
 
 
 @pytest.mark.parametrize("option, value", [("--precision", "int4"), ("--height", "0"), ("--frames", "0"), ("--atol", "-1"),
-                                           ("--gate-frames", "1"), ("--threads", "-3")])
+                                           ("--gate-frames", "1"), ("--threads", "-3"),
+                                           # issue 48.12: these exited 1, or (an empty precision list) wrote a bundle
+                                           ("--opset", "99"), ("--opset", "0"), ("--preset", "huge"), ("--precision", "")])
 def test_a_bad_option_value_is_a_usage_error_before_any_work(tmp_path, option, value):
     """Issue 36.17: exit 2 for a bad value (the README's promise), nothing written."""
     from typer.testing import CliRunner

@@ -11,7 +11,9 @@ import recsm_export
 PACKAGES = [Path(recsm.__file__).parent, Path(recsm_export.__file__).parent]
 RUNTIME = Path(recsm_export.__file__).parent / "runtime"
 # Inside a bundle the runtime's modules sit side by side under these names (export/bundle.py copies them).
-BUNDLE_NAMES = {"recsm_providers", "recsm_manifest", "recsm_depth", "runner"}
+BUNDLE_NAMES = {"runner"} | {f"recsm_{name}" for name in ("manifest", "providers", "openvino_backend", "depth", "graph_sessions",
+                                                          "session_choice", "frame_geometry", "frames", "keyframe_policy",
+                                                          "photometric", "stats")}
 
 
 def imports(path: Path):

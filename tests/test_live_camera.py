@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from recsm.data.disparity_io import read_kitti_png
+from recsm_export.files.disparity_io import read_kitti_png
 from recsm.data.synthetic import generate_clip
 from recsm_export.runtime import StreamRunner
 from recsm_export.stream.job import RunOptions, run_stream

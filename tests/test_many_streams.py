@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-pytest.importorskip("ray")
+import ray  # noqa: E402,F401  (the ray extra: the README's test command installs it, so its absence is a failure)
 pytestmark = [pytest.mark.ray, pytest.mark.slow]  # each test starts a local Ray
 
 from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
@@ -320,3 +320,41 @@ def test_a_rerun_sets_aside_an_edited_result_redoes_replaced_footage_and_a_name_
     assert records["job.json-2"]["frames"] == 3 and any("its source changed" in n for n in records["job.json-2"]["notes"])
     assert second.exit_code == 3 and second.frames_computed == 2 + 3
     assert any("set aside as a.changed-1" in n for n in notes)
+
+
+def test_without_ray_videos_is_refused_before_the_job_folder_exists(one_video, tmp_path, monkeypatch):
+    """Issue 48.4: a job that cannot start leaves no job.json that a later run would refuse as other settings."""
+    import importlib.util
+
+    import recsm_export.extras
+
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(recsm_export.extras.importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real_find_spec(name, *a))
+    result = CliRunner().invoke(run_app, [SMALL_BUNDLE, "--videos", str(one_video), "--out", str(tmp_path / "job")])
+    assert result.exit_code == 1 and "needs the 'ray' extra" in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1 and not (tmp_path / "job").exists()
+
+
+def test_the_fleet_carries_the_confidence_options_and_a_rerun_with_others_is_refused(one_video, tmp_path):
+    from recsm_export.export.pipeline import export_bundle
+
+    from .conftest import tiny_options
+
+    bundle = tmp_path / "bundle"
+    export_bundle(tiny_options(bundle, k=[1], frames=2), log=lambda m: None)
+    job = tmp_path / "job"
+    result = CliRunner().invoke(run_app, [str(bundle), "--videos", str(one_video), "--out", str(job), "--workers", "1", "--threads", "1",
+                                          "--npy", "--confidence", "--min-confidence", "0.5"])
+    assert result.exit_code == 0, result.output
+    settings = json.loads((job / JOB_FILE).read_text())["settings"]
+    assert settings["confidence"] is True and settings["min_confidence"] == 0.5
+    assert sorted(p.name for p in (job / "a" / "confidence").iterdir()) == ["000000.npy", "000000.png", "000001.npy", "000001.png"]
+    stats = json.loads((job / "a" / "stats.json").read_text())
+    assert stats["confidence"]["min_confidence"] == 0.5 and len(stats["confidence"]["kept_density_per_frame"]) == 2
+    single = tmp_path / "single"
+    assert CliRunner().invoke(run_app, [str(bundle), "--video", str(one_video / "a.mkv"), "--out", str(single), "--threads", "1",
+                                        "--npy", "--confidence", "--min-confidence", "0.5"]).exit_code == 0
+    assert _files(job / "a") == _files(single)  # the fleet's outputs are the single stream's, byte for byte
+    again = CliRunner().invoke(run_app, [str(bundle), "--videos", str(one_video), "--out", str(job), "--workers", "1",
+                                         "--npy", "--confidence", "--min-confidence", "0.25"])
+    assert again.exit_code == 1 and "min_confidence" in again.output, again.output

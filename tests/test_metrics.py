@@ -5,8 +5,8 @@ import sys
 import numpy as np
 import pytest
 
-from recsm.data.disparity_io import read_kitti_png, read_pfm, write_kitti_png, write_pfm
-from recsm.evaluation import metrics
+from recsm_export.files.disparity_io import read_kitti_png, read_pfm, write_kitti_png, write_pfm
+from recsm_export.metrics import stereo as metrics
 
 
 def test_hand_computed_epe_d1_bad():
@@ -90,6 +90,6 @@ def test_pfm_round_trip(tmp_path):
 
 
 def test_metrics_import_without_torch():
-    code = "import sys; sys.modules['torch'] = None; import recsm.evaluation.metrics, recsm.data.disparity_io; print('ok')"
+    code = "import sys; sys.modules['torch'] = None; import recsm_export.metrics.stereo, recsm_export.files.disparity_io; print('ok')"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

@@ -143,8 +143,36 @@ def test_gradients_reach_every_parameter(tiny_cfg, small_clip):
     _, out = model(left, right, stereo_batch(small_clip, 0)[2] + 1.5)
     _, key_out = model.keyframe(left, right)
     (recsm_loss(tiny_cfg, out, disp, valid) + recsm_loss(tiny_cfg, key_out, disp, valid)).backward()
+    # The confidence head is trained on its own, on the frozen network (recsm-train-confidence): never by this loss.
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
-    assert missing == []
+    assert missing and all(n.startswith("confidence_head.") for n in missing)
+
+
+def test_the_confidence_head_reads_the_network_and_never_moves_the_disparity(tiny_cfg, small_clip):
+    torch.manual_seed(0)
+    model = RecSM(tiny_cfg).eval()
+    left, right, _ = stereo_batch(small_clip, 1)
+    prev = stereo_batch(small_clip, 0)[2] + 1.5
+    with torch.no_grad():
+        before = model.step(left, right, prev)
+        for parameter in model.confidence_head.parameters():
+            parameter.add_(torch.randn_like(parameter))
+        after = model.step(left, right, prev)
+    assert torch.equal(before.shown, after.shown) and torch.equal(before.state, after.state)
+    assert not torch.equal(before.confidence, after.confidence)  # the weights do reach the confidence
+    assert after.confidence.shape == before.shown.shape and 0 <= float(after.confidence.min()) <= float(after.confidence.max()) <= 1
+    # And the head's output is a function of what the network computed: another previous disparity, another confidence.
+    with torch.no_grad():
+        moved = model.step(left, right, prev + 4.0)
+    assert not torch.equal(moved.confidence, after.confidence)
+    # Trained by the BCE against the D1 outcome, gradients reach every parameter of the head and none of the network.
+    model.train()
+    result = model.step(left, right, prev)
+    result.confidence.mean().backward()
+    reached = {n for n, p in model.named_parameters() if p.grad is not None and torch.any(p.grad != 0)}
+    head = {n for n, _ in model.named_parameters() if n.startswith("confidence_head.")}
+    # tiny shows its state (no photometric term), so the full-resolution cue |shown - state| is zero there.
+    assert model.shows_state and reached == head  # the full-resolution cues reach fine_weights though |shown - state| is 0
 
 
 def test_training_forward_returns_every_intermediate(tiny_cfg, small_clip):

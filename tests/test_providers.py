@@ -84,13 +84,17 @@ def test_a_missing_plugin_is_reported_with_the_extra_that_installs_it(monkeypatc
     real_import = providers.importlib.import_module
 
     def no_plugin(name):
-        if name == "onnxruntime_ep_openvino":
+        if name in ("onnxruntime_ep_openvino", "openvino"):  # neither ONNX Runtime's plugin nor OpenVINO's own runtime
             raise ImportError(name)
         return real_import(name)
 
+    from recsm_export.runtime import openvino_backend
+
     monkeypatch.setattr(providers.importlib, "import_module", no_plugin)
+    monkeypatch.setattr(openvino_backend.importlib, "import_module", no_plugin)
+    monkeypatch.setattr(openvino_backend, "_runtime", {})
     row = providers.status("openvino")
-    assert not row.available and "pip install 'recsm-deploy[openvino]'" in row.reason
+    assert not row.available and "pip install 'recsm-deploy[openvino]'" in row.reason and "openvino package" in row.reason
 
 
 @needs_openvino
@@ -117,8 +121,8 @@ def test_a_bundle_with_an_openvino_session_opens_without_the_plugin(tiny_bundle,
     copy = _bundle_preferring_openvino(tiny_bundle, tmp_path)
     result = run_in_subprocess("""
         import sys
-        for name in ("torch", "recsm", "recsm_export", "onnxruntime_ep_openvino"):
-            sys.modules[name] = None  # the plugin is not installed here, nor the toolkit
+        for name in ("torch", "recsm", "recsm_export", "onnxruntime_ep_openvino", "openvino"):
+            sys.modules[name] = None  # neither OpenVINO runtime is installed here, nor the toolkit
         sys.path.insert(0, ".")
         import json, numpy as np
         from runner import StreamRunner
@@ -146,3 +150,30 @@ def test_the_runner_takes_the_bundles_first_usable_session(tiny_bundle, tmp_path
 def test_asking_for_a_provider_the_bundle_was_not_validated_on_is_an_error(tiny_bundle):
     with pytest.raises(ValueError, match="not validated on CUDAExecutionProvider"):
         StreamRunner.open(tiny_bundle.bundle, providers=["cuda"])
+
+
+def test_where_the_plugin_offers_no_device_openvinos_own_runtime_runs_the_same_graph(conv_model, monkeypatch):
+    """Issue 49.2: on CPUs where onnxruntime-ep-openvino enumerates no device, OpenVINO's runtime stands in behind the
+    same session interface, fp32 as exact as the CPU provider's and bf16 asked of it like the plugin would be."""
+    from recsm_export.runtime import openvino_backend
+
+    assert openvino_backend.unavailable_reason() == ""  # the openvino extra (installed by the test command) brings it
+    monkeypatch.setattr(providers, "_devices", lambda provider: [])  # the plugin as on that CPU: registered, no device
+    state = providers.status(OPENVINO)
+    assert state.available and state.runtime == "openvino" and "offers no device" in state.reason
+    assert providers.runtime_name(OPENVINO).startswith("openvino ")
+    reference = run(create_session(conv_model))
+    for precision, tolerance in (("fp32", 1e-5), ("bf16", 2e-2)):
+        session = create_session(conv_model, SessionSettings(OPENVINO, precision, threads=1))
+        assert isinstance(session, openvino_backend.OpenVINOSession) and session.get_providers() == [OPENVINO]
+        assert [(p.name, p.shape) for p in session.get_inputs()] == [("x", [1, 3, 32, 32])]
+        assert [p.name for p in session.get_outputs()] == ["y"]
+        error = np.abs(run(session) - reference).max() / np.abs(reference).max()
+        assert error < tolerance, (precision, error)
+        if precision == "bf16":  # asked for and given: not an fp32 session under another name
+            assert error > 1e-4
+    monkeypatch.setattr(openvino_backend, "unavailable_reason", lambda: "the openvino package is not installed")
+    state = providers.status(OPENVINO)
+    assert not state.available and "offers no device" in state.reason and "openvino package is not installed" in state.reason
+    with pytest.raises(ProviderUnavailableError, match="not installed"):
+        create_session(conv_model, SessionSettings(OPENVINO, "fp32"))

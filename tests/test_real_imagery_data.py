@@ -281,7 +281,7 @@ def test_training_pool_mixes_generators_with_camera_effects_and_still_sequences(
 
 
 def test_scikit_image_motorcycle_views_are_refused_by_hash():
-    skimage = pytest.importorskip("skimage")
+    import skimage  # the textures extra, installed by the test command
     data = Path(skimage.__file__).parent / "data"
     for name in ("motorcycle_left.png", "motorcycle_right.png"):
         if not (data / name).is_file():

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from recsm.data.disparity_io import write_kitti_png
+from recsm_export.files.disparity_io import write_kitti_png
 from recsm.data.synthetic import generate_clip
 from recsm_export.cli.run import app
 from recsm_export.runtime import StreamRunner
 from recsm_export.stream.ros_images import ImageDecodeError, image_to_rgb
 
-rosbags = pytest.importorskip("rosbags")
+import rosbags  # noqa: E402,F401  (the ros extra: the README's test command installs it, so its absence is a failure)
 from rosbags.highlevel import AnyReader  # noqa: E402
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
 from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
@@ -254,10 +254,10 @@ def test_image_encodings_decode_to_rgb():
 def test_without_rosbags_a_bag_names_the_ros_extra(bags, tmp_path, monkeypatch):
     import importlib.util
 
-    import recsm.extras
+    import recsm_export.extras
 
     real_find_spec = importlib.util.find_spec
-    monkeypatch.setattr(recsm.extras.importlib.util, "find_spec", lambda name, *a: None if name == "rosbags" else real_find_spec(name, *a))
+    monkeypatch.setattr(recsm_export.extras.importlib.util, "find_spec", lambda name, *a: None if name == "rosbags" else real_find_spec(name, *a))
     one_line_error(run(BUNDLE, "--bag", bags[1], "--out", tmp_path / "out"),
                    "needs the 'ros' extra (rosbags not installed): pip install 'recsm-deploy[ros]'")
     assert not (tmp_path / "out").exists()
@@ -287,3 +287,129 @@ def test_an_interrupted_bag_run_resumes_to_the_same_files(bags, tmp_path):
     for folder in ("disp", "npy"):
         files = sorted((reference / folder).iterdir())
         assert [p.read_bytes() for p in files] == [(out / folder / p.name).read_bytes() for p in files]
+
+
+def compressed_messages(builder: BagBuilder, clip, info: bool = True):
+    """image_transport's layout: BASE/compressed images (PNG), CameraInfo beside BASE (/stereo/left/camera_info)."""
+    for index in range(len(clip)):
+        for side, name in enumerate(("left", "right")):
+            ns = stamp_ns(index, side)
+            bgr = cv2.cvtColor(raw_view(getattr(clip, name)[index], side), cv2.COLOR_RGB2BGR)
+            data = np.frombuffer(cv2.imencode(".png", bgr)[1].tobytes(), np.uint8)
+            yield f"/stereo/{name}/image_raw/compressed", ns, builder.types["sensor_msgs/msg/CompressedImage"](
+                header=builder.header(ns, f"stereo_{name}"), format="png", data=data)
+            if info:
+                yield f"/stereo/{name}/camera_info", ns, builder.camera_info(ns, side)
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_compressed_topics_find_the_camera_info_where_image_transport_puts_it(clip, rectified_run, tmp_path, ros):
+    builder = BagBuilder(ros)
+    bag = builder.write(tmp_path / ("c.bag" if ros == 1 else "c_ros2"), compressed_messages(builder, clip))
+    out_bag = tmp_path / ("out.bag" if ros == 1 else "out_ros2")
+    result = run(BUNDLE, "--bag", bag, "--out", tmp_path / "run", "--npy", "--threads", "1", "--out-bag", out_bag)
+    assert result.exit_code == 0, result.output
+    disparities = np.stack([np.load(tmp_path / "run" / "npy" / f"{i:06d}.npy") for i in range(FRAMES)])
+    assert np.abs(disparities - rectified_run).mean() < 0.5  # rectified by the CameraInfo it found
+    message = read_topic(out_bag, "/recsm/disparity")[0][1]
+    assert message.f == pytest.approx(FX) and getattr(message, "T", getattr(message, "t", None)) == pytest.approx(BASELINE)
+    assert len(read_topic(out_bag, "/recsm/depth")) == FRAMES
+    # Without CameraInfo the run says so, once, and the DisparityImage has no rig.
+    bare = builder.write(tmp_path / ("n.bag" if ros == 1 else "n_ros2"), compressed_messages(builder, clip, info=False))
+    result = run(BUNDLE, "--bag", bare, "--out", tmp_path / "bare", "--threads", "1")
+    assert result.exit_code == 0 and result.output.count("has no CameraInfo in /stereo/left") == 1, result.output
+    assert "no CameraInfo" in json.loads((tmp_path / "bare" / "stats.json").read_text())["notes"][0]
+
+
+def test_images_recorded_twice_are_stepped_once_and_counted(clip, tmp_path):
+    builder = BagBuilder(2)
+    twice = [item for item in builder.stereo_messages(clip, info=False) for _ in range(2)]  # every message written twice
+    bag = builder.write(tmp_path / "twice", twice)
+    out_bag = tmp_path / "out_ros2"
+    result = run(BUNDLE, "--bag", bag, "--out", tmp_path / "run", "--threads", "1", "--out-bag", out_bag)
+    assert result.exit_code == 3, result.output
+    assert len(list((tmp_path / "run" / "disp").iterdir())) == FRAMES
+    assert [ns for ns, _, _ in read_topic(out_bag, "/recsm/disparity")] == [stamp_ns(i) for i in range(FRAMES)]
+    problems = json.loads((tmp_path / "run" / "stats.json").read_text())["problems"]
+    assert any(f"{FRAMES} left and {FRAMES} right image(s) repeated the stamp" in p for p in problems), problems
+
+
+def test_an_uncalibrated_camera_info_runs_without_a_rig_and_calib_gives_it_one(clip, tmp_path):
+    builder = BagBuilder(1)
+
+    def zero_info(messages):
+        for topic, ns, message in messages:
+            if topic.endswith("camera_info"):  # what a driver publishes for an uncalibrated camera
+                message = builder.types["sensor_msgs/msg/CameraInfo"](
+                    header=message.header, height=H, width=W, distortion_model="", binning_x=0, binning_y=0, roi=message.roi,
+                    D=np.zeros(0), K=np.zeros(9), R=np.zeros(9), P=np.zeros(12))
+            yield topic, ns, message
+
+    bag = builder.write(tmp_path / "zero.bag", zero_info(builder.stereo_messages(clip)))
+    result = run(BUNDLE, "--bag", bag, "--out", tmp_path / "plain", "--threads", "1")
+    assert result.exit_code == 0 and result.output.count("uncalibrated camera") == 1, result.output
+    rig = tmp_path / "rig.json"
+    rig.write_text(json.dumps({"fx": FX, "baseline": BASELINE}))
+    result = run(BUNDLE, "--bag", bag, "--out", tmp_path / "calibrated", "--threads", "1", "--calib", rig, "--depth-npy")
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "calibrated" / "depth_npy").iterdir())) == FRAMES
+
+
+def test_outputs_that_collide_are_refused_before_the_first_frame(bags, tmp_path):
+    for out, out_bag in ((tmp_path / "x", tmp_path / "x"), (tmp_path / "y", tmp_path / "y" / "inside.bag")):
+        one_line_error(run(BUNDLE, "--bag", bags[1], "--out", out, "--out-bag", out_bag), "collide")
+        assert not out.exists()
+
+
+def test_a_second_run_on_the_same_out_bag_never_removes_the_first_runs_bag(bags, tmp_path):
+    import subprocess
+
+    target = tmp_path / "shared.bag"
+    owner = subprocess.Popen(["sleep", "60"])  # a live run's temporary bag
+    try:
+        in_flight = tmp_path / f".shared.bag.{owner.pid}.partial"
+        in_flight.write_bytes(b"the first run's frames")
+        dead = tmp_path / ".shared.bag.999999999.partial"  # a killed run's leftover (no such process)
+        dead.write_bytes(b"left behind")
+        result = run(BUNDLE, "--bag", bags[1], "--out", tmp_path / "run", "--threads", "1", "--out-bag", target)
+        assert result.exit_code == 0, result.output
+        assert in_flight.read_bytes() == b"the first run's frames" and not dead.exists()
+        assert len(read_topic(target, "/recsm/disparity")) == FRAMES
+    finally:
+        owner.kill()
+        owner.wait()
+
+
+@pytest.mark.slow
+def test_min_confidence_in_the_output_bag_marks_disparity_depth_and_points(clip, bags, tiny_bundle, tmp_path):
+    """Against the runner's own confidence: the DisparityImage is below min_disparity exactly where confidence < C,
+    depth is NaN there, the PointCloud2 holds exactly the kept points with a depth, at their metres."""
+    out_bag = tmp_path / "out.bag"
+    reference = tmp_path / "reference"
+    assert run(tiny_bundle.bundle, "--bag", bags[1], "--out", reference, "--threads", "1", "--npy", "--confidence").exit_code == 0
+    confidences = [np.load(reference / "confidence" / f"{i:06d}.npy") for i in range(FRAMES)]
+    disparities = [np.load(reference / "npy" / f"{i:06d}.npy") for i in range(FRAMES)]
+    threshold = float(np.median(np.concatenate([c.ravel() for c in confidences])))
+    result = run(tiny_bundle.bundle, "--bag", bags[1], "--out", tmp_path / "run", "--threads", "1", "--out-bag", out_bag,
+                 "--min-confidence", threshold, "--cloud-every", "1")
+    assert result.exit_code == 0, result.output
+    shown, depth, clouds, confidence_topic = (read_topic(out_bag, f"/recsm/{t}") for t in ("disparity", "depth", "points", "confidence"))
+    assert len(shown) == len(depth) == len(clouds) == len(confidence_topic) == FRAMES
+    for i in range(FRAMES):
+        dropped = confidences[i] < threshold
+        message = shown[i][1]
+        values = np.frombuffer(message.image.data.tobytes(), "<f4").reshape(H, W)
+        assert np.array_equal(values < message.min_disparity, dropped)
+        np.testing.assert_array_equal(values[~dropped], disparities[i][~dropped])
+        image = confidence_topic[i][1]
+        assert image.encoding == "32FC1" and image.header.stamp == message.header.stamp
+        np.testing.assert_array_equal(np.frombuffer(image.data.tobytes(), "<f4").reshape(H, W), confidences[i])
+        metres = np.frombuffer(depth[i][1].data.tobytes(), "<f4").reshape(H, W)
+        assert np.isnan(metres[dropped]).all()
+        expected = np.where(disparities[i] > 1e-3, FX * BASELINE / np.maximum(disparities[i], 1e-6), np.nan)
+        np.testing.assert_allclose(metres[~dropped], np.where(np.isfinite(expected), expected, np.nan)[~dropped], rtol=1e-5)
+        cloud = clouds[i][1]
+        points = np.frombuffer(cloud.data.tobytes(), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
+        kept_with_depth = ~dropped & np.isfinite(expected)
+        assert cloud.width == len(points) == int(kept_with_depth.sum())
+        np.testing.assert_allclose(np.sort(points["z"]), np.sort(expected[kept_with_depth]), rtol=1e-4)

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
-from recsm.data.disparity_io import read_kitti_png
+from recsm_export.files.disparity_io import read_kitti_png
 from recsm.data.synthetic import generate_clip
 from recsm_export.cli.run import app
 from recsm_export.runtime import StreamRunner
@@ -57,7 +57,8 @@ def test_full_run_in_each_layout_with_ground_truth(tiny_bundle, inputs, tmp_path
     np.testing.assert_allclose(disp, np.load(out / "npy" / "000003.npy").clip(1 / 256), atol=1 / 256)
     stats = json.loads((out / "stats.json").read_text())
     assert stats["frames"] == 4 and stats["runner"]["keyframes"] == 1
-    assert stats["metrics"]["frames_scored"] == 4 and set(stats["metrics"]["mean"]) == {"epe", "d1", "bad3", "tepe"}
+    # With a confidence (the tiny bundle has one), the area of each frame's sparsification curve too.
+    assert stats["metrics"]["frames_scored"] == 4 and set(stats["metrics"]["mean"]) == {"epe", "d1", "bad3", "tepe", "ause"}
     assert "EPE" in result.output and "D1" in result.output
     preview = cv2.VideoCapture(str(out / "preview.mp4"))
     ok, frame = preview.read()
@@ -108,7 +109,8 @@ def test_bad_ground_truth_fails_before_earlier_results_are_replaced(tiny_bundle,
 
 
 @pytest.mark.parametrize("option, value", [("--max-frames", "0"), ("--max-frames", "-3"), ("--keyframe-every", "0"),
-                                           ("--ply-every", "-1"), ("--threads", "-3"), ("--workers", "0"), ("--fit", "stretch")])
+                                           ("--ply-every", "-1"), ("--threads", "-3"), ("--workers", "0"), ("--fit", "stretch"),
+                                           ("--k", "0"), ("--resume-every", "0"), ("--min-confidence", "2")])
 def test_a_bad_option_value_is_a_usage_error(tiny_bundle, inputs, tmp_path, option, value):
     """Issue 36.17: exit 2 for a bad value, as the README promises, before anything is read or written."""
     result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", option, value)
@@ -243,7 +245,7 @@ def test_a_full_disk_stops_the_run_with_one_line_and_no_truncated_file(tiny_bund
     import errno
     import os
 
-    from recsm import staging
+    from recsm_export.files import staging
 
     real_fsync, real_write = os.fsync, staging.write_file_atomically
     disk_full, pngs = [False], []
@@ -262,7 +264,7 @@ def test_a_full_disk_stops_the_run_with_one_line_and_no_truncated_file(tiny_bund
             disk_full[0] = False
 
     monkeypatch.setattr(staging.os, "fsync", fsync)
-    monkeypatch.setattr("recsm.data.disparity_io.write_file_atomically", write_png_file)
+    monkeypatch.setattr("recsm_export.files.disparity_io.write_file_atomically", write_png_file)
     out = tmp_path / "out"
     result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out)
     assert result.exit_code == 1
@@ -453,3 +455,48 @@ def test_one_input_at_a_time_and_bag_options_only_with_a_bag(inputs, tmp_path):
     result = run(bundle, "--camera", "0")
     assert result.exit_code == 1 and "--camera needs --out DIR" in result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_overwrite_never_replaces_a_folder_without_the_marker(tiny_bundle, inputs, tmp_path):
+    """Issue 48.1: a stats.json and a disp/ folder are what anyone's folder may hold; only the marker says ours."""
+    mine = tmp_path / "mine"
+    (mine / "disp").mkdir(parents=True)
+    (mine / "stats.json").write_text("{}")
+    (mine / "notes.txt").write_text("notes")
+    result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", mine, "--overwrite")
+    assert result.exit_code == 1 and "not an earlier recsm-run result" in result.output and f"rm -r {mine}" in result.output
+    assert (mine / "notes.txt").read_text() == "notes"
+    default = inputs / "sbs_recsm"  # the default output beside the video, of the same kind
+    (default / "disp").mkdir(parents=True)
+    (default / "stats.json").write_text("{}")
+    (default / "notes.txt").write_text("notes")
+    try:
+        result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--overwrite")
+        assert result.exit_code == 1 and (default / "notes.txt").read_text() == "notes"
+    finally:
+        shutil.rmtree(default)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra, advice", [([], "rerun with --resume to continue"),
+                                           (["--preview"], "cannot be continued"),])
+def test_after_ctrl_c_the_advice_is_what_can_be_done(tiny_bundle, long_video, tmp_path, extra, advice):
+    """Issue 48.11: --resume is advised only where it works; following the advice succeeds."""
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "out"
+    child = cli_process([str(tiny_bundle.bundle), "--video", str(long_video), "--out", str(out), "--threads", "1", *extra],
+                        stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "disp").is_dir() or len(list((out / "disp").iterdir())) < 3:
+        assert child.poll() is None and time.time() < deadline
+        time.sleep(0.01)
+    child.send_signal(signal.SIGINT)
+    _, stderr = child.communicate(timeout=60)
+    assert child.returncode == 130 and advice in " ".join(stderr.split()), stderr
+    if not extra:
+        assert run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--resume", "--threads", "1").exit_code == 0
+    else:
+        assert run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--overwrite", "--threads", "1", *extra).exit_code == 0

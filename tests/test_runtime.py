@@ -91,7 +91,7 @@ def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_
     report = export_bundle(tiny_options(tmp_path / "bundle", k=[2], random_init=False, checkpoint=tmp_path / "shown.safetensors"),
                            log=lambda m: None)
     for graph in report.manifest.graphs.values():
-        assert [p.name for p in graph.outputs] == ["disp", "state"]
+        assert [p.name for p in graph.outputs] == ["disp", "state", "confidence"]
     # Validation held each output to its own bounds, open loop: the state as well as what is shown.
     for validation in report.validations:
         assert len(validation.open_loop_state) == len(validation.open_loop) > 0

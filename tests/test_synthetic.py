@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
-from recsm.data.disparity_io import read_kitti_png
+from recsm_export.files.disparity_io import read_kitti_png
 from recsm.data.synthetic import EVAL_SEEDS, VALIDATION_SEEDS, generate_clip
 from recsm.training.synthetic_source import training_seeds
 

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from recsm import CheckpointError, RecSM, load_checkpoint
-from recsm.data.disparity_io import write_kitti_png
+from recsm_export.files.disparity_io import write_kitti_png
 from recsm.data.kitti import KittiFolder, KittiSource
 from recsm.training.schedule import PaperSchedule
 from recsm.training.synthetic_source import SyntheticSource

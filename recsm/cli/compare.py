@@ -16,7 +16,7 @@ from rich.table import Table
 
 from recsm.evaluation.dev_set import Comparison, DevSetConfig, PairedDifference, compare, score_checkpoints
 from recsm.model.checkpoint import CheckpointError, load_checkpoint
-from recsm.staging import write_file_atomically
+from recsm_export.files.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()

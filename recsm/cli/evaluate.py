@@ -17,7 +17,7 @@ from recsm.data.aloe import aloe_clip, find_aloe
 from recsm.data.synthetic import EVAL_SEEDS, generate_clip
 from recsm.evaluation.closed_loop import evaluate_clips, real_clip_report
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint
-from recsm.staging import write_file_atomically
+from recsm_export.files.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console()
@@ -51,15 +51,57 @@ def render_real_table(name: str, report: dict) -> Table:
     return table
 
 
+def render_confidence_table(reports: dict) -> Table:
+    table = Table(title="confidence: D1 of the most confident pixels (closed loop, frames 1..N-1 pooled, pixels with ground truth)")
+    for column in ("clip", "D1 all %", "SGBM density %", "SGBM D1 %", "ours at SGBM's density %", "oracle %", "ours at 85 % %",
+                   "oracle %", "AUSE", "ECE"):
+        table.add_column(column, justify="right")
+    for name, r in reports.items():
+        table.add_row(name, f"{100 * r['d1_all']:.2f}", f"{100 * r['sgbm']['density']:.1f}", f"{100 * r['sgbm']['d1']:.2f}",
+                      f"{100 * r['d1_at_sgbm_density']:.2f}", f"{100 * r['oracle_at_sgbm_density']:.2f}", f"{100 * r['d1_at_85']:.2f}",
+                      f"{100 * r['oracle_at_85']:.2f}", f"{r['ause']:.4f}", f"{r['ece']:.3f}")
+    return table
+
+
+def confidence_reports(model, named_clips: list, k: int, figures_dir: Path | None) -> dict:
+    """recsm/evaluation/confidence_report.py per clip, and for the generated clips pooled (their calibration)."""
+    import numpy as np
+
+    from recsm.data.synthetic import StereoClip
+    from recsm.evaluation.baselines import sgbm_disparity, sgbm_for_width, sgbm_matcher
+    from recsm.evaluation.closed_loop import run_closed_loop_with_confidence
+    from recsm.evaluation.confidence_report import confidence_clip_report, confidence_figure
+
+    reports, pooled = {}, []
+    for name, clip, real in named_clips:
+        predictions, confidences = run_closed_loop_with_confidence(model, clip, k=k)
+        matcher = sgbm_for_width(clip.left.shape[2]) if real else sgbm_matcher(float(clip.disparity.max()))
+        sgbm = np.stack([sgbm_disparity(matcher, left, right) for left, right in zip(clip.left, clip.right)])
+        reports[name] = confidence_clip_report(predictions, confidences, clip, sgbm)
+        if not real:
+            pooled.append((predictions[1:], confidences[1:], sgbm[1:], clip))
+        if figures_dir:
+            path = confidence_figure(name, reports[name], figures_dir / f"eval-confidence-{name.replace(' ', '-')}.png")
+            console.print(f"picture written to {path}")
+    if len(pooled) > 1:
+        clip = StereoClip(np.concatenate([p[3].left[1:] for p in pooled]), np.concatenate([p[3].right[1:] for p in pooled]),
+                          np.concatenate([p[3].disparity[1:] for p in pooled]), np.concatenate([p[3].valid[1:] for p in pooled]), 0, {})
+        reports["generated, pooled"] = confidence_clip_report(np.concatenate([p[0] for p in pooled]), np.concatenate([p[1] for p in pooled]),
+                                                              clip, np.concatenate([p[2] for p in pooled]), first_frame=0)
+    return reports
+
+
 def render_stability_table(stability: dict) -> Table:
     table = Table(title="stability of the recursion (largest K)")
     for column in ("clip", "seed +-0.01 px: p99 gap at last frame", "max gap", "static: p99 |d10 - d9|", "D1 step 1 %", "D1 step 10 %",
-                   "noisy still: p99 flicker RecSM px", "StereoSGBM px"):
+                   "noisy still: p99 flicker RecSM px", "on its confident pixels (SGBM's density)", "StereoSGBM px"):
         table.add_column(column, justify="right")
     for clip, row in stability.items():
         g, c, n = row["perturbation"], row["static"], row["noisy_still"]
+        confident = n.get("recsm_confident_p99_mean")
         table.add_row(clip, f"{g['p99_last']:.4f}", f"{g['max_last']:.3f}", f"{c['change_p99_last']:.4f}",
-                      f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}", f"{n['recsm_p99_mean']:.3f}", f"{n['sgbm_p99_mean']:.3f}")
+                      f"{100 * c['d1_first']:.2f}", f"{100 * c['d1_last']:.2f}", f"{n['recsm_p99_mean']:.3f}",
+                      "-" if confident is None else f"{confident:.3f}", f"{n['sgbm_p99_mean']:.3f}")
     return table
 
 
@@ -126,6 +168,10 @@ def run(
         path = comparison_figure(clip, first_clip[best], first_clip["sgbm"], figures_dir / f"eval-synthetic-{clip.seed}.png",
                                  recsm_name=f"RecSM K={ks[-1]}")
         console.print(f"picture written to {path}")
+    if model.confidence_head is not None:
+        named = [(name, clip, True) for name, clip in real_clips.items()] + [(f"synthetic {c.seed}", c, False) for c in clips]
+        report["confidence"] = confidence_reports(model, named, ks[-1], figures_dir)
+        console.print(render_confidence_table(report["confidence"]))
     if stability:
         report["stability"] = {}
         for name, clip in [*real_clips.items(), (f"synthetic {clips[0].seed}", clips[0])]:

@@ -13,7 +13,7 @@ from recsm.model.checkpoint import CheckpointError
 from recsm.model.config import RecSMConfig
 from recsm.training.trainer import TrainConfig, train
 
-from .config_options import config_command
+from recsm_export.cli.config_options import config_command
 
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width

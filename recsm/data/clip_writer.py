@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .disparity_io import write_kitti_png
+from recsm_export.files.disparity_io import write_kitti_png
 from .synthetic import StereoClip
 
 # Lossless, so a clip read back from video gives the exact pixels it was generated with.

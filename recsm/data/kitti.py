@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .disparity_io import read_kitti_png
+from recsm_export.files.disparity_io import read_kitti_png
 
 _LAYOUTS = (
     ("image_2", "image_3", "disp_occ_0"),  # KITTI 2015

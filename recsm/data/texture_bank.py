@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from recsm.staging import check_replaceable, commit, staging_directory
+from recsm_export.files.staging import check_replaceable, commit, staging_directory
 
 BANK_FORMAT = "recsm-texture-bank/1"
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".webp", ".bmp", ".tif", ".tiff"}

@@ -9,7 +9,7 @@ import torch
 from recsm.data.synthetic import StereoClip
 from recsm.model.network import RecSM
 
-from . import metrics
+from recsm_export.metrics import stereo as metrics
 
 
 def to_tensor(image: np.ndarray) -> torch.Tensor:
@@ -22,17 +22,32 @@ def run_closed_loop(model: RecSM, clip: StereoClip, k: int | None = None, seed: 
     """-> [N,H,W] float32 predictions as shown: the keyframe path on frame 0, then each step from the previous state.
 
     With `seed` (HxW px), frame 0's output is the seed itself (a run started from a given disparity)."""
+    return _closed_loop(model, clip, k, seed)[0]
+
+
+@torch.no_grad()
+def run_closed_loop_with_confidence(model: RecSM, clip: StereoClip, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(predictions, confidences) [N,H,W] of run_closed_loop; the model must have a confidence head."""
+    if model.confidence_head is None:
+        raise ValueError("this checkpoint has no confidence head (recsm-train-confidence trains one)")
+    predictions, confidences = _closed_loop(model, clip, k, None)
+    return predictions, np.stack(confidences)
+
+
+def _closed_loop(model: RecSM, clip: StereoClip, k: int | None, seed: np.ndarray | None):
     model.eval()
-    predictions, state = [], None
+    predictions, confidences, state = [], [], None
     for left, right in zip(clip.left, clip.right):
         l, r = to_tensor(left), to_tensor(right)
         if state is None and seed is not None:
             state = shown = torch.from_numpy(np.asarray(seed, np.float32))[None, None]
+            confidences.append(None)
         else:
             result = model.step(l, r, state, k=None if state is None else k)
             state, shown = result.state, result.shown
+            confidences.append(None if result.confidence is None else result.confidence[0, 0].numpy())
         predictions.append(shown[0, 0].numpy())
-    return np.stack(predictions)
+    return np.stack(predictions), confidences
 
 
 def filled_ground_truth(disparity: np.ndarray, valid: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from recsm.data.texture_bank import TextureBank
 from recsm.model.network import RecSM
 
 from .closed_loop import run_closed_loop
-from .metrics import d1
+from recsm_export.metrics.stereo import d1
 from .stability import perturbation_growth, static_convergence
 
 

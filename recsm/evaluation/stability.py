@@ -22,7 +22,7 @@ from recsm.data.synthetic import StereoClip
 from recsm.evaluation.baselines import sgbm_disparity, sgbm_for_width
 from recsm.model.network import RecSM
 
-from . import metrics
+from recsm_export.metrics import stereo as metrics
 from .closed_loop import to_tensor
 
 
@@ -87,19 +87,30 @@ def noisy_still_flicker(model: RecSM, clip: StereoClip, frame: int = 0, k: int |
     lefts = noisy_still_frames(clip.left[frame], frames, sigma, rng)
     rights = noisy_still_frames(clip.right[frame], frames, sigma, rng)
     matcher = sgbm_for_width(lefts.shape[2])  # as the real clip's report runs it
-    recsm_flicker, sgbm_flicker = [], []
-    state, shown, previous_sgbm = None, None, None
+    recsm_flicker, sgbm_flicker, confident_flicker = [], [], []
+    state, shown, previous_sgbm, confidence = None, None, None, None
     for index, (left, right) in enumerate(zip(lefts, rights)):
         result = model.step(to_tensor(left), to_tensor(right), state, k=None if state is None else k)
         previous_shown, state, shown = shown, result.state, result.shown[0, 0].numpy()
+        previous_confidence = confidence
+        confidence = None if result.confidence is None else result.confidence[0, 0].numpy()
         if index < first_measured - 1:
             continue  # the recursion still settling: StereoSGBM's first frame compared is the one before first_measured
         sgbm = sgbm_disparity(matcher, left, right)
         if index >= first_measured:
-            recsm_flicker.append(float(np.percentile(np.abs(shown - previous_shown), 99)))
+            change = np.abs(shown - previous_shown)
+            recsm_flicker.append(float(np.percentile(change, 99)))
             kept = (sgbm > 0) & (previous_sgbm > 0)
             sgbm_flicker.append(float(np.percentile(np.abs(sgbm - previous_sgbm)[kept], 99)) if kept.any() else float("nan"))
+            if confidence is not None and kept.any():
+                # Ours at SGBM's density: the pixels most confident in both frames, as many as SGBM keeps in both.
+                both = np.minimum(confidence, previous_confidence).ravel()
+                chosen = np.argsort(-both, kind="stable")[: int(kept.sum())]
+                confident_flicker.append(float(np.percentile(change.ravel()[chosen], 99)))
         previous_sgbm = sgbm
-    return {"frame": frame, "sigma": sigma, "frames": frames, "first_measured": first_measured, "seed": seed,
-            "recsm_p99_per_frame": recsm_flicker, "sgbm_p99_per_frame": sgbm_flicker,
-            "recsm_p99_mean": float(np.mean(recsm_flicker)), "sgbm_p99_mean": float(np.nanmean(sgbm_flicker))}
+    report = {"frame": frame, "sigma": sigma, "frames": frames, "first_measured": first_measured, "seed": seed,
+              "recsm_p99_per_frame": recsm_flicker, "sgbm_p99_per_frame": sgbm_flicker,
+              "recsm_p99_mean": float(np.mean(recsm_flicker)), "sgbm_p99_mean": float(np.nanmean(sgbm_flicker))}
+    if confident_flicker:
+        report["recsm_confident_p99_mean"] = float(np.mean(confident_flicker))  # on the pixels kept at SGBM's density
+    return report

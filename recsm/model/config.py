@@ -96,6 +96,8 @@ class RecSMConfig:
     # drawn again from the image by the upsampler every step, so the recursion cannot accumulate it.
     recursion_state: str = "full"
     keyframe_channels: int = 32
+    # Width of the confidence head (confidence.py) on the last SCS's DOM pass; 0: no head, no confidence output.
+    confidence_channels: int = 0
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
     scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
@@ -108,6 +110,8 @@ class RecSMConfig:
             raise ValueError(f"residual_ranges must be rows of 3 positive ints, got {self.residual_ranges}")
         if not self.aggregation_channels or any(not isinstance(c, int) or c < 1 for c in self.aggregation_channels):
             raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
+        if not isinstance(self.confidence_channels, int) or self.confidence_channels < 0:
+            raise ValueError(f"confidence_channels must be an int >= 0 (0: no head), got {self.confidence_channels!r}")
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):
@@ -222,6 +226,7 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_channels=32,
         dom_stride=1,
         keyframe_channels=64,
+        confidence_channels=32,
     ),
     # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling, four of its six blocks on the image
     # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
@@ -233,13 +238,13 @@ _PRESETS: dict[str, RecSMConfig] = {
     # without it, where it would amplify a seed difference (docs/design.md).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                        upsample_guidance=2.0, upsample_photometric=32.0),
+                        upsample_guidance=2.0, upsample_photometric=32.0, confidence_channels=16),
     # lite with ImageNet-trained features (docs/design.md, issue 37): the first five blocks of EfficientNet-Lite0 on
     # the half-size image give 1/4, 1/8 and 1/16 for about 0.4x the lite pyramid's time; the rest is lite's, so
     # a run can start from the shipped lite weights (every module but the features) and the trunk's ImageNet weights.
     "cpu": RecSMConfig(preset="cpu", backbone=BackboneConfig(trunk="lite0"), aggregation_channels=(32, 16), dom_stride=4,
                        dom_upsample="convex", dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                       upsample_guidance=2.0, upsample_photometric=32.0),
+                       upsample_guidance=2.0, upsample_photometric=32.0, confidence_channels=16),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",
@@ -257,6 +262,7 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_image_blocks=4,
         recursion_state="coarse",
         upsample_guidance=2.0,
+        confidence_channels=4,
     ),
 }
 

@@ -41,14 +41,19 @@ class ResidualBranch(nn.Module):
         near_zero_(self.logits)
         self.register_buffer("offsets", residual_offsets(radius).view(1, offsets, 1, 1), persistent=False)
 
-    def forward(self, left: torch.Tensor, volume: RowVolume, estimate: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
-        """left features and row_correlation volume at this scale, estimate and context in its pixels."""
+    def forward(self, left: torch.Tensor, volume: RowVolume, estimate: torch.Tensor, context: torch.Tensor,
+                keep_logits: dict | None = None) -> torch.Tensor:
+        """left features and row_correlation volume at this scale, estimate and context in its pixels.
+        `keep_logits`, a dict, receives the offsets' logits under "offsets" (the confidence head reads their shape)."""
         cost = residual_cost_volume(volume, estimate, self.radius)
         if self.attention is not None:
             cost = cost * self.attention(context)
         # The estimate enters as a scale-free value: disparity / width of the search window.
         x = torch.cat([cost, left, estimate / (4.0 * self.radius)], dim=1)
-        return soft_argmin(self.logits(self.aggregate(x)), self.offsets)
+        logits = self.logits(self.aggregate(x))
+        if keep_logits is not None:
+            keep_logits["offsets"] = logits
+        return soft_argmin(logits, self.offsets)
 
 
 def context_pyramid(context: torch.Tensor, strides: tuple[int, ...]) -> dict[int, torch.Tensor]:
@@ -69,6 +74,7 @@ class MREMOutput:
     context_coarse: torch.Tensor  # the context at that scale, pixels of that scale
     branches: dict[str, torch.Tensor]  # full-resolution estimate after each branch (for the loss; empty unless kept)
     coarse_state: bool = False  # RecSMConfig.recursion_state == "coarse"
+    finest_logits: torch.Tensor | None = None  # the finest branch's offset logits [B, 2R+1, h, w]
 
     @property
     def coarse(self) -> torch.Tensor:
@@ -107,12 +113,13 @@ class MREM(nn.Module):
         branches: dict[str, torch.Tensor] = {}
         previous_stride = None
         contexts = context_pyramid(context, BRANCH_STRIDES)
+        kept: dict = {}
         for name, stride in zip(BRANCH_NAMES, BRANCH_STRIDES):
             context_here = contexts[stride]
             if residual is not None:
                 residual = upsample_disparity(residual, previous_stride // stride)
             estimate = context_here if residual is None else context_here + residual
-            epsilon = self.branches[name](left[name], volumes[name], estimate, context_here)
+            epsilon = self.branches[name](left[name], volumes[name], estimate, context_here, keep_logits=kept)
             residual = epsilon if residual is None else residual + epsilon
             previous_stride = stride
             if keep_branches:
@@ -121,4 +128,4 @@ class MREM(nn.Module):
                 else:
                     branches[name] = context + upsample_disparity(residual, stride)
         return MREMOutput(context=context, residual=residual, stride=previous_stride, context_coarse=contexts[previous_stride],
-                          branches=branches, coarse_state=self.coarse_state)
+                          branches=branches, coarse_state=self.coarse_state, finest_logits=kept["offsets"])

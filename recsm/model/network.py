@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from .confidence import ConfidenceHead, ConfidenceInputs, at_dom_scale, fine_cues
 from .correlation import CorrelationBand, row_correlation
 from .dom import DOM
 from .extractor import FeaturePyramid
@@ -45,6 +46,11 @@ class Intermediates:
 class StepResult:
     state: torch.Tensor  # [B,1,H,W] px: the disparity the next frame's step takes as prev_disp
     shown: torch.Tensor  # [B,1,H,W] px: the disparity a user sees (state itself unless the config sets the photometric term)
+    confidence: torch.Tensor | None = None  # [B,1,H,W] in 0..1: P(shown within KITTI's rule); None without a head
+    # What the confidence head read (ConfidenceInputs) and the upsampler's logits: kept for training the head.
+    confidence_inputs: ConfidenceInputs | None = None
+    upsample_logits: torch.Tensor | None = None
+    fine_cues: torch.Tensor | None = None
 
 
 class RecSM(nn.Module):
@@ -61,6 +67,8 @@ class RecSM(nn.Module):
         self.dom = DOM(cfg.dom_channels, cfg.dom_dilations, cfg.dom_stride, cfg.max_disparity, cfg.dom_upsample,
                        cfg.dom_image_blocks, cfg.upsample_guidance, cfg.upsample_photometric)
         self.keyframe_head = KeyframeHead(channels, cfg.keyframe_channels, cfg.max_disparity)
+        self.confidence_head = (ConfidenceHead(cfg.dom_channels, cfg.confidence_channels, cfg.dom_stride)
+                                if cfg.confidence_channels else None)
         # The part of each scale's correlation volume any lookup reads: estimates in 0..max_disparity
         # with the widest radius used at that scale as slack each side (a branch's estimate carries the
         # coarser branches' residuals, which can push it below 0), searched with that radius.
@@ -127,15 +135,17 @@ class RecSM(nn.Module):
             stages.keyframe = context
         dom_frame = self.dom.prepare(left_n, right_n)
         split = not self.shows_state
-        shown = None
+        shown, first, kept = None, None, None
         for index, mrem in enumerate(self.mrems[:k]):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
+            first = out if first is None else first
             refined = self.dom.refine(out, dom_frame)
             last = index == k - 1
+            kept = {} if last and self.confidence_head is not None else None
             if last and split:
-                context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
+                context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True, keep_logits=kept)
             else:
-                context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
+                context = self.dom.add_residual(out, refined, dom_frame, sharp=last, keep_logits=kept)
             if keep_branches:
                 # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled, state and shown.
                 if last:
@@ -145,7 +155,25 @@ class RecSM(nn.Module):
                 else:
                     emitted, emitted_shown = self.dom.add_residual(out, refined, dom_frame, sharp=True), None
                 stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted, shown=emitted_shown))
-        return StepResult(context, context if shown is None else shown), stages
+        result = StepResult(context, context if shown is None else shown)
+        if kept is not None:
+            result.confidence_inputs = self._confidence_inputs(first, out, refined, dom_frame, context)
+            result.upsample_logits = None if kept["upsample"] is None else kept["upsample"].detach()
+            result.fine_cues = fine_cues(result.shown.detach(), context.detach(), left_n, right_n)
+            result.confidence = self.confidence_head(result.confidence_inputs, result.fine_cues, result.upsample_logits)
+        return result, stages
+
+    def _confidence_inputs(self, first, last, refined, frame, state) -> ConfidenceInputs:
+        """What the confidence head reads of this step (confidence.py), detached: the head never moves the disparity."""
+        stride = self.dom.stride
+        residual, features = refined
+        coarse = last.coarse + residual if last.coarse_state and last.stride == stride else None
+        return ConfidenceInputs(
+            dom_features=features.detach(), dom_residual=residual.detach(), offset_logits=last.finest_logits.detach(),
+            estimate=at_dom_scale(state, coarse, last.stride, stride).detach(),
+            mrem_input=at_dom_scale(last.context, last.context_coarse, last.stride, stride).detach(),
+            frame_input=at_dom_scale(first.context, first.context_coarse, first.stride, stride).detach(),
+            left=frame.left.detach(), right=frame.right.detach(), max_disparity=self.cfg.max_disparity / stride)
 
     def _check_k(self, k: int | None) -> int:
         if k is None:

@@ -16,7 +16,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from recsm.staging import write_file_atomically
+from recsm_export.files.staging import write_file_atomically
 from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_pairs, save_calibration
 from recsm_export.camera.rectify import Rectifier
 

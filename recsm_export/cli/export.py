@@ -12,8 +12,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT
+from recsm.model.config import RecSMConfig
 from recsm_export.errors import ExportError
-from recsm_export.export.pipeline import ExportOptions, ExportReport, export_bundle
+from recsm_export.export.pipeline import MAX_OPSET, MIN_OPSET, ExportOptions, ExportReport, export_bundle
 from recsm_export.export.precision.table import spec as precision_spec
 from recsm_export.runtime.providers import short_name
 
@@ -113,6 +114,12 @@ def run(
         raise typer.BadParameter("--random-init and --checkpoint exclude each other")
     if not atol > 0:  # bad values are usage errors (exit 2), as the ranges of the options above
         raise typer.BadParameter(f"must be > 0 px, got {atol}", param_hint="--atol")
+    if not MIN_OPSET <= opset <= MAX_OPSET:
+        raise typer.BadParameter(f"the exporter writes opsets {MIN_OPSET}..{MAX_OPSET}, got {opset}", param_hint="--opset")
+    if preset not in RecSMConfig.preset_names():
+        raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}", param_hint="--preset")
+    if not options.precisions:
+        raise typer.BadParameter("name at least one precision variant, e.g. fp32", param_hint="--precision")
     for name in options.precisions:
         try:
             precision_spec(name)

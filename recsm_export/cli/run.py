@@ -23,13 +23,14 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from recsm.cli.config_options import config_command
+from recsm_export.cli.config_options import config_command
 from recsm_export.camera.calibration import load_calibration
 from recsm_export.errors import RunError
 from recsm_export.runtime import FITS, BundleError, StreamRunner
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.live_camera import LiveCamera
+from recsm_export.stream.output_options import OutputOptions
 from recsm_export.stream.ros_bag import RosBag, bag_topics, stereo_topics
 from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, FORMATS as BAG_FORMATS, BagOutput
 from recsm_export.stream.sources import is_ros_bag, open_source
@@ -53,7 +54,7 @@ def fail(message: str, code: int = 1):
 
 
 def option(default, help: str, *flags: str, **settings):
-    """A RunCommand field with its command-line spelling and help (recsm/cli/config_options.py)."""
+    """A RunCommand field with its command-line spelling and help (recsm_export/cli/config_options.py)."""
     return field(default=default, metadata={"help": help, **({"flags": flags} if flags else {}), **settings})
 
 
@@ -94,8 +95,15 @@ class RunCommand:
     png: bool = option(True, "KITTI 16-bit disparity PNGs", "--png/--no-png")
     npy: bool = option(False, "also .npy float32 disparities", "--npy")
     preview: bool = option(False, "preview.mp4: left frame beside its colourised disparity", "--preview")
+    confidence: bool = option(False, "confidence/: the per-pixel confidence (P(disparity within KITTI's rule)) as uint16 PNGs, "
+                                     "value x 65535, and .npy with --npy", "--confidence")
+    min_confidence: float = option(0.0, "mark pixels whose confidence is below this invalid in every output (PNG 0, npy NaN, "
+                                        "no point, depth 0 / NaN, below the DisparityImage's min_disparity; 0: keep all)",
+                                   "--min-confidence", min=0.0, max=1.0)
+    resume_every: int = option(10, "save the resume point every N frames (and at the first and last frame and on SIGINT/SIGTERM)",
+                               "--resume-every", min=1)
     gt: Path | None = option(None, "folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE", "--gt")
-    k: int | None = option(None, "SCS count (default: the largest in the bundle)", "--k")
+    k: int | None = option(None, "SCS count (default: the largest in the bundle)", "--k", min=1)
     providers: str | None = option(None, "comma-separated providers to choose from, e.g. openvino,cpu (default: the fastest one the "
                                          "bundle was validated on that is usable here)", "--providers")
     precision: str | None = option(None, "the bundle's precision variant to run, e.g. int8 or bf16 (default: the fastest validated "
@@ -119,11 +127,18 @@ class RunCommand:
     def given_for_one_stream(self) -> list[str]:
         return [f"--{name.replace('_', '-')}" for name in self.ONE_STREAM_ONLY if getattr(self, name)]
 
+    def output_options(self) -> OutputOptions:
+        """What each stream writes (one stream, or every stream of --videos)."""
+        return OutputOptions(write_png=self.png, write_npy=self.npy, preview=self.preview, write_confidence=self.confidence,
+                             min_confidence=self.min_confidence)
+
     def runner_options(self) -> dict:
         return dict(k=self.k, keyframe_every=self.keyframe_every, threads=self.threads, fit=self.fit, precision=self.precision)
 
 
 def run(command: RunCommand) -> None:
+    if not 0.0 <= command.min_confidence <= 1.0:  # NaN passes typer's range
+        raise typer.BadParameter(f"must be a number in 0..1, got {command.min_confidence}", param_hint="--min-confidence")
     if command.fit not in FITS:  # a bad value: typer's usage error, exit 2, as for the ranges above
         raise typer.BadParameter(f"must be one of {', '.join(FITS)}, got {command.fit!r}", param_hint="--fit")
     for value, choices, flag in ((command.out_bag_format, BAG_FORMATS, "--out-bag-format"),
@@ -214,8 +229,8 @@ def one_stream(command: RunCommand) -> int:
     runner = open_runner(command)
     inputs = (command.video, command.right, command.bag, command.bundle, command.gt, command.calib)
     try:
-        options = RunOptions(out=command.out or default_out(command.video or command.bag), write_png=command.png, write_npy=command.npy,
-                             preview=command.preview, overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt,
+        options = RunOptions(out=command.out or default_out(command.video or command.bag), **vars(command.output_options()),
+                             overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt, resume_every=command.resume_every,
                              calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
                              ply_every=command.ply_every, depth_preview=command.depth_preview,
                              protected=tuple(p for p in inputs if p is not None), resume=command.resume,
@@ -232,13 +247,27 @@ def one_stream(command: RunCommand) -> int:
                                     decoder_log=decoder_log)
     except ValueError as error:  # a frame or a ground-truth file the run could not take
         raise RunError(str(error)) from error
-    report_stream(result)
+    report_stream(result, resume_refusal(command))
     return result.exit_code
 
 
-def report_stream(result) -> None:
+def resume_refusal(command: RunCommand) -> str | None:
+    """Why this run could not be continued by --resume (None when it can): what to say after a stop."""
+    if command.camera is not None:
+        return "a live camera cannot be continued; rerun to start again"
+    unresumable = [flag for flag, given in (("--preview", command.preview), ("--depth-preview", command.depth_preview),
+                                            ("--out-bag", command.out_bag)) if given]
+    if unresumable:
+        return (f"a run with {', '.join(unresumable)} cannot be continued (a video or a bag is written once, whole); rerun "
+                "with --overwrite to start again")
+    return None
+
+
+def report_stream(result, cannot_resume: str | None = None) -> None:
     for warning in result.stats.get("warnings", []):
         console.print(f"[yellow]warning:[/yellow] {escape(warning)}")
+    for note in result.notes:
+        console.print(f"note: {escape(note)}")
     if result.stats.get("fallback"):
         console.print(f"[yellow]fallback:[/yellow] {escape(result.stats['fallback'])}")
     console.print(f"{result.frames} frames in {result.seconds:.1f} s ({result.fps:.2f} fps) on {result.stats['provider']} "
@@ -252,6 +281,9 @@ def report_stream(result) -> None:
         m = result.metrics["mean"]
         console.print(f"vs ground truth ({result.metrics['frames_scored']} frames): EPE {m['epe']:.3f} px, D1 {100 * m['d1']:.2f} %, "
                       f"bad-3 {100 * m['bad3']:.2f} %, TEPE {m['tepe']:.3f} px")
+        if "d1_kept" in m:
+            console.print(f"on the pixels kept by --min-confidence ({100 * m['density_kept']:.1f} % of those with ground truth): "
+                          f"D1 {100 * m['d1_kept']:.2f} %; area between the sparsification curve and the oracle's {m['ause']:.4f}")
     console.print(f"results in {escape(str(result.out))}")
     for problem in result.problems:
         console.print(f"[yellow]problem:[/yellow] {escape(problem)}")
@@ -259,7 +291,7 @@ def report_stream(result) -> None:
         console.print(f"resumed at frame {result.resumed_at}")
     if result.interrupted:
         console.print(f"[yellow]stopped[/yellow] by {signal.Signals(result.interrupted).name} after {result.frames} frames; "
-                      "rerun with --resume to continue")
+                      f"{cannot_resume or 'rerun with --resume to continue'}")
 
 
 def many_streams(command: RunCommand) -> int:
@@ -281,8 +313,7 @@ def many_streams(command: RunCommand) -> int:
     try:
         request = ManyStreamsRequest(command.bundle, read_sources(command.videos), command.out, workers=command.workers,
                                      ray_address=command.ray_address, providers=comma_list(command.providers) or None,
-                                     write_png=command.png, write_npy=command.npy, preview=command.preview,
-                                     max_frames=command.max_frames, **command.runner_options())
+                                     outputs=command.output_options(), max_frames=command.max_frames, **command.runner_options())
     except ValueError as error:
         raise RunError(str(error)) from error
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),

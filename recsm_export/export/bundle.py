@@ -13,14 +13,17 @@ import os
 import shutil
 from pathlib import Path
 
-from recsm import staging as _staging
-from recsm.staging import NotOursError, recover_leftovers, staging_directory  # noqa: F401  (the export's staging)
-from recsm_export.runtime import depth, manifest, providers, runner
+from recsm_export.files import staging as _staging
+from recsm_export.files.staging import NotOursError, recover_leftovers, staging_directory  # noqa: F401  (the export's staging)
+import importlib
+
+from recsm_export.runtime import runner
 from recsm_export.runtime.manifest import MANIFEST, Manifest, load_manifest, sha256_file
 
 WHAT = "a RecSM bundle (no manifest.json)"
 # What a bundle carries of the runtime (recsm_export/runtime/): its file in the bundle -> the module copied there.
-RUNTIME_FILES = {"runner.py": runner, runner.PROVIDERS_FILE: providers, runner.MANIFEST_FILE: manifest, "recsm_depth.py": depth}
+RUNTIME_FILES = {"runner.py": runner, **{f"recsm_{name}.py": importlib.import_module(f"recsm_export.runtime.{name}")
+                                         for name in runner.BUNDLED_MODULES}}
 
 
 def is_bundle(folder: Path) -> bool:

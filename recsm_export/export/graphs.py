@@ -3,7 +3,8 @@
 Graph inputs are RGB 0..255 float32 [1,3,H,W] and the previous disparity [1,1,H,W] in pixels;
 normalisation happens inside the model, so no application can get it wrong. The first output, `disp`, is
 the disparity a user sees. When the model's shown output differs from its recursion's state (the
-photometric term, recsm/dom.py) a second output, `state`, is what the next step takes as prev_disp.
+photometric term, recsm/dom.py) a second output, `state`, is what the next step takes as prev_disp. A model
+with a confidence head (recsm/model/confidence.py) outputs `confidence` last.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ class GraphSpec:
     name: str
     k: int | None
     separate_state: bool = False  # a second output, the recursion's state, beside the shown disparity
+    confidence: bool = False  # a last output, the per-pixel confidence (the model has a head)
 
     @property
     def file(self) -> str:
@@ -38,7 +40,7 @@ class GraphSpec:
 
     @property
     def output_names(self) -> tuple[str, ...]:
-        return ("disp", "state") if self.separate_state else ("disp",)
+        return ("disp",) + (("state",) if self.separate_state else ()) + (("confidence",) if self.confidence else ())
 
     def io_description(self, height, width) -> dict:
         image = {"shape": [1, 3, height, width], "dtype": "float32", "meaning": "RGB, 0..255, rectified"}
@@ -51,11 +53,15 @@ class GraphSpec:
         if self.separate_state:
             outputs[0]["meaning"] = "left-view disparity in pixels, as shown"
             outputs.append({"name": "state", **disp, "meaning": "the recursion's state: the next step's prev_disp, pixels"})
+        if self.confidence:
+            outputs.append({"name": "confidence", "shape": [1, 1, height, width], "dtype": "float32",
+                            "meaning": "probability in 0..1 that disp at this pixel is within KITTI's rule (error <= 3 px or <= 5 %)"})
         return {"inputs": inputs, "outputs": outputs}
 
     def for_model(self, model: RecSM) -> "GraphSpec":
-        """This graph as `model` exports it: with a state output when what it shows is not its state."""
-        return dataclasses.replace(self, separate_state=not model.shows_state)
+        """This graph as `model` exports it: with a state output when what it shows is not its state, and a
+        confidence output when the model has a head."""
+        return dataclasses.replace(self, separate_state=not model.shows_state, confidence=model.confidence_head is not None)
 
 
 def step_spec(k: int) -> GraphSpec:
@@ -66,8 +72,11 @@ KEYFRAME_SPEC = GraphSpec(name="init", k=None)
 
 
 def graph_outputs(model: RecSM, result):
-    """A step's result as the graph outputs it, in GraphSpec.output_names' order: (disp, state), or the state alone."""
-    return result.state if model.shows_state else (result.shown, result.state)
+    """A step's result as the graph outputs it, in GraphSpec.output_names' order: disp[, state][, confidence]."""
+    outputs = (result.state,) if model.shows_state else (result.shown, result.state)
+    if result.confidence is not None:
+        outputs += (result.confidence,)
+    return outputs[0] if len(outputs) == 1 else outputs
 
 
 class StepGraph(nn.Module):

@@ -20,8 +20,8 @@ import torch
 from recsm import CheckpointError, RecSM, RecSMConfig, load_checkpoint
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.errors import ExportError
-from recsm_export.runtime.manifest import SCHEMA_VERSION, FileEntry, Graph, InputConvention, Manifest, Port, Session, sha256_file
-from recsm_export.runtime.providers import CPU, ProviderStatus, create_session, resolve
+from recsm_export.runtime.manifest import FileEntry, Graph, InputConvention, Manifest, Port, Session, schema_for_outputs, sha256_file
+from recsm_export.runtime.providers import CPU, ProviderStatus, create_session, resolve, runtime_name
 
 from . import bundle as bundle_io
 from .cpu_layout import LayoutResult, align_for_blocked_layout
@@ -29,7 +29,7 @@ from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .precision.accuracy_gate import AccuracyFigures, gate_clips, measure
 from .precision.accuracy_gate import verdict as accuracy_verdict
 from .precision.quantize import CALIBRATION_SOURCES
-from .precision.table import ACCURACY_MARGIN_POINTS
+from .precision.table import ACCURACY_MARGIN_POINTS, CONFIDENCE_MARGIN_AUSE
 from .precision.table import spec as precision_spec
 from .precision.variants import Candidate, Verdict, build_variant_graphs, candidates
 from .profile import ProfileJob, ProfileReport, profile_graphs
@@ -143,7 +143,8 @@ def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options:
         "recsm.max_disparity": str(cfg.max_disparity),
         "recsm.input": "left/right: RGB float32 0..255 NCHW (normalised inside); prev_disp: pixels"
                        + (", the previous step's state output" if spec.separate_state else ""),
-        "recsm.output": "disp: left-view disparity, pixels" + ("; state: the next step's prev_disp, pixels" if spec.separate_state else ""),
+        "recsm.output": "disp: left-view disparity, pixels" + ("; state: the next step's prev_disp, pixels" if spec.separate_state else "")
+                        + ("; confidence: P(disp within KITTI's rule), 0..1" if spec.confidence else ""),
         "recsm.weights": provenance["weights"],
         "recsm.size": "dynamic" if options.dynamic else f"{options.height}x{options.width}",
     }
@@ -322,17 +323,18 @@ def validated_sessions(accepted: list[Candidate], specs: list[GraphSpec], verdic
                    if (g.provider, g.precision, g.file) == (candidate.provider, candidate.precision.name, candidate.file(timed))]
         rows.append(Session(candidate.provider, candidate.precision.name, candidate.precision.hint_on(candidate.provider),
                             {spec.name: candidate.file(spec) for spec in specs}, True, verdicts[candidate.key].accuracy,
-                            round(timings[0], 2) if timings else None))
+                            round(timings[0], 2) if timings else None, runtime_name(candidate.provider)))
     return sorted(rows, key=lambda r: (r.step_median_ms is None, r.step_median_ms or 0.0))
 
 
 def variant_table(tried: list[Candidate], verdicts: dict[str, Verdict], builds: dict[str, object], notes: list[str]) -> dict:
     """Every candidate the export tried, accepted or refused, with why and the figures."""
     return {
-        "accuracy_margin_points": ACCURACY_MARGIN_POINTS,
+        "accuracy_margin_points": ACCURACY_MARGIN_POINTS, "confidence_margin_ause": CONFIDENCE_MARGIN_AUSE,
         "gate_notes": notes,
         "built": {name: asdict(result) for name, result in builds.items()},
         "candidates": [{"provider": c.provider, "precision": c.precision.name, "hint": c.precision.hint_on(c.provider),
+                        "runtime": runtime_name(c.provider),
                         "accepted": verdicts[c.key].accepted, "refused_because": verdicts[c.key].reason,
                         "accuracy": verdicts[c.key].accuracy} for c in tried],
     }
@@ -378,7 +380,7 @@ def build_manifest(options: ExportOptions, cfg: RecSMConfig, provenance: dict, b
         }
     return Manifest(
         # 1 where the graphs have one output: runners that read only 1 then still open the bundle.
-        schema_version=SCHEMA_VERSION if any(len(g.outputs) > 1 for g in graphs.values()) else 1,
+        schema_version=max(schema_for_outputs(tuple(p.name for p in g.outputs)) for g in graphs.values()),
         # What to load.
         opset=options.opset,
         graphs=graphs,

@@ -31,7 +31,7 @@ from recsm import RecSM
 from recsm.data.synthetic import StereoClip, generate_clip
 from recsm_export.errors import ExportError
 from recsm_export.runtime.providers import SessionSettings, create_session
-from recsm_export.runtime.runner import shown_and_state
+from recsm_export.runtime.manifest import GraphOutputs
 
 from .graphs import GraphSpec
 
@@ -49,6 +49,13 @@ REFERENCE_NOISE_CAP = 0.02  # x atol: the reference's perturbation is at most 1e
 # Whether the variant costs accuracy is the accuracy gate's question (precision/accuracy_gate.py).
 REDUCED_TAIL_FACTOR = 4.0
 UNBOUNDED = float(np.finfo(np.float32).max)  # a bound only a non-finite error exceeds
+# The confidence is a probability computed from the disparity's own tensors: open loop every pixel within
+# CONFIDENCE_ATOL of torch's. Closed loop the two sides' disparities drift apart by the bounds above, and where
+# a shown disparity moves, its confidence moves with it: p99 within CONFIDENCE_ATOL, p99.9 within
+# CONFIDENCE_TAIL, every pixel finite. A reduced precision multiplies each by its own factor (REDUCED_TAIL_FACTOR):
+# whether its confidence still ranks pixels is the accuracy gate's question.
+CONFIDENCE_ATOL = 0.01
+CONFIDENCE_TAIL = 0.05
 
 
 class ValidationError(ExportError):
@@ -105,24 +112,30 @@ class GraphValidation:
     open_loop: list[OutputComparison] = field(default_factory=list)  # the disparity shown
     closed_loop: list[OutputComparison] = field(default_factory=list)
     open_loop_state: list[OutputComparison] = field(default_factory=list)  # the state output, where the graph has one
+    # The confidence output, where the graph has one: a probability, so its bounds are CONFIDENCE_* (not px).
+    open_loop_confidence: list[OutputComparison] = field(default_factory=list)
+    closed_loop_confidence: list[OutputComparison] = field(default_factory=list)
 
     @property
     def passed(self) -> bool:
-        return all(c.passed for c in self.open_loop + self.open_loop_state + self.closed_loop)
+        return all(c.passed for c in self.open_loop + self.open_loop_state + self.closed_loop + self.open_loop_confidence
+                   + self.closed_loop_confidence)
 
     @property
     def worst_max_abs(self) -> float:
+        """The worst disparity error (px); the confidence's is reported apart."""
         return max(c.max_abs for c in self.open_loop + self.open_loop_state + self.closed_loop)
 
     def first_failure(self) -> str | None:
-        for mode, rows in (("open loop", self.open_loop), ("open loop (state output)", self.open_loop_state),
-                           ("closed loop", self.closed_loop)):
+        for mode, rows, unit in (("open loop", self.open_loop, "px"), ("open loop (state output)", self.open_loop_state, "px"),
+                                 ("closed loop", self.closed_loop, "px"), ("open loop (confidence)", self.open_loop_confidence, ""),
+                                 ("closed loop (confidence)", self.closed_loop_confidence, "")):
             for frame, c in enumerate(rows):
                 if not c.passed:
                     max_limit = "finite" if c.max_limit >= UNBOUNDED else f"{c.max_limit:.3g}"
                     return (f"{self.file} at {self.height}x{self.width} on {self.provider} ({self.precision}): {mode} frame {frame}: max abs error "
-                            f"{c.max_abs:.3g} px (limit {max_limit}), p99.9 {c.p999_abs:.3g} px (limit {c.tail_limit:.3g}), "
-                            f"p99 {c.p99_abs:.3g} px (limit {c.p99_limit:.3g}), mean {c.mean_abs:.3g}")
+                            f"{c.max_abs:.3g} {unit} (limit {max_limit}), p99.9 {c.p999_abs:.3g} (limit {c.tail_limit:.3g}), "
+                            f"p99 {c.p99_abs:.3g} (limit {c.p99_limit:.3g}), mean {c.mean_abs:.3g}").replace("  ", " ")
         return None
 
     def to_dict(self) -> dict:
@@ -130,7 +143,9 @@ class GraphValidation:
                 "precision": self.precision, "passed": self.passed,
                 "worst_max_abs": self.worst_max_abs,
                 "open_loop": [asdict(c) for c in self.open_loop], "open_loop_state": [asdict(c) for c in self.open_loop_state],
-                "closed_loop": [asdict(c) for c in self.closed_loop]}
+                "closed_loop": [asdict(c) for c in self.closed_loop],
+                "open_loop_confidence": [asdict(c) for c in self.open_loop_confidence],
+                "closed_loop_confidence": [asdict(c) for c in self.closed_loop_confidence]}
 
 
 def validation_clip(height: int, width: int, frames: int) -> StereoClip:
@@ -167,18 +182,30 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
             result = model.step(torch.from_numpy(left), torch.from_numpy(right), None)
         else:
             result = model.step(torch.from_numpy(left), torch.from_numpy(right), torch.from_numpy(prev), k=spec.k)
-        return (result.state.numpy(),) * 2 if model.shows_state else (result.shown.numpy(), result.state.numpy())
+        confidence = None if result.confidence is None else result.confidence.numpy()
+        return GraphOutputs(result.shown.numpy(), result.state.numpy(), confidence)
+
+    output_names = [o.name for o in session.get_outputs()]
 
     def onnx_run(left, right, prev: np.ndarray | None):
         feeds = {"left": left, "right": right} if prev is None else {"left": left, "right": right, "prev_disp": prev}
-        return shown_and_state(session.run(None, feeds))
+        return GraphOutputs.of(output_names, session.run(None, feeds))
+
+    factor = REDUCED_TAIL_FACTOR if reduced else 1.0
+    confidence_open = (CONFIDENCE_ATOL * factor, CONFIDENCE_ATOL * factor, UNBOUNDED if reduced else CONFIDENCE_ATOL)
+    confidence_closed = (CONFIDENCE_ATOL * factor, CONFIDENCE_TAIL * factor, UNBOUNDED)
+
+    def compare_confidence(onnx, torch_side, rows: list, limits) -> None:
+        if spec.confidence:
+            rows.append(OutputComparison.of(onnx.confidence, torch_side.confidence, *limits))
 
     def open_loop(left, right, prev: np.ndarray | None) -> None:
         """Each output on its own bounds: a diluted percentile or a failure nobody can attribute helps no one."""
-        (onnx_shown, onnx_state), (torch_shown, torch_state) = onnx_run(left, right, prev), torch_run(left, right, prev)
-        result.open_loop.append(OutputComparison.of(onnx_shown, torch_shown, tolerance, *open_limits))
+        onnx, reference = onnx_run(left, right, prev), torch_run(left, right, prev)
+        result.open_loop.append(OutputComparison.of(onnx.shown, reference.shown, tolerance, *open_limits))
         if spec.separate_state:
-            result.open_loop_state.append(OutputComparison.of(onnx_state, torch_state, tolerance, *open_limits))
+            result.open_loop_state.append(OutputComparison.of(onnx.state, reference.state, tolerance, *open_limits))
+        compare_confidence(onnx, reference, result.open_loop_confidence, confidence_open)
 
     if spec.is_keyframe:
         for left, right in zip(lefts, rights):
@@ -190,7 +217,7 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     # Closed loop from a shared seed (torch's keyframe state), then each side feeding its own state back,
     # compared on what each shows; beside it, torch from the seed perturbed by the export's own open-loop
     # error: the model's sensitivity.
-    seed = torch_run(lefts[0], rights[0], None)[1]
+    seed = torch_run(lefts[0], rights[0], None).state
     if reduced:  # the error every step of the variant makes at most pixels, within its bound
         size = min(float(np.median([c.p99_abs for c in result.open_loop])), tolerance)
     else:  # capped: an export whose single steps are already far off must not buy itself a looser closed loop
@@ -199,9 +226,10 @@ def validate_graph(model: RecSM, spec: GraphSpec, path: Path, clip: StereoClip, 
     torch_state = onnx_state = seed
     perturbed = seed + noise
     for t in range(1, n):
-        onnx_shown, onnx_state = onnx_run(lefts[t], rights[t], onnx_state)
-        torch_shown, torch_state = torch_run(lefts[t], rights[t], torch_state)
-        perturbed_shown, perturbed = torch_run(lefts[t], rights[t], perturbed)
-        reference = OutputComparison.of(perturbed_shown, torch_shown, tolerance)
-        result.closed_loop.append(OutputComparison.of(onnx_shown, torch_shown, tolerance, *closed_limits, reference=reference))
+        onnx, reference_run, perturbed_run = (onnx_run(lefts[t], rights[t], onnx_state), torch_run(lefts[t], rights[t], torch_state),
+                                              torch_run(lefts[t], rights[t], perturbed))
+        onnx_state, torch_state, perturbed = onnx.state, reference_run.state, perturbed_run.state
+        reference = OutputComparison.of(perturbed_run.shown, reference_run.shown, tolerance)
+        result.closed_loop.append(OutputComparison.of(onnx.shown, reference_run.shown, tolerance, *closed_limits, reference=reference))
+        compare_confidence(onnx, reference_run, result.closed_loop_confidence, confidence_closed)
     return result

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from recsm.staging import NotOursError, commit, process_alive, recover_leftovers
+from recsm_export.files.staging import NotOursError, commit, process_alive, recover_leftovers
 from recsm_export.errors import RunError
 from recsm_export.runtime import FITS, BundleError, load_manifest, sha256_file
 from recsm_export.stream.output_folder import OutputExistsError, is_run_output, refuse_output_over_inputs
@@ -37,6 +37,9 @@ from recsm_export.stream.signals import EXIT_CODES, StopOnSignal
 
 from .job_manifest import JOB_FILE, JobManifest, folder_checksum, source_identity
 from .job_lock import LOCK_FILE, JobLock
+from recsm_export.extras import MissingExtraError, require_extra
+from recsm_export.stream.output_options import OutputOptions
+
 from .ray_workers import RayWorkers, check_ray_address
 from .source_list import SourceSpec
 
@@ -54,9 +57,7 @@ class ManyStreamsRequest:
     keyframe_every: int | None = None
     threads: int = 0  # per worker; 0: this machine's cores shared evenly between the local workers
     fit: str = "pad"  # frames smaller than the bundle: padded or scaled up (runtime.FrameGeometry)
-    write_png: bool = True
-    write_npy: bool = False
-    preview: bool = False
+    outputs: OutputOptions = field(default_factory=OutputOptions)  # what each stream writes, as one stream's run does
     max_frames: int | None = None
     max_attempts: int = 3  # a source whose worker died this many times fails
 
@@ -76,8 +77,7 @@ class ManyStreamsRequest:
         return {"bundle": str(Path(self.bundle).absolute()),
                 "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": self.k, "providers": self.providers,
                 "precision": self.precision,
-                "keyframe_every": self.keyframe_every, "fit": self.fit, "png": self.write_png, "npy": self.write_npy,
-                "preview": self.preview, "max_frames": self.max_frames}
+                "keyframe_every": self.keyframe_every, "fit": self.fit, **self.outputs.identity(), "max_frames": self.max_frames}
 
 
 @dataclass
@@ -168,9 +168,16 @@ def verify_done(manifest: JobManifest, log) -> list[str]:
 
 def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] | None = None, log=print) -> ManyStreamsResult:
     try:
-        load_manifest(request.bundle)  # a bad bundle fails here, before any worker starts or any folder changes
+        manifest = load_manifest(request.bundle)  # a bad bundle fails here, before any worker starts or any folder changes
     except BundleError as error:
         raise RunError(f"bundle failed verification: {error}") from error
+    if request.outputs.needs_confidence and not manifest.has_confidence:
+        raise RunError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
+                       f"{request.bundle} has none (schema {manifest.schema_version}): export it again")
+    try:  # before the job folder or job.json exists: a job that cannot start leaves nothing a rerun would refuse
+        require_extra("ray", "many streams (--videos)")
+    except MissingExtraError as error:
+        raise RunError(str(error)) from error
     if request.ray_address is not None:
         check_ray_address(request.ray_address)
     with JobLock(make_job_folder(request)):  # one driver per job: before the manifest is read or anything cleaned up

@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from recsm.staging import process_alive
+from recsm_export.files.staging import process_alive
 from recsm_export.stream.output_folder import OutputExistsError
 
 LOCK_FILE = ".recsm-job.lock"

@@ -13,7 +13,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from recsm.staging import write_file_atomically
+from recsm_export.files.staging import write_file_atomically
 from recsm_export.errors import RunError
 from recsm_export.stream.run_identity import inputs_identity
 

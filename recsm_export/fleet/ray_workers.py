@@ -9,7 +9,7 @@ import socket
 import time
 from pathlib import Path
 
-from recsm.extras import require_extra
+from recsm_export.extras import require_extra
 from recsm_export.errors import RunError
 
 
@@ -62,8 +62,7 @@ class RayWorkers:
         self.runner_options = {"providers": request.providers, "k": request.k, "precision": request.precision,
                                "keyframe_every": request.keyframe_every,
                                "threads": threads, "fit": request.fit}
-        self.output_options = {"write_png": request.write_png, "write_npy": request.write_npy, "preview": request.preview,
-                               "max_frames": request.max_frames}
+        self.output_options = {**vars(request.outputs), "max_frames": request.max_frames}
         self.bundle = str(Path(request.bundle).absolute())
 
     def start(self, stop, timeout_s: float = 300.0):

@@ -1,9 +1,13 @@
 """The runtime: what every bundle carries, numpy + onnxruntime + the standard library only.
 
-`runner.py` (StreamRunner), `manifest.py` (the typed manifest and the bundle checks), `providers.py`
-(execution providers and the one session factory) and `depth.py` (metres and point clouds) are copied
-into each bundle as runner.py, recsm_manifest.py, recsm_providers.py and recsm_depth.py. Nothing here
-may import torch or the rest of the toolkit (tests/test_layout.py holds it to that).
+One concept per file: `runner.py` (StreamRunner), `graph_sessions.py` (the sessions of one bundle and their
+ports), `session_choice.py` (which provider and variant), `frame_geometry.py` (frames in and out of the graph's
+size), `keyframe_policy.py` (when to re-seed), `photometric.py` (the lost-track signal), `stats.py` (what a
+runner did), `frames.py` (input checks), `manifest.py` (the typed manifest and the bundle checks),
+`providers.py` (execution providers and the one session factory) and `depth.py` (metres and point clouds).
+Each is copied into every bundle, runner.py as it is and the others as recsm_<name>.py (runner.BUNDLED_MODULES).
+`sparsification.py` (how a confidence is judged) is the toolkit's, not a bundle's. Nothing here may import
+torch or the rest of the toolkit (tests/test_layout.py holds it to that).
 """
 
 from .manifest import (  # noqa: F401
@@ -18,4 +22,9 @@ from .manifest import (  # noqa: F401
     load_manifest,
     sha256_file,
 )
-from .runner import FITS, FrameGeometry, KeyframePolicy, RunnerStats, StreamRunner, photometric_error, shown_and_state  # noqa: F401
+from .frame_geometry import FITS, FrameGeometry  # noqa: F401
+from .keyframe_policy import KeyframePolicy  # noqa: F401
+from .manifest import GraphOutputs  # noqa: F401
+from .photometric import photometric_error  # noqa: F401
+from .runner import StreamRunner  # noqa: F401
+from .stats import RunnerStats  # noqa: F401

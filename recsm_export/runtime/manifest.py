@@ -18,10 +18,34 @@ from pathlib import Path
 
 # 2: the graphs output the recursion's state apart from the disparity shown (runners that read only 1 would
 # feed the shown disparity back, so they must refuse such a bundle); a bundle whose graphs have one output is 1.
-SCHEMA_VERSION = 2
-READABLE_SCHEMAS = (1, 2)
-OUTPUT_NAMES = {1: ("disp",), 2: ("disp", "state")}  # what each schema's graphs output, in order
+# 3: the graphs output a per-pixel confidence last (a runner that read 2 would take it for the state).
+SCHEMA_VERSION = 3
+READABLE_SCHEMAS = (1, 2, 3)
+# What each schema's graphs may output, in order.
+OUTPUT_NAMES = {1: (("disp",),), 2: (("disp", "state"),), 3: (("disp", "confidence"), ("disp", "state", "confidence"))}
 MANIFEST = "manifest.json"
+
+
+def schema_for_outputs(names: tuple[str, ...]) -> int:
+    """The oldest schema whose graphs output `names` (what an export writes, so older runners still open it)."""
+    for version, allowed in OUTPUT_NAMES.items():
+        if tuple(names) in allowed:
+            return version
+    raise ValueError(f"no schema has graphs that output {list(names)}")
+
+
+@dataclass
+class GraphOutputs:
+    """One run of a graph by role: the disparity shown, the state fed back (the shown one where the graph has no
+    `state` output), and the confidence (None where the graph has none)."""
+    shown: object
+    state: object
+    confidence: object = None
+
+    @classmethod
+    def of(cls, names, values) -> "GraphOutputs":
+        named = dict(zip(names, values))
+        return cls(named["disp"], named.get("state", named["disp"]), named.get("confidence"))
 
 
 class BundleError(ValueError):
@@ -104,6 +128,7 @@ class Session:
     validated: bool = True
     accuracy: dict = field(default_factory=dict)
     step_median_ms: float | None = None
+    runtime: str = ""  # what validated it: "onnxruntime X" or "openvino X" (OpenVINO's own runtime); "" in older bundles
 
 
 @dataclass(frozen=True)
@@ -133,8 +158,13 @@ class Manifest:
 
     @property
     def separate_state(self) -> bool:
-        """The graphs output `state` (fed back) apart from `disp` (shown): schema 2."""
-        return any(len(g.outputs) > 1 for g in self.graphs.values())
+        """The graphs output `state` (fed back) apart from `disp` (shown): schema 2, and 3 where they have it."""
+        return any(p.name == "state" for g in self.graphs.values() for p in g.outputs)
+
+    @property
+    def has_confidence(self) -> bool:
+        """The graphs output `confidence` (schema 3)."""
+        return any(p.name == "confidence" for g in self.graphs.values() for p in g.outputs)
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -241,8 +271,10 @@ class _Reader:
             self.fail(f"{label}: 'files' must map graphs of the bundle to files with a checksum entry")
         accuracy = entry.get("accuracy") if isinstance(entry.get("accuracy"), dict) else {}
         median = entry.get("step_median_ms")
+        runtime = entry.get("runtime", "")
         return Session(entry["provider"], entry["precision"], hint, dict(mapped), bool(entry.get("validated", True)), accuracy,
-                       median if isinstance(median, (int, float)) and not isinstance(median, bool) else None)
+                       median if isinstance(median, (int, float)) and not isinstance(median, bool) else None,
+                       runtime if isinstance(runtime, str) else "")
 
 
 def sha256_file(path: Path) -> str:

@@ -23,6 +23,11 @@ from dataclasses import dataclass
 
 import onnxruntime as ort
 
+try:
+    from . import openvino_backend as _openvino_backend
+except ImportError:  # inside a bundle, beside runner.py
+    import recsm_openvino_backend as _openvino_backend
+
 
 @dataclass(frozen=True)
 class ProviderSpec:
@@ -39,8 +44,9 @@ PROVIDERS: tuple[ProviderSpec, ...] = (
     ProviderSpec("TensorrtExecutionProvider", ("tensorrt", "trt"), "gpu", ("fp32", "fp16"),
                  install="onnxruntime-gpu with TensorRT on a machine with an NVIDIA GPU"),
     ProviderSpec("CUDAExecutionProvider", ("cuda",), "gpu", ("fp32",), install="onnxruntime-gpu on a machine with an NVIDIA GPU"),
+    # ONNX Runtime's plugin where it offers a device, else OpenVINO's own runtime (openvino_backend.py): one provider.
     ProviderSpec("OpenVINOExecutionProvider", ("openvino", "ov"), "cpu", ("fp32", "bf16", "fp16"), plugin="onnxruntime_ep_openvino",
-                 install="pip install 'recsm-deploy[openvino]' (the onnxruntime-ep-openvino plugin)"),
+                 install="pip install 'recsm-deploy[openvino]' (the onnxruntime-ep-openvino plugin and openvino)"),
     ProviderSpec("CPUExecutionProvider", ("cpu",), "cpu", ("fp32",)),
 )
 CPU = "CPUExecutionProvider"
@@ -61,6 +67,7 @@ class ProviderStatus:
     name: str
     available: bool
     reason: str = ""
+    runtime: str = "onnxruntime"  # what runs its sessions: "onnxruntime", or "openvino" (OpenVINO's own runtime)
 
 
 @dataclass(frozen=True)
@@ -125,11 +132,13 @@ def status(name: str) -> ProviderStatus:
         return ProviderStatus(name, False, str(error))
     if provider.plugin:
         reason = _register_plugin(provider)
-        if reason:
-            return ProviderStatus(provider.name, False, reason)
-        if not _devices(provider):
-            return ProviderStatus(provider.name, False, f"{provider.plugin} is registered but offers no device here")
-        return ProviderStatus(provider.name, True)
+        if not reason and _devices(provider):
+            return ProviderStatus(provider.name, True)
+        reason = reason or f"{provider.plugin} is registered but offers no device here"
+        native = _openvino_backend.unavailable_reason()
+        if not native:  # the plugin cannot, OpenVINO's own runtime can
+            return ProviderStatus(provider.name, True, f"{reason}; OpenVINO's own runtime runs it", runtime="openvino")
+        return ProviderStatus(provider.name, False, f"{reason}; and {native}")
     offered = ort.get_available_providers()
     if provider.name in offered:
         return ProviderStatus(provider.name, True)
@@ -167,6 +176,14 @@ def _session_options(settings: SessionSettings) -> ort.SessionOptions:
     return options
 
 
+def runtime_name(provider: str) -> str:
+    """Which runtime runs this provider's sessions here, with its version (what a manifest records per variant)."""
+    state = status(provider)
+    if state.runtime == "openvino":
+        return f"openvino {_openvino_backend.version()}"
+    return f"onnxruntime {ort.__version__}"
+
+
 def create_session(path, settings: SessionSettings = SessionSettings()) -> ort.InferenceSession:
     """An InferenceSession for the ONNX file at `path` on the provider and precision `settings` name.
 
@@ -179,6 +196,8 @@ def create_session(path, settings: SessionSettings = SessionSettings()) -> ort.I
     state = status(provider.name)
     if not state.available:
         raise ProviderUnavailableError(f"{provider.name}: {state.reason}")
+    if state.runtime == "openvino":
+        return _openvino_backend.OpenVINOSession(path, settings.precision, settings.threads)
     options = _session_options(settings)
     if provider.plugin:
         config = {"INFERENCE_PRECISION_HINT": _OPENVINO_HINTS[settings.precision]}

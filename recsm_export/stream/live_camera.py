@@ -12,7 +12,7 @@ import time
 
 import cv2
 
-from .sources import StereoSource, StreamError, _rgb
+from .source import FrameRecord, StereoSource, StreamError, bgr_to_rgb
 
 
 class LiveCamera(StereoSource):
@@ -38,16 +38,14 @@ class LiveCamera(StereoSource):
             raise StreamError(f"--camera {device}: side-by-side width {w} is odd, so it cannot be split into equal left/right halves")
         self.frame_size = (h, w // 2)
         self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 30.0
-        self.last_captured = self.first_time  # time.perf_counter() when the frame last yielded was read
         self.frames_read = 0
 
     def __iter__(self):
         half, frame, captured, index = self.frame_size[1], self.first, self.first_time, 0
         try:
             while True:
-                self.last_captured = captured
                 self.frames_read = index + 1
-                yield index, _rgb(frame[:, :half]), _rgb(frame[:, half:])
+                yield FrameRecord(index, bgr_to_rgb(frame[:, :half]), bgr_to_rgb(frame[:, half:]), captured=captured)
                 ok, frame = self.capture.read()
                 captured, index = time.perf_counter(), index + 1
                 if not ok or frame is None:

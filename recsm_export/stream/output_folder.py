@@ -22,8 +22,9 @@ class ResumeFileError(RunError):
 
 
 def is_run_output(folder: Path) -> bool:
-    """An earlier recsm-run's results (its marker; stats.json for results from before the marker)."""
-    return (folder / RUN_MARKER).is_file() or ((folder / "stats.json").is_file() and (folder / "disp").is_dir())
+    """An earlier recsm-run's results: its marker, and only its marker (a stats.json and a disp/ folder are what
+    anyone's folder may hold)."""
+    return (folder / RUN_MARKER).is_file()
 
 
 def refuse_output_over_inputs(out: Path, inputs) -> None:
@@ -45,7 +46,11 @@ def prepare_output(out: Path, overwrite: bool, protected: tuple[Path, ...]) -> N
             hint = " or --resume to continue them" if (out / RESUME_FILE).is_file() else ""
             raise OutputExistsError(f"{out} already holds results; pass --overwrite to replace them{hint}")
         if not out.is_dir() or not is_run_output(out):
-            raise OutputExistsError(f"{out} is not an earlier recsm-run result (no {RUN_MARKER}); --overwrite replaces only those")
+            looks_old = out.is_dir() and (out / "stats.json").is_file() and (out / "disp").is_dir()
+            hint = (f"; if it is one from before the marker existed, remove it yourself (rm -r {out}) or choose another --out"
+                    if looks_old else "")
+            raise OutputExistsError(f"{out} is not an earlier recsm-run result (no {RUN_MARKER}); --overwrite replaces only "
+                                    f"those{hint}")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / RUN_MARKER).write_text("results of recsm-run; recsm-run --overwrite may replace this folder\n")

@@ -2,8 +2,11 @@
 (a folder with metadata.yaml, holding .db3 or .mcap storage).
 
 The left and right images (`sensor_msgs/Image` or `CompressedImage`) are paired by header stamp within a
-tolerance; a frame without a partner is skipped and counted as a problem of the run. `CameraInfo` beside each
-image topic (same namespace: `/stereo/left/image_raw` -> `/stereo/left/camera_info`) gives the rig.
+tolerance; a frame without a partner is skipped and counted as a problem of the run, and so is an image recorded
+twice (the same stamp again on its topic), which is stepped once. `CameraInfo` beside each image topic gives the
+rig: in the topic's namespace (`/stereo/left/image_raw` -> `/stereo/left/camera_info`), for a compressed topic in
+its base topic's, as image_transport lays them out (`/stereo/left/image_raw/compressed` -> the same). An all-zero
+CameraInfo is what a driver publishes for an uncalibrated camera: no rig, said once (--calib gives one).
 """
 
 from __future__ import annotations
@@ -13,17 +16,16 @@ from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
-from recsm.extras import MissingExtraError, require_extra
+from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.camera.calibration import CalibrationError, StereoCalibration
 from recsm_export.camera.camera_info import CameraInfo, calibration_from_camera_info
 
 from .ros_images import ImageDecodeError, compressed_to_rgb, image_to_rgb
-from .sources import StereoSource, StreamError
+from .source import FrameRecord, FrameStamp, StereoSource, StreamError
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
-STAMPS_KEPT = 256  # frames; the reader and writer queues hold 8 each
 
 
 @dataclass(frozen=True)
@@ -31,16 +33,6 @@ class BagTopic:
     name: str
     msgtype: str
     count: int
-
-
-@dataclass(frozen=True)
-class FrameStamp:
-    """Where a stereo pair came from: its left image's header (stamp, frame_id) and its time in the bag."""
-
-    sec: int
-    nanosec: int
-    frame_id: str
-    bag_time: int  # ns
 
 
 @dataclass(frozen=True)
@@ -109,6 +101,15 @@ def _namespace(topic: str) -> str:
     return topic.rstrip("/").rsplit("/", 1)[0]
 
 
+def _camera_namespace(topic: str, msgtype: str) -> str:
+    """Where the CameraInfo of an image topic lies: its namespace, or for image_transport's compressed transport
+    (BASE/compressed) the base topic's."""
+    base = topic.rstrip("/")
+    if msgtype == COMPRESSED and base.rsplit("/", 1)[-1] in ("compressed", "compressedDepth", "theora"):
+        base = base.rsplit("/", 1)[0]
+    return _namespace(base)
+
+
 def _stamp_ns(message) -> int:
     return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
 
@@ -121,7 +122,9 @@ def _rgb(message, msgtype: str):
 
 
 class RosBag(StereoSource):
-    """Stereo pairs from a bag: (index, left RGB, right RGB) in stamp order; `stamps[index]` says where each came from."""
+    """Stereo pairs from a bag in stamp order, each record stamped with its left image's header."""
+
+    stamps = True
 
     def __init__(self, path: Path, left_topic: str | None = None, right_topic: str | None = None,
                  tolerance_ms: float = 10.0):
@@ -132,7 +135,6 @@ class RosBag(StereoSource):
         self.tolerance_ns = int(tolerance_ms * 1e6)
         topics = bag_topics(self.path)
         self.left_topic, self.right_topic = self._choose_topics(topics, left_topic, right_topic)
-        self.stamps: dict[int, FrameStamp] = {}
         by_name = {t.name: t for t in topics}
         self.msgtypes = (by_name[self.left_topic].msgtype, by_name[self.right_topic].msgtype)
         self.calibration = self._camera_info(topics)
@@ -172,9 +174,12 @@ class RosBag(StereoSource):
     def _camera_info(self, topics: list[BagTopic]) -> StereoCalibration | None:
         """The rig from the first CameraInfo in each image topic's namespace; None when either is missing."""
         infos = {}
-        for side, topic in (("left", self.left_topic), ("right", self.right_topic)):
-            candidates = [t.name for t in topics if t.msgtype == CAMERA_INFO and _namespace(t.name) == _namespace(topic)]
+        for side, topic, msgtype in (("left", self.left_topic, self.msgtypes[0]), ("right", self.right_topic, self.msgtypes[1])):
+            namespace = _camera_namespace(topic, msgtype)
+            candidates = [t.name for t in topics if t.msgtype == CAMERA_INFO and _namespace(t.name) == namespace]
             if len(candidates) != 1:
+                self.notes.append(f"{topic} has {'no' if not candidates else 'more than one'} CameraInfo in {namespace or '/'}: "
+                                  "no rig from the bag (no depth, DisparityImage f = T = 0); --calib FILE gives one")
                 return None
             infos[side] = candidates[0]
         messages = {}
@@ -186,8 +191,14 @@ class RosBag(StereoSource):
                 if len(messages) == 2:
                     break
         if len(messages) != 2:
+            self.notes.append(f"{', '.join(infos.values())}: no CameraInfo message; no rig from the bag")
             return None
         source = f"{self.path} ({infos['left']}, {infos['right']})"
+        uncalibrated = [topic for topic in infos.values() if not messages[topic].k or messages[topic].k[0] == 0]
+        if uncalibrated:  # K[0] == 0: the driver's "not calibrated", not a broken rig
+            self.notes.append(f"{', '.join(uncalibrated)}: an uncalibrated camera (all-zero CameraInfo): no rig from the bag "
+                              "(no depth, DisparityImage f = T = 0); --calib FILE gives one")
+            return None
         try:
             return calibration_from_camera_info(messages[infos["left"]], messages[infos["right"]], source)
         except CalibrationError as error:
@@ -202,11 +213,16 @@ class RosBag(StereoSource):
         with closing(open_bag(self.path)) as reader:
             wanted = [c for c in reader.connections if c.topic in (self.left_topic, self.right_topic)]
             waiting = (deque(), deque())
-            self.unpaired = [0, 0]
+            self.unpaired, self.duplicates, last = [0, 0], [0, 0], [None, None]
             for connection, bag_time, raw in reader.messages(connections=wanted):
                 side = 0 if connection.topic == self.left_topic else 1
                 message = reader.deserialize(raw, connection.msgtype)
-                waiting[side].append((_stamp_ns(message), bag_time, message))
+                stamp = _stamp_ns(message)
+                if stamp == last[side]:  # the same image recorded twice: one frame, not two
+                    self.duplicates[side] += 1
+                    continue
+                last[side] = stamp
+                waiting[side].append((stamp, bag_time, message))
                 while waiting[0] and waiting[1]:
                     (left_ns, left_time, left), (right_ns, _, right) = waiting[0][0], waiting[1][0]
                     if abs(left_ns - right_ns) <= self.tolerance_ns:
@@ -237,10 +253,12 @@ class RosBag(StereoSource):
                 self.problems.truncated_detail = f"frame {index} of {self.path.name} has a different size from frame 0"
                 return
             header = pair[0].header
-            self.stamps[index] = FrameStamp(int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id), pair[2])
-            # Only the bag writer reads them, a few frames behind (the run's queues): older ones are let go.
-            self.stamps.pop(index - STAMPS_KEPT, None)
-            yield index, left, right
+            stamp = FrameStamp(int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id), pair[2])
+            yield FrameRecord(index, left, right, stamp=stamp)
+        if any(self.duplicates):
+            self.problems.others.append(
+                f"{self.duplicates[0]} left and {self.duplicates[1]} right image(s) repeated the stamp of the one before on "
+                "their topic (recorded twice): dropped, each stamp stepped once")
         if any(self.unpaired):
             self.problems.others.append(
                 f"{self.unpaired[0]} left and {self.unpaired[1]} right image(s) had no partner within "

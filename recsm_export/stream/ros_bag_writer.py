@@ -3,13 +3,16 @@
 Topics (what stereo_image_proc and Isaac ROS publish, so RViz and Foxglove show them as they are):
 - `/recsm/disparity`: `stereo_msgs/DisparityImage` (32FC1 image, f and T of the rig, min/max disparity);
 - `/recsm/depth`: `sensor_msgs/Image`, 32FC1 metres (NaN = invalid) or 16UC1 millimetres (0 = invalid);
-- `/recsm/points`: `sensor_msgs/PointCloud2` every N frames: x, y, z in metres and packed rgb, valid pixels only.
+- `/recsm/points`: `sensor_msgs/PointCloud2` every N frames: x, y, z in metres and packed rgb, valid pixels only;
+- `/recsm/confidence`: `sensor_msgs/Image` 32FC1 in 0..1, where the bundle has a confidence (same header as the disparity).
+Pixels below --min-confidence are below the DisparityImage's min_disparity, NaN depth (0 in 16UC1) and no point.
 
 The bag is written under a temporary name beside its path and renamed into place when the run closes it, so
 the path holds a whole bag or nothing, also after SIGINT (with the frames done by then)."""
 
 from __future__ import annotations
 
+import glob
 import os
 import shutil
 from dataclasses import dataclass
@@ -18,19 +21,22 @@ from pathlib import Path
 import numpy as np
 
 from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.files.staging import process_alive
 from recsm_export.runtime.depth import (
     depth_from_disparity,
     depth_png_millimetres,
     point_cloud,
 )
 
-from .ros_bag import BagFormat, FrameStamp
+from .ros_bag import BagFormat
+from .source import FrameStamp
 from .ros_images import float_image_fields, millimetre_image_fields
 from .sinks import Sink
 
 FORMATS = {"ros1": BagFormat(1, "bag"), "ros2": BagFormat(2, "sqlite3"), "mcap": BagFormat(2, "mcap")}
 DEPTH_ENCODINGS = ("32FC1", "16UC1")
-TOPICS = {"disparity": "/recsm/disparity", "depth": "/recsm/depth", "points": "/recsm/points"}
+TOPICS = {"disparity": "/recsm/disparity", "depth": "/recsm/depth", "points": "/recsm/points", "confidence": "/recsm/confidence"}
+MIN_DISPARITY = 0.0  # the DisparityImage's min_disparity: a pixel the run does not keep is written below it
 _FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
 
 
@@ -60,24 +66,27 @@ class BagOutput:
 
 
 class BagSink(Sink):
-    """Writes each frame's messages into the output bag; `stamps` (the source's, by frame index) dates them."""
+    """Writes each frame's messages into the output bag, dated by the frame's own stamp (its source pair's header)."""
 
-    def __init__(self, output: BagOutput, stamps: dict[int, FrameStamp], calibration: StereoCalibration | None):
+    def __init__(self, output: BagOutput, calibration: StereoCalibration | None):
         from rosbags.typesys import Stores, get_typestore
 
-        self.output, self.stamps, self.calibration = output, stamps, calibration
+        self.output, self.calibration = output, calibration
         self.ros1 = output.format.ros == 1
         self.store = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.ROS2_HUMBLE)
         self.types = self.store.types
         path = Path(output.path)
-        self.temporary = path.with_name(f".{path.name}.partial")
-        if self.temporary.is_dir():  # what a killed run of ours left: never renamed into place
-            shutil.rmtree(self.temporary)
-        self.temporary.unlink(missing_ok=True)
+        # This run's own temporary bag: another run writing the same path has its own, and only the leftovers of a
+        # run that is no longer alive (killed before it renamed its bag into place) are removed.
+        self.temporary = path.with_name(f".{path.name}.{os.getpid()}.partial")
+        for leftover in path.parent.glob(f".{glob.escape(path.name)}.*.partial"):
+            owner = leftover.name[len(path.name) + 2: -len(".partial")]
+            if owner.isdigit() and (int(owner) == os.getpid() or not process_alive(int(owner))):
+                shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink(missing_ok=True)
         self.writer = None  # opened by the thread that writes: SQLite storage stays in the thread that made it
         self.connections = {}
 
-    def _open_writer(self) -> None:
+    def _open_writer(self, confidence: bool) -> None:
         if self.ros1:
             from rosbags.rosbag1 import Writer
 
@@ -89,6 +98,8 @@ class BagSink(Sink):
             self.writer = Writer(self.temporary, version=9, storage_plugin=plugin)
         self.writer.open()
         topics = {"disparity": "stereo_msgs/msg/DisparityImage"}
+        if confidence:
+            topics["confidence"] = "sensor_msgs/msg/Image"
         if self.output.depth_encoding:
             topics["depth"] = "sensor_msgs/msg/Image"
         if self.output.cloud_every:
@@ -107,20 +118,25 @@ class BagSink(Sink):
         data = self.store.serialize_ros1(message, msgtype) if self.ros1 else self.store.serialize_cdr(message, msgtype)
         self.writer.write(self.connections[topic], stamp.bag_time, data)
 
-    def write(self, index, left, disparity):
+    def write(self, frame):
+        index, left, disparity = frame.index, frame.left, frame.disparity
         if self.writer is None:
-            self._open_writer()
-        stamp = self.stamps.pop(index)
+            self._open_writer(frame.confidence is not None)
+        stamp = frame.stamp
         header = self._header(index, stamp)
-        image = self.types["sensor_msgs/msg/Image"](header=header, **float_image_fields(disparity))
+        # stereo_image_proc's convention: a pixel below min_disparity is invalid.
+        marked = np.where(np.isnan(disparity), np.float32(MIN_DISPARITY - 1.0), disparity).astype(np.float32)
+        image = self.types["sensor_msgs/msg/Image"](header=header, **float_image_fields(marked))
         height, width = disparity.shape
         window = self.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=height, width=width,
                                                                 do_rectify=False)
         f, baseline = (self.calibration.fx, self.calibration.baseline) if self.calibration is not None else (0.0, 0.0)
         rig = {"T" if self.ros1 else "t": float(baseline)}  # ROS 1 spells it T
         self._put("disparity", self.types["stereo_msgs/msg/DisparityImage"](
-            header=header, image=image, f=float(f), valid_window=window, min_disparity=0.0, max_disparity=float(width),
+            header=header, image=image, f=float(f), valid_window=window, min_disparity=MIN_DISPARITY, max_disparity=float(width),
             delta_d=1.0 / 256, **rig), stamp)
+        if frame.confidence is not None:
+            self._put("confidence", self.types["sensor_msgs/msg/Image"](header=header, **float_image_fields(frame.confidence)), stamp)
         if self.output.depth_encoding:
             depth = depth_from_disparity(disparity, f, baseline)
             fields = (float_image_fields(np.where(depth > 0, depth, np.nan)) if self.output.depth_encoding == "32FC1"
@@ -143,6 +159,9 @@ class BagSink(Sink):
 
     def close(self) -> None:
         if self.writer is None:  # no frame: still a whole, empty bag
-            self._open_writer()
+            self._open_writer(False)
         self.writer.close()
+        if Path(self.output.path).exists():  # another run finished the same path first: its bag is not ours to replace
+            raise FileExistsError(f"--out-bag {self.output.path} was written by another run while this one ran; this run's "
+                                  f"bag is kept at {self.temporary}")
         os.replace(self.temporary, self.output.path)

@@ -43,7 +43,8 @@ def run_identity(bundle_dir: Path, source, options, keyframe_every: int | None) 
         "bundle": hashlib.sha256((Path(bundle_dir) / "manifest.json").read_bytes()).hexdigest(),
         "source": f"{source.kind} {inputs_identity(source.inputs)}",
         "keyframe_every": keyframe_every,
-        "png": options.write_png, "npy": options.write_npy, "depth": options.write_depth, "depth_npy": options.write_depth_npy,
+        **{key: value for key, value in options.identity().items() if key != "preview"},  # a preview is never resumed
+        "depth": options.write_depth, "depth_npy": options.write_depth_npy,
         "ply_every": options.ply_every, "gt": str(Path(options.gt_dir).resolve()) if options.gt_dir else None,
         "calibration": calibration.source if calibration is not None else None,
     }

@@ -9,27 +9,40 @@ from __future__ import annotations
 
 import io
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from recsm.data.disparity_io import write_kitti_png, write_png
-from recsm.staging import write_file_atomically
+from recsm_export.files.disparity_io import write_kitti_png, write_png
+from recsm_export.files.staging import write_file_atomically
 from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.runtime.depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
 
 
 def colorize(values: np.ndarray, scale_max: float) -> np.ndarray:
-    """Perceptually uniform colour map (inferno) over a fixed 0..scale_max range -> BGR uint8."""
-    normalized = np.clip(values / max(scale_max, 1e-6), 0, 1)
+    """Perceptually uniform colour map (inferno) over a fixed 0..scale_max range -> BGR uint8 (NaN as 0)."""
+    normalized = np.nan_to_num(np.clip(values / max(scale_max, 1e-6), 0, 1), nan=0.0)
     return cv2.applyColorMap((normalized * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One frame as every output receives it. `disparity` is NaN where the run does not trust a pixel
+    (confidence below --min-confidence); each output writes those pixels in its own format's convention."""
+
+    index: int
+    left: np.ndarray  # HxWx3 uint8 RGB, as the runner saw it
+    disparity: np.ndarray  # HxW float32 px, NaN = not kept
+    confidence: np.ndarray | None = None  # HxW float32 in 0..1; None for bundles without one
+    stamp: object = None  # the source's own stamp (source.FrameStamp of a bag), None where it has none
 
 
 class Sink:
     """Receives every frame in order; `close` finishes what it writes."""
 
-    def write(self, index: int, left: np.ndarray, disparity: np.ndarray) -> None:
+    def write(self, frame: FrameResult) -> None:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -51,8 +64,8 @@ class KittiPngSink(_PerFrameFiles):
     def __init__(self, out: Path):
         super().__init__(out / "disp", ".png")
 
-    def write(self, index, left, disparity):
-        write_kitti_png(self.path(index), disparity)
+    def write(self, frame):
+        write_kitti_png(self.path(frame.index), frame.disparity)  # NaN -> 0, KITTI's invalid
 
 
 def _npy_bytes(array: np.ndarray) -> bytes:
@@ -62,13 +75,37 @@ def _npy_bytes(array: np.ndarray) -> bytes:
 
 
 class NpySink(_PerFrameFiles):
-    """npy/NNNNNN.npy: float32 disparity in pixels."""
+    """npy/NNNNNN.npy: float32 disparity in pixels, NaN where not kept."""
 
     def __init__(self, out: Path):
         super().__init__(out / "npy", ".npy")
 
-    def write(self, index, left, disparity):
-        write_file_atomically(self.path(index), _npy_bytes(disparity))
+    def write(self, frame):
+        write_file_atomically(self.path(frame.index), _npy_bytes(frame.disparity))
+
+
+class ConfidencePngSink(_PerFrameFiles):
+    """confidence/NNNNNN.png: uint16, confidence x 65535 (the probability that the disparity is within KITTI's rule)."""
+
+    def __init__(self, out: Path):
+        super().__init__(out / "confidence", ".png")
+
+    def write(self, frame):
+        write_png(self.path(frame.index), confidence_png(frame.confidence))
+
+
+def confidence_png(confidence: np.ndarray) -> np.ndarray:
+    return np.rint(np.clip(confidence, 0.0, 1.0) * 65535).astype(np.uint16)
+
+
+class ConfidenceNpySink(_PerFrameFiles):
+    """confidence/NNNNNN.npy: float32 confidence in 0..1."""
+
+    def __init__(self, out: Path):
+        super().__init__(out / "confidence", ".npy")
+
+    def write(self, frame):
+        write_file_atomically(self.path(frame.index), _npy_bytes(frame.confidence.astype(np.float32)))
 
 
 class _DepthSink(_PerFrameFiles):
@@ -86,18 +123,20 @@ class DepthPngSink(_DepthSink):
     def __init__(self, out: Path, calibration: StereoCalibration):
         super().__init__(out / "depth", ".png", calibration)
 
-    def write(self, index, left, disparity):
-        write_png(self.path(index), depth_png_millimetres(self.depth(disparity)))
+    def write(self, frame):
+        write_png(self.path(frame.index), depth_png_millimetres(self.depth(frame.disparity)))  # not kept: 0
 
 
 class DepthNpySink(_DepthSink):
-    """depth_npy/NNNNNN.npy: float32 depth in metres, 0 = invalid."""
+    """depth_npy/NNNNNN.npy: float32 depth in metres, 0 = no depth (a disparity at or below 0), NaN = not kept."""
 
     def __init__(self, out: Path, calibration: StereoCalibration):
         super().__init__(out / "depth_npy", ".npy", calibration)
 
-    def write(self, index, left, disparity):
-        write_file_atomically(self.path(index), _npy_bytes(self.depth(disparity)))
+    def write(self, frame):
+        depth = self.depth(frame.disparity)
+        depth[np.isnan(frame.disparity)] = np.nan
+        write_file_atomically(self.path(frame.index), _npy_bytes(depth))
 
 
 class PointCloudSink(_PerFrameFiles):
@@ -107,10 +146,10 @@ class PointCloudSink(_PerFrameFiles):
         super().__init__(out / "ply", ".ply")
         self.calibration, self.every = calibration, every
 
-    def write(self, index, left, disparity):
-        if index % self.every == 0:
-            points, colours = point_cloud(disparity, self.calibration.q, colours=left)
-            write_ply(self.path(index), points, colours)
+    def write(self, frame):
+        if frame.index % self.every == 0:  # pixels not kept (NaN) have no point
+            points, colours = point_cloud(frame.disparity, self.calibration.q, colours=frame.left)
+            write_ply(self.path(frame.index), points, colours)
 
 
 class _VideoSink(Sink):
@@ -125,13 +164,16 @@ class _VideoSink(Sink):
     def picture(self, disparity: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def write(self, index, left, disparity):
-        frame = np.concatenate([cv2.cvtColor(left, cv2.COLOR_RGB2BGR), self.picture(disparity)], axis=1)
+    def write(self, frame):
+        picture = self.picture(frame.disparity)
+        picture[np.isnan(frame.disparity)] = 0  # not kept: dark
+        side_by_side = np.concatenate([cv2.cvtColor(frame.left, cv2.COLOR_RGB2BGR), picture], axis=1)
         if self.video is None:
-            self.video = cv2.VideoWriter(str(self.temporary), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (frame.shape[1], frame.shape[0]))
+            height, width = side_by_side.shape[:2]
+            self.video = cv2.VideoWriter(str(self.temporary), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
             if not self.video.isOpened():
                 raise OSError(f"{self.path}: cannot open an mp4v video writer")
-        self.video.write(frame)
+        self.video.write(side_by_side)
 
     def close(self) -> None:
         if self.video is not None:

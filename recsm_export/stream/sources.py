@@ -1,41 +1,22 @@
-"""Stereo input streams for recsm-run: a side-by-side video, a pair of videos, or image folders (and ROS bags: ros_bag.py).
-
-Each source yields (index, left RGB, right RGB) and records problems it met without losing the
-frames before them: `truncated_at` (a frame that failed to decode mid-stream) and
-`length_mismatch` (left and right of different lengths; the common frames are used).
+"""Stereo files for recsm-run: a side-by-side video, a pair of videos, or image folders; `open_source` picks the
+source for a path (a ROS bag too: ros_bag.py). Each is a `StereoSource` (source.py) and yields FrameRecords,
+recording the problems it met without losing the frames before them: `truncated_at` (a frame that failed to
+decode mid-stream) and `length_mismatch` (left and right of different lengths; the common frames are used).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
 import cv2
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
-from recsm_export.errors import RunError
+from .source import FrameRecord, StereoSource, StreamError, StreamProblems, bgr_to_rgb
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff"}
 FOLDER_LAYOUTS = (("left", "right"), ("image_2", "image_3"))
-
-
-class StreamError(RunError, ValueError):
-    """Input that cannot be read as stereo frames; the message names the file and the problem."""
-
-
-@dataclass
-class StreamProblems:
-    truncated_at: int | None = None  # index of the first frame that failed to decode
-    truncated_detail: str = ""
-    length_mismatch: tuple[int, int] | None = None  # (left frames, right frames)
-    others: list[str] = field(default_factory=list)  # what a source describes itself (a bag's frames without a partner)
-
-
-def _rgb(frame_bgr: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
 
 
 class _Video:
@@ -71,31 +52,6 @@ class _Video:
         self.capture.release()
 
 
-class StereoSource:
-    """Base: `describe`, `fps`, `frame_size`, iteration of (index, left, right)."""
-
-    kind = ""
-    fps = 10.0
-    calibration: StereoCalibration | None = None  # the rig, where the source carries it (a bag's CameraInfo)
-    live = False  # a camera: frames come at its rate, the runner takes the newest (live_camera.py)
-    inputs: tuple[Path, ...] = ()  # the files or folders it reads (what a resumed run must still read)
-    last_captured: float | None = None  # a live source: time.perf_counter() when the frame last yielded was read
-
-    def __init__(self):
-        self.problems = StreamProblems()
-
-    def __iter__(self) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-        raise NotImplementedError
-
-    def frame_name(self, index: int) -> str:
-        """What ground truth for this frame is called (its file stem): the frame number for videos."""
-        return f"{index:06d}"
-
-    def known_names(self) -> list[str] | None:
-        """Every frame's name when the source knows them up front (None for a video)."""
-        return None
-
-
 class SideBySideVideo(StereoSource):
     kind = "side-by-side video"
 
@@ -112,7 +68,7 @@ class SideBySideVideo(StereoSource):
     def __iter__(self):
         half = self.frame_size[1]
         for index, frame in enumerate(self.video.frames(self.problems)):
-            yield index, _rgb(frame[:, :half]), _rgb(frame[:, half:])
+            yield FrameRecord(index, bgr_to_rgb(frame[:, :half]), bgr_to_rgb(frame[:, half:]))
 
 
 class VideoPair(StereoSource):
@@ -137,7 +93,7 @@ class VideoPair(StereoSource):
             l, r = next(lefts, None), next(rights, None)
             if l is None or r is None:
                 break
-            yield index, _rgb(l), _rgb(r)
+            yield FrameRecord(index, bgr_to_rgb(l), bgr_to_rgb(r))
             index += 1
         if (l is None) != (r is None):
             longer = self.left if r is None else self.right
@@ -192,7 +148,7 @@ class ImageFolders(StereoSource):
                 self.problems.truncated_at = index
                 self.problems.truncated_detail = f"frame {index} ({lf.name}) has a different size from frame 0"
                 return
-            yield index, _rgb(l), _rgb(r)
+            yield FrameRecord(index, bgr_to_rgb(l), bgr_to_rgb(r))
 
 
 def _images(folder: Path) -> list[Path]:
@@ -215,7 +171,7 @@ def open_source(video: Path, right: Path | None = None) -> StereoSource:
     if right is not None:
         return VideoPair(video, Path(right))
     if is_ros_bag(video):
-        from .ros_bag import RosBag  # it builds on this module
+        from .ros_bag import RosBag  # imported here: reading a bag needs the ros extra
 
         return RosBag(video)
     if video.is_dir():

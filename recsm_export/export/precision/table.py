@@ -65,6 +65,9 @@ PRECISIONS: tuple[PrecisionSpec, ...] = (
 )
 # How far a variant's closed-loop D1 may rise above fp32's, in points, on each gate clip set.
 ACCURACY_MARGIN_POINTS = 0.3
+# How far a variant's confidence AUSE may rise above fp32's on each gate clip set (the shipped head's Aloe AUSE
+# is about 0.01: a variant may lose a tenth of what separates it from the oracle, no more).
+CONFIDENCE_MARGIN_AUSE = 0.001
 
 
 def spec(name: str) -> PrecisionSpec:

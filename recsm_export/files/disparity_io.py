@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from recsm.staging import write_file_atomically
+from recsm_export.files.staging import write_file_atomically
 
 KITTI_SCALE = 256.0
 KITTI_MAX = 65535 / KITTI_SCALE

@@ -23,6 +23,7 @@ EXTRA_MODULES = {
 MODEL_COMMANDS = {
     "recsm-export": ("recsm_export.cli.export", "export"),
     "recsm-train": ("recsm.cli.train", "export"),
+    "recsm-train-confidence": ("recsm.cli.train_confidence", "export"),
     "recsm-eval": ("recsm.cli.evaluate", "export"),
     "recsm-compare": ("recsm.cli.compare", "export"),
 }
@@ -68,3 +69,7 @@ def evaluate() -> None:
 
 def compare() -> None:
     launch("recsm-compare")
+
+
+def train_confidence() -> None:
+    launch("recsm-train-confidence")

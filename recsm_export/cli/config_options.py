@@ -35,6 +35,7 @@ def config_command(app: typer.Typer, config: type[Config], run: Callable[[Config
     """Register on `app` a command taking one option per field of `config`, calling `run(config(**values))`."""
     hints = typing.get_type_hints(config)
     parameters, repeatable = [], set()
+    defaults = {f.name: f.default for f in dataclasses.fields(config) if f.default is not dataclasses.MISSING}
     for f in dataclasses.fields(config):
         settings = dict(f.metadata)
         flags, argument = settings.pop("flags", ()), settings.pop("argument", False)
@@ -47,8 +48,8 @@ def config_command(app: typer.Typer, config: type[Config], run: Callable[[Config
         parameters.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=typer_type, default=declared))
 
     def command(**values) -> None:
-        for name in repeatable:
-            values[name] = tuple(values[name] or ())
+        for name in repeatable:  # not given: the field's default
+            values[name] = tuple(values[name]) if values[name] else defaults[name]
         for name, value in values.items():
             if isinstance(value, list):
                 values[name] = tuple(value)
