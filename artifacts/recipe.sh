@@ -18,7 +18,7 @@
 #   at 1/2 with bilinear upsampling, runs 1-3 aggregated SCS 2 and 3 at full width, runs 1-4 had no image-only DOM
 #   blocks, and runs 1-6 fed the full-resolution state back (the shipped chain switched run 6's weights to the coarse
 #   state, without retraining, before run 10). Here every run builds today's lite preset, so only the data, seeds,
-#   schedules and frozen/reinitialised modules are the original ones. The original logs: artifacts/training/run-N/;
+#   schedules and frozen/reinitialised modules are the original ones. The original logs: artifacts/training-logs.tar.xz (training/run-N/);
 #   the commands as they were run: git show 9f0a4cf:artifacts/training/run-N/command.sh.
 # - Every run here predates the upsampler's two fixed terms, which the lite preset now has on: each run passes
 #   --upsample-guidance 0 --upsample-photometric 0 to train as it was trained (with the photometric term on, the loss

@@ -13,7 +13,7 @@ from recsm.data.clip_writer import write_clip_folders, write_side_by_side_video
 from recsm.data.synthetic import generate_clip
 from recsm_export.cli.run import app
 from recsm_export.files.disparity_io import read_kitti_png
-from recsm_export.metrics.sparsification import calibration, kept_d1, sparsification
+from recsm_export.metrics.sparsification import calibration, sparsification
 from recsm_export.runtime import StreamRunner
 from recsm_export.runtime.depth import depth_from_disparity
 
@@ -82,8 +82,6 @@ def test_sparsification_and_calibration_measure_what_they_say():
     outcome = rng.random(gt.size) < calibrated
     assert calibration(calibrated, outcome).ece < 0.02
     assert calibration(np.full(gt.size, 0.99), outcome).ece > 0.2
-    density, d1 = kept_d1(np.where(wrong, 0.1, 0.9), pred, gt, 0.5)
-    assert density == pytest.approx(1 - wrong.mean()) and d1 == 0
 
 
 @pytest.mark.slow

@@ -56,7 +56,8 @@ def test_a_commit_killed_between_its_renames_is_undone_by_the_next_export(tiny_b
     (tmp_path / f".bundle.partial-{pid}-x1y2").mkdir()  # the staging directory of the killed export
     messages = []
     bundle_io.recover_leftovers(out, messages.append)
-    assert load_manifest(out).schema_version == 1  # the old bundle is back
+    load_manifest(out)  # the old bundle is back, whole
+    assert (out / "manifest.json").read_bytes() == (tiny_bundle.bundle / "manifest.json").read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bundle"]
     assert any("restored" in m for m in messages) and any("removed" in m for m in messages)
 

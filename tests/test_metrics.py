@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from recsm_export.files.disparity_io import read_kitti_png, read_pfm, write_kitti_png, write_pfm
+from recsm_export.files.disparity_io import read_kitti_png, write_kitti_png
 from recsm_export.metrics import stereo as metrics
 
 
@@ -78,15 +78,6 @@ def test_kitti_png_encodes_float32_and_float64_alike(tmp_path):
     np.testing.assert_array_equal(f32, read_kitti_png(tmp_path / "f64.png")[0])
     assert valid[0, :4].tolist() == [False, False, True, False]  # a tiny positive disparity stays valid
     np.testing.assert_allclose(f32[valid], np.clip(disp[valid], 1 / 256, 65535 / 256), atol=0.5 / 256)
-
-
-def test_pfm_round_trip(tmp_path):
-    data = np.random.default_rng(0).random((5, 7)).astype(np.float32)
-    write_pfm(tmp_path / "d.pfm", data)
-    np.testing.assert_array_equal(read_pfm(tmp_path / "d.pfm"), data)
-    (tmp_path / "bad.pfm").write_bytes(b"P6\n1 1\n255\n\x00\x00\x00")
-    with pytest.raises(ValueError, match="not a PFM"):
-        read_pfm(tmp_path / "bad.pfm")
 
 
 def test_metrics_import_without_torch():

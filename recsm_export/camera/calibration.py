@@ -70,10 +70,6 @@ class StereoCalibration:
         """Metres between the rectified camera centres: P2[0, 3] = -fx * baseline."""
         return float(-self.p2[0, 3] / self.p2[0, 0])
 
-    @property
-    def principal_point(self) -> tuple[float, float]:
-        return float(self.p1[0, 2]), float(self.p1[1, 2])
-
 
 @dataclass
 class CalibrationRun:

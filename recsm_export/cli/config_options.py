@@ -4,7 +4,9 @@ A field's metadata gives its help and any other typer.Option setting (metavar, .
 spellings where they are not the field's name (`("--png/--no-png",)`, or `("--overwrite",)` for a flag without a
 `--no-` form), and `argument=True` makes the field a positional argument (required when it has no default).
 Types map as typer expects: `X | None` becomes Optional[X], a `tuple[X, ...]` field a repeatable option whose
-values arrive as a tuple, a fixed `tuple[int, int]` one option taking two values.
+values arrive as a tuple, a fixed `tuple[int, int]` one option taking two values, and a `list[X]` field (or
+`list[X] | None`) one option taking a comma-separated list (`--k 1,2,3`), a bad item typer's usage error. A field
+whose metadata says `"cli": False` is not an option (the config's default stands).
 """
 
 from __future__ import annotations
@@ -31,16 +33,52 @@ def option_type(annotation):
     return annotation, False
 
 
+def comma_list_type(annotation):
+    """The item type of a `list[X]` or `list[X] | None` field, else None."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType) and type(None) in args:
+        (annotation,) = [a for a in args if a is not type(None)]
+        origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    return args[0] if origin is list and len(args) == 1 else None
+
+
+def _comma_parser(item_type, flag: str):
+    def parse(text):
+        if text is None:
+            return None
+        try:
+            return [item_type(item.strip()) for item in text.split(",") if item.strip()]
+        except ValueError:
+            raise typer.BadParameter(f"takes a comma-separated list of {item_type.__name__}s, got {text!r}", param_hint=flag)
+    return parse
+
+
+def _default_of(f: dataclasses.Field):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return ...
+
+
 def config_command(app: typer.Typer, config: type[Config], run: Callable[[Config], None]) -> None:
     """Register on `app` a command taking one option per field of `config`, calling `run(config(**values))`."""
     hints = typing.get_type_hints(config)
-    parameters, repeatable = [], set()
-    defaults = {f.name: f.default for f in dataclasses.fields(config) if f.default is not dataclasses.MISSING}
-    for f in dataclasses.fields(config):
+    parameters, repeatable, comma_lists = [], set(), {}
+    fields = [f for f in dataclasses.fields(config) if f.metadata.get("cli", True)]
+    defaults = {f.name: _default_of(f) for f in fields}
+    for f in fields:
         settings = dict(f.metadata)
         flags, argument = settings.pop("flags", ()), settings.pop("argument", False)
+        settings.pop("cli", None)
         typer_type, is_repeatable = option_type(hints[f.name])
-        default = ... if f.default is dataclasses.MISSING else f.default
+        default = defaults[f.name]
+        item_type = comma_list_type(hints[f.name])
+        if item_type is not None:  # one option, a comma-separated list
+            flag = flags[0].split("/")[0] if flags else f"--{f.name.replace('_', '-')}"
+            comma_lists[f.name] = _comma_parser(item_type, flag)
+            typer_type = Optional[str]
+            default = None if default is None else ",".join(map(str, default))
         if is_repeatable:
             repeatable.add(f.name)
             default = None  # typer's repeatable options default to nothing given
@@ -50,8 +88,10 @@ def config_command(app: typer.Typer, config: type[Config], run: Callable[[Config
     def command(**values) -> None:
         for name in repeatable:  # not given: the field's default
             values[name] = tuple(values[name]) if values[name] else defaults[name]
+        for name, parse in comma_lists.items():
+            values[name] = parse(values[name])
         for name, value in values.items():
-            if isinstance(value, list):
+            if isinstance(value, list) and name not in comma_lists:
                 values[name] = tuple(value)
         run(config(**values))
 

@@ -3,36 +3,20 @@ torch (open and closed loop), profiled, and written as a self-contained bundle."
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Optional
-
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm.model.config import RecSMConfig
 from recsm_export.errors import ExportError
-from recsm_export.export.pipeline import MAX_OPSET, MIN_OPSET, ExportOptions, ExportReport, export_bundle
+from recsm_export.cli.config_options import config_command
+from recsm_export.export.pipeline import ExportOptions, ExportReport, export_bundle
 from recsm_export.export.precision.table import spec as precision_spec
 from recsm_export.runtime.providers import short_name
 
-from .arguments import comma_list
-
 app = typer.Typer(add_completion=False, help=__doc__)
 console = Console(stderr=True, soft_wrap=True)  # an error stays on one line, whatever the terminal width
-DEFAULTS = ExportOptions()  # the options' defaults live in ExportOptions only
-
-
-def parse_k(text: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise typer.BadParameter(f"--k takes an integer or a comma-separated list such as 1,2,3, got {text!r}")
-    if not values or min(values) < 1:
-        raise typer.BadParameter(f"--k values must be >= 1, got {text!r}")
-    return values
 
 
 def summary_tables(report: ExportReport) -> list[Table]:
@@ -80,44 +64,18 @@ def summary_tables(report: ExportReport) -> list[Table]:
     return tables
 
 
-@app.command()
-def run(
-    k: str = typer.Option(",".join(map(str, DEFAULTS.k)), help="K per step graph: one value or a list such as 1,2,3"),
-    opset: int = typer.Option(DEFAULTS.opset, help="ONNX opset; the export fails if the file has another"),
-    checkpoint: Optional[Path] = typer.Option(None, help=f"weights (default: the shipped artifacts/{SHIPPED_CHECKPOINT.name})"),
-    height: int = typer.Option(DEFAULTS.height, min=16),
-    width: int = typer.Option(DEFAULTS.width, min=16),
-    dynamic: bool = typer.Option(False, "--dynamic", help="symbolic H and W instead of a static size"),
-    out: Path = typer.Option(DEFAULTS.out, help="bundle directory (replaced only by a complete, validated bundle)"),
-    providers: Optional[str] = typer.Option(None, help="comma-separated providers to validate and profile besides the CPU provider (default: every usable one)"),
-    precision: str = typer.Option(",".join(DEFAULTS.precisions), help="precision variants to build, validate, gate and time on every provider that offers them: fp32, bf16 (OpenVINO), int8 (QDQ graphs), fp16 (graphs for GPUs); one that fails is left out of the bundle with its figures"),
-    gate_frames: int = typer.Option(DEFAULTS.gate_frames, min=2, help="frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)"),
-    aloe: Optional[Path] = typer.Option(None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png for the accuracy gate (default: OpenCV's sample data where installed)"),
-    frames: int = typer.Option(DEFAULTS.frames, min=1, help="closed-loop validation length"),
-    atol: float = typer.Option(DEFAULTS.atol, help="px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)"),
-    no_simplify: bool = typer.Option(False, "--no-simplify", help="skip onnxsim"),
-    no_cpu_layout: bool = typer.Option(False, "--no-cpu-layout", help="skip the exact rewrites for ONNX Runtime's blocked CPU layout"),
-    skip_profile: bool = typer.Option(False, "--skip-profile"),
-    random_init: bool = typer.Option(False, "--random-init", help="untrained weights of --preset (profiling only)"),
-    preset: str = typer.Option(DEFAULTS.preset, help="preset for --random-init"),
-    profile_runs: int = typer.Option(DEFAULTS.profile_runs, min=1, help="timed runs per graph and provider"),
-    threads: int = typer.Option(DEFAULTS.threads, min=0, help="intra-op threads for ONNX Runtime and torch (0: their defaults)"),
-) -> None:
-    options = ExportOptions(
-        k=parse_k(k), opset=opset, checkpoint=checkpoint, height=height, width=width, dynamic=dynamic, out=out,
-        providers=comma_list(providers) or None, frames=frames, atol=atol,
-        precisions=comma_list(precision), gate_frames=gate_frames, aloe=aloe,
-        simplify=not no_simplify, cpu_layout=not no_cpu_layout, profile=not skip_profile, random_init=random_init, preset=preset,
-        profile_runs=profile_runs, threads=threads,
-    )
-    if random_init and checkpoint:
+def run(options: ExportOptions) -> None:
+    """The options as ExportOptions (generated from its fields); the bad values a field's range cannot say are usage
+    errors here (exit 2), before any work."""
+    if options.random_init and options.checkpoint:
         raise typer.BadParameter("--random-init and --checkpoint exclude each other")
-    if not atol > 0:  # bad values are usage errors (exit 2), as the ranges of the options above
-        raise typer.BadParameter(f"must be > 0 px, got {atol}", param_hint="--atol")
-    if not MIN_OPSET <= opset <= MAX_OPSET:
-        raise typer.BadParameter(f"the exporter writes opsets {MIN_OPSET}..{MAX_OPSET}, got {opset}", param_hint="--opset")
-    if preset not in RecSMConfig.preset_names():
-        raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}", param_hint="--preset")
+    if not options.atol > 0:
+        raise typer.BadParameter(f"must be > 0 px, got {options.atol}", param_hint="--atol")
+    if options.preset not in RecSMConfig.preset_names():
+        raise typer.BadParameter(f"unknown preset {options.preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}",
+                                 param_hint="--preset")
+    if not options.k or min(options.k) < 1:
+        raise typer.BadParameter(f"--k values must be >= 1, got {options.k}", param_hint="--k")
     if not options.precisions:
         raise typer.BadParameter("name at least one precision variant, e.g. fp32", param_hint="--precision")
     for name in options.precisions:
@@ -135,6 +93,9 @@ def run(
     if not report.manifest.model["trained"]:
         console.print("[bold yellow]WARNING: this bundle holds UNTRAINED random weights (--random-init); its disparities are meaningless.[/bold yellow]")
     console.print(f"bundle written to {report.bundle}")
+
+
+config_command(app, ExportOptions, run)
 
 
 def main() -> None:

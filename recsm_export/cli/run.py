@@ -26,7 +26,8 @@ from rich.table import Table
 from recsm_export.cli.config_options import config_command
 from recsm_export.camera.calibration import load_calibration
 from recsm_export.errors import RunError
-from recsm_export.runtime import FITS, BundleError, StreamRunner
+from recsm_export.extras import MissingExtraError, require_extra
+from recsm_export.runtime import BundleError, RunnerOptions, StreamRunner
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.live_camera import LiveCamera
@@ -132,15 +133,19 @@ class RunCommand:
         return OutputOptions(write_png=self.png, write_npy=self.npy, preview=self.preview, write_confidence=self.confidence,
                              min_confidence=self.min_confidence)
 
-    def runner_options(self) -> dict:
-        return dict(k=self.k, keyframe_every=self.keyframe_every, threads=self.threads, fit=self.fit, precision=self.precision)
+    def runner_options(self) -> RunnerOptions:
+        """How the runner runs (one stream, or each worker of --videos, whose threads the fleet may set)."""
+        try:
+            return RunnerOptions(tuple(comma_list(self.providers)) or None, self.k, self.precision, self.keyframe_every,
+                                 self.threads, self.fit)
+        except ValueError as error:  # a bad value of an option: typer's usage error (exit 2); the message names the field
+            raise typer.BadParameter(str(error), param_hint=f"--{str(error).split()[0].replace('_', '-')}") from error
 
 
 def run(command: RunCommand) -> None:
     if not 0.0 <= command.min_confidence <= 1.0:  # NaN passes typer's range
         raise typer.BadParameter(f"must be a number in 0..1, got {command.min_confidence}", param_hint="--min-confidence")
-    if command.fit not in FITS:  # a bad value: typer's usage error, exit 2, as for the ranges above
-        raise typer.BadParameter(f"must be one of {', '.join(FITS)}, got {command.fit!r}", param_hint="--fit")
+    command.runner_options()  # a bad value: typer's usage error, exit 2, as for the ranges above
     for value, choices, flag in ((command.out_bag_format, BAG_FORMATS, "--out-bag-format"),
                                  (command.bag_depth, DEPTH_ENCODINGS, "--bag-depth")):
         if value is not None and value not in choices:
@@ -162,7 +167,7 @@ config_command(app, RunCommand, run)
 def open_runner(command: RunCommand) -> StreamRunner:
     """The bundle's runner, or a RunError saying why it cannot be opened here."""
     try:
-        return StreamRunner.open(command.bundle, providers=comma_list(command.providers) or None, **command.runner_options())
+        return StreamRunner.open(command.bundle, **command.runner_options().open_arguments())
     except BundleError as error:
         raise RunError(f"bundle failed verification: {error}") from error
     except (ValueError, RuntimeError) as error:
@@ -308,12 +313,17 @@ def many_streams(command: RunCommand) -> int:
                        "the command resumes the job")
     if command.out is None:
         raise RunError("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
+    try:  # here too, so that its one line comes before the progress bar
+        require_extra("ray", "many streams (--videos)")
+    except MissingExtraError as error:
+        raise RunError(str(error)) from error
     if command.ray_address is not None:
-        check_ray_address(command.ray_address)  # here too, so that its one line comes before the progress bar
+        check_ray_address(command.ray_address)
     try:
+        runner = command.runner_options()
         request = ManyStreamsRequest(command.bundle, read_sources(command.videos), command.out, workers=command.workers,
-                                     ray_address=command.ray_address, providers=comma_list(command.providers) or None,
-                                     outputs=command.output_options(), max_frames=command.max_frames, **command.runner_options())
+                                     ray_address=command.ray_address, runner=runner, threads=runner.threads,
+                                     outputs=command.output_options(), max_frames=command.max_frames)
     except ValueError as error:
         raise RunError(str(error)) from error
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),

@@ -42,31 +42,48 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 MIN_OPSET, MAX_OPSET = 13, 20
 
 
+def _option(default, help: str, *flags: str, factory=None, **settings):
+    """An ExportOptions field with its command-line help and spelling (recsm-export's options are these fields)."""
+    metadata = {"help": help, **({"flags": flags} if flags else {}), **settings}
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
 @dataclass
 class ExportOptions:
-    k: list[int] = field(default_factory=lambda: [3])
-    opset: int = 17
-    checkpoint: Path | None = None  # None: the shipped checkpoint
-    height: int = 384
-    width: int = 1248
-    dynamic: bool = False
-    out: Path = Path("bundle")
-    providers: list[str] | None = None  # None: every available one
+    """Every option of recsm-export, written once: the command's options are generated from these fields
+    (recsm_export/cli/config_options.py); check_options validates them against the checkpoint."""
+
+    k: list[int] = _option(None, "K per step graph: one value or a list such as 1,2,3", factory=lambda: [3])
+    opset: int = _option(17, "ONNX opset; the export fails if the file has another", min=MIN_OPSET, max=MAX_OPSET)
+    checkpoint: Path | None = _option(None, "weights (default: the shipped artifacts/recsm-lite.safetensors)")
+    height: int = _option(384, "graph height (a multiple of the preset's 16)", min=16)
+    width: int = _option(1248, "graph width (a multiple of the preset's 16)", min=16)
+    dynamic: bool = _option(False, "symbolic H and W instead of a static size", "--dynamic")
+    out: Path = _option(Path("bundle"), "bundle directory (replaced only by a complete, validated bundle)")
+    providers: list[str] | None = _option(None, "comma-separated providers to validate and profile besides the CPU provider "
+                                                "(default: every usable one)")
     # Precision variants to build, validate, gate and time on every provider that offers them (precision/table.py).
     # One that fails validation or the accuracy gate is not listed in the bundle's sessions, with its figures.
-    precisions: list[str] = field(default_factory=lambda: ["fp32"])
-    gate_frames: int = 10  # frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)
-    int8_calibration: str = "generated"  # what the int8 variant's activation ranges are calibrated on (quantize.CALIBRATION_SOURCES)
-    aloe: Path | None = None  # folder with the Aloe pair for the gate; None: OpenCV's sample data where installed
-    frames: int = 10
-    atol: float = 0.05  # px: max abs difference open loop; closed loop bounds derive from it (see validate.py)
-    simplify: bool = True
-    cpu_layout: bool = True  # exact rewrites for ONNX Runtime's blocked CPU layout (cpu_layout.py)
-    profile: bool = True
-    random_init: bool = False
-    preset: str = "lite"
-    profile_runs: int = 10
-    threads: int = 0
+    precisions: list[str] = _option(None, "precision variants to build, validate, gate and time on every provider that offers "
+                                          "them: fp32, bf16 (OpenVINO), int8 (QDQ graphs), fp16 (graphs for GPUs); one that fails "
+                                          "is left out of the bundle with its figures", "--precision", factory=lambda: ["fp32"])
+    gate_frames: int = _option(10, "frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)", min=2)
+    # What the int8 variant's activation ranges are calibrated on (quantize.CALIBRATION_SOURCES); tests only.
+    int8_calibration: str = _option("generated", "", cli=False)
+    aloe: Path | None = _option(None, "folder with aloeL.jpg, aloeR.jpg, aloeGT.png for the accuracy gate (default: OpenCV's "
+                                      "sample data where installed)")
+    frames: int = _option(10, "closed-loop validation length", min=1)
+    atol: float = _option(0.05, "px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)")
+    simplify: bool = _option(True, "simplify with onnxsim", "--simplify/--no-simplify")
+    cpu_layout: bool = _option(True, "the exact rewrites for ONNX Runtime's blocked CPU layout (cpu_layout.py)",
+                               "--cpu-layout/--no-cpu-layout")
+    profile: bool = _option(True, "profile every graph on every usable provider", "--profile/--skip-profile")
+    random_init: bool = _option(False, "untrained weights of --preset (profiling only)", "--random-init")
+    preset: str = _option("lite", "preset for --random-init")
+    profile_runs: int = _option(10, "timed runs per graph and provider", min=1)
+    threads: int = _option(0, "intra-op threads for ONNX Runtime and torch (0: their defaults)", min=0)
 
 
 @dataclass

@@ -1,9 +1,8 @@
-"""Disparity files: KITTI 16-bit PNG (disparity * 256, 0 = invalid) and PFM. numpy + OpenCV only."""
+"""Disparity files: KITTI 16-bit PNG (disparity * 256, 0 = invalid). numpy + OpenCV only."""
 
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
 import cv2
@@ -12,7 +11,6 @@ import numpy as np
 from recsm_export.files.staging import write_file_atomically
 
 KITTI_SCALE = 256.0
-KITTI_MAX = 65535 / KITTI_SCALE
 
 
 def write_kitti_png(path: str | os.PathLike, disparity: np.ndarray, valid: np.ndarray | None = None) -> None:
@@ -52,36 +50,3 @@ def read_kitti_png(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"{path}: KITTI disparity must be a single-channel 16-bit PNG, got {encoded.dtype} with shape {encoded.shape}")
     valid = encoded > 0
     return encoded.astype(np.float32) / KITTI_SCALE, valid
-
-
-def read_pfm(path: str | os.PathLike) -> np.ndarray:
-    """Read a PFM file (as SceneFlow ships disparity) -> float32 array, top row first."""
-    path = Path(path)
-    with open(path, "rb") as f:
-        header = f.readline().decode("ascii", "replace").strip()
-        if header not in ("PF", "Pf"):
-            raise ValueError(f"{path}: not a PFM file (header {header!r})")
-        dims = f.readline().decode("ascii", "replace")
-        while dims.startswith("#"):
-            dims = f.readline().decode("ascii", "replace")
-        match = re.match(r"^\s*(\d+)\s+(\d+)\s*$", dims)
-        if not match:
-            raise ValueError(f"{path}: malformed PFM size line {dims!r}")
-        width, height = int(match.group(1)), int(match.group(2))
-        scale = float(f.readline().decode("ascii", "replace").strip())
-        channels = 3 if header == "PF" else 1
-        dtype = "<f4" if scale < 0 else ">f4"
-        data = np.frombuffer(f.read(), dtype=dtype)
-    expected = width * height * channels
-    if data.size != expected:
-        raise ValueError(f"{path}: PFM holds {data.size} values, header says {expected}")
-    shape = (height, width, 3) if channels == 3 else (height, width)
-    return np.flipud(data.reshape(shape)).astype(np.float32)
-
-
-def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
-    array = np.asarray(array, np.float32)
-    header = "PF" if array.ndim == 3 else "Pf"
-    with open(path, "wb") as f:
-        f.write(f"{header}\n{array.shape[1]} {array.shape[0]}\n-1\n".encode("ascii"))
-        f.write(np.flipud(array).astype("<f4").tobytes())

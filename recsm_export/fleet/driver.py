@@ -31,7 +31,7 @@ from typing import Callable
 
 from recsm_export.files.staging import NotOursError, commit, process_alive, recover_leftovers
 from recsm_export.errors import RunError
-from recsm_export.runtime import FITS, BundleError, load_manifest, sha256_file
+from recsm_export.runtime import BundleError, RunnerOptions, load_manifest, sha256_file
 from recsm_export.stream.output_folder import OutputExistsError, is_run_output, refuse_output_over_inputs
 from recsm_export.stream.signals import EXIT_CODES, StopOnSignal
 
@@ -51,12 +51,8 @@ class ManyStreamsRequest:
     out: Path
     workers: int = 1  # one worker with all the cores; more pay off with cores to spare or on a cluster (see the README)
     ray_address: str | None = None  # None: a local Ray on this machine, bound to 127.0.0.1
-    k: int | None = None
-    providers: list[str] | None = None
-    precision: str | None = None  # the bundle's variant to run (None: its fastest usable one)
-    keyframe_every: int | None = None
+    runner: RunnerOptions = field(default_factory=RunnerOptions)  # how each worker's runner runs (its threads: below)
     threads: int = 0  # per worker; 0: this machine's cores shared evenly between the local workers
-    fit: str = "pad"  # frames smaller than the bundle: padded or scaled up (runtime.FrameGeometry)
     outputs: OutputOptions = field(default_factory=OutputOptions)  # what each stream writes, as one stream's run does
     max_frames: int | None = None
     max_attempts: int = 3  # a source whose worker died this many times fails
@@ -68,16 +64,15 @@ class ManyStreamsRequest:
             raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
         if not self.sources:
             raise ValueError("no sources to run")
-        if self.fit not in FITS:
-            raise ValueError(f"--fit must be one of {', '.join(FITS)}, got {self.fit!r}")
 
     def settings(self) -> dict:
         """What the outputs depend on: a rerun must ask for the same to resume."""
         manifest = Path(self.bundle) / "manifest.json"
+        runner = self.runner
         return {"bundle": str(Path(self.bundle).absolute()),
-                "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": self.k, "providers": self.providers,
-                "precision": self.precision,
-                "keyframe_every": self.keyframe_every, "fit": self.fit, **self.outputs.identity(), "max_frames": self.max_frames}
+                "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": runner.k,
+                "providers": list(runner.providers) if runner.providers else None, "precision": runner.precision,
+                "keyframe_every": runner.keyframe_every, "fit": runner.fit, **self.outputs.identity(), "max_frames": self.max_frames}
 
 
 @dataclass

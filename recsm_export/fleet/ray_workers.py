@@ -4,6 +4,7 @@ of the toolkit works without the `[ray]` extra."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 import time
@@ -59,9 +60,7 @@ class RayWorkers:
             raise RuntimeError(f"the local Ray came up on {self.address}, not on 127.0.0.1; start it yourself "
                                "(ray start --head --node-ip-address 127.0.0.1) and pass --ray-address")
         self.actor_class = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(StreamWorker)
-        self.runner_options = {"providers": request.providers, "k": request.k, "precision": request.precision,
-                               "keyframe_every": request.keyframe_every,
-                               "threads": threads, "fit": request.fit}
+        self.runner_options = dataclasses.replace(request.runner, threads=threads).open_arguments()
         self.output_options = {**vars(request.outputs), "max_frames": request.max_frames}
         self.bundle = str(Path(request.bundle).absolute())
 

@@ -100,14 +100,3 @@ def calibration(confidence: np.ndarray, correct: np.ndarray, bins: int = 10) -> 
         predicted = np.bincount(index, conf, bins) / counts
         observed = np.bincount(index, correct.astype(np.float64), bins) / counts
     return Calibration(edges, predicted, observed, counts)
-
-
-def kept_d1(confidence: np.ndarray, pred: np.ndarray, gt: np.ndarray, threshold: float) -> tuple[float, float]:
-    """(density, D1) of the pixels with ground truth whose confidence is >= threshold; D1 NaN when none is kept."""
-    gt = np.asarray(gt, np.float64)
-    mask = np.isfinite(gt) & (gt > 0)
-    kept = mask & (np.asarray(confidence) >= threshold)
-    density = float(kept.sum() / max(1, mask.sum()))
-    if not kept.any():
-        return density, float("nan")
-    return density, float(np.mean(d1_ratio(np.asarray(pred)[kept], gt[kept]) > 1.0))

@@ -27,4 +27,5 @@ from .keyframe_policy import KeyframePolicy  # noqa: F401
 from .manifest import GraphOutputs  # noqa: F401
 from .photometric import photometric_error  # noqa: F401
 from .runner import StreamRunner  # noqa: F401
+from .runner_options import RunnerOptions  # noqa: F401
 from .stats import RunnerStats  # noqa: F401

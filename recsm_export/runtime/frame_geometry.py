@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 
-FITS = ("pad", "scale")
+try:
+    from .runner_options import FITS
+except ImportError:  # inside a bundle, beside runner.py
+    from recsm_runner_options import FITS
 
 
 class FrameGeometry:

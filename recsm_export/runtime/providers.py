@@ -151,11 +151,6 @@ def table() -> list[ProviderStatus]:
     return [status(p.name) for p in PROVIDERS]
 
 
-def available_providers() -> list[str]:
-    """Usable providers, best first."""
-    return [s.name for s in table() if s.available]
-
-
 def resolve(requested: list[str] | None) -> list[ProviderStatus]:
     """Requested names (aliases or full) -> status each; None means every available one."""
     if not requested:
