@@ -32,7 +32,8 @@ CAMERA_FPS = 30.0
 class MjpegCamera:
     """A network camera: side-by-side JPEG frames as multipart/x-mixed-replace, at a fixed rate, for ever."""
 
-    def __init__(self, frames: list[np.ndarray], fps: float = CAMERA_FPS):
+    def __init__(self, frames: list[np.ndarray], fps: float = CAMERA_FPS, stall_after: int | None = None):
+        """stall_after: after that many frames the camera goes silent (the connection open, nothing sent)."""
         jpegs = [cv2.imencode(".jpg", cv2.cvtColor(f, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()
                  for f in frames]
         stopping = threading.Event()
@@ -45,6 +46,9 @@ class MjpegCamera:
                 start, index = time.perf_counter(), 0
                 try:
                     while not stopping.is_set():
+                        if stall_after is not None and index >= stall_after:
+                            stopping.wait(0.05)
+                            continue
                         jpeg = jpegs[index % len(jpegs)]
                         self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n" % len(jpeg)
                                          + jpeg + b"\r\n")
@@ -130,7 +134,59 @@ def test_sigint_ends_a_live_run_with_every_output_whole(camera, tmp_path):
 
 
 def test_a_camera_that_cannot_be_opened_is_a_one_line_error():
-    from recsm_export.stream.sources import StreamError
+    from recsm_export.stream.source import StreamError
 
     with pytest.raises(StreamError, match="--camera http://127.0.0.1:9/none: no frame from it"):
         LiveCamera("http://127.0.0.1:9/none", open_timeout_s=2)
+
+
+def test_a_camera_that_changes_resolution_stops_the_run_with_exit_3(tmp_path):
+    """Issue 48.7: OpenCV scales every frame of a stream to its first size and reports that size; the JPEG packets
+    keep their own, so the change is seen and the run stops there, the frames before it written."""
+    big, small = generate_clip(43, 64, 128, 1), generate_clip(44, 48, 96, 1)
+    frames = [np.concatenate([big.left[0], big.right[0]], axis=1)] * 10 + [np.concatenate([small.left[0], small.right[0]], axis=1)] * 400
+    server = MjpegCamera(frames, fps=60)
+    try:
+        result = run_stream(StreamRunner.open(BUNDLE, threads=1), LiveCamera(server.url), RunOptions(out=tmp_path / "out", max_frames=200))
+    finally:
+        server.stop()
+    assert result.exit_code == 3 and any("changed resolution" in p and "192x48" in p for p in result.problems), result.problems
+    assert 1 <= result.frames <= 10  # the frames before the change, written
+
+
+def test_ctrl_c_ends_a_run_whose_camera_stalled_within_a_second(tmp_path):
+    """Issue 48.9: the main loop never waits on the reader for long, so a stop request acts at once."""
+    clip = generate_clip(41, 64, 128, 8)
+    server = MjpegCamera([np.concatenate([l, r], axis=1) for l, r in zip(clip.left, clip.right)], stall_after=6)
+    out = tmp_path / "out"
+    try:
+        child = cli_process([BUNDLE, "--camera", server.url, "--out", out, "--threads", "1"], stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 60
+        while not (out / "disp").is_dir() or len(list((out / "disp").glob("*.png"))) < 3:
+            assert child.poll() is None and time.time() < deadline, "the run ended before the stall"
+            time.sleep(0.02)
+        time.sleep(1.5)  # the camera is silent now; the reader waits on it
+        started = time.time()
+        child.send_signal(signal.SIGINT)
+        _, stderr = child.communicate(timeout=30)
+        assert child.returncode == 130 and time.time() - started < 2.5, (time.time() - started, stderr)
+    finally:
+        server.stop()
+
+
+def test_a_fifo_nobody_writes_to_is_refused_within_the_timeout_and_ctrl_c_ends_the_wait(tmp_path):
+    """Issue 48.8: FFmpeg's open blocks on it before OpenCV's timeout applies; the open runs where both reach it."""
+    import os
+
+    fifo = tmp_path / "camera.fifo"
+    os.mkfifo(fifo)
+    started = time.time()
+    with pytest.raises(Exception, match="no frame from it"):
+        LiveCamera(str(fifo), open_timeout_s=1)
+    assert time.time() - started < 10
+    child = cli_process([BUNDLE, "--camera", fifo, "--out", tmp_path / "out"], stderr=subprocess.PIPE, text=True)
+    time.sleep(2.0)
+    started = time.time()
+    child.send_signal(signal.SIGINT)
+    child.communicate(timeout=30)
+    assert child.returncode != 0 and time.time() - started < 3

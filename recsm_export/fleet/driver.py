@@ -192,12 +192,13 @@ def _run_job(request: ManyStreamsRequest, manifest: JobManifest, progress, log) 
     ray_started = time.perf_counter()
     workers = RayWorkers(request)
     result.ray_address, result.startup_seconds = workers.address, time.perf_counter() - ray_started
-    try:
-        with StopOnSignal() as stop:  # after ray.init, which sets handlers of its own
+    stopped_early = False
+    with StopOnSignal() as stop:  # after ray.init, which sets handlers of its own; Ray's shutdown inside it, so that
+        try:                      # a signal during the shutdown is ours to answer (130/143), never Ray's handler's
             stopped_early = _schedule(request, manifest, pending, workers, stop, result, progress, log)
-    finally:
-        workers.shutdown()
-    result.interrupted = stop.signal if stopped_early else None
+        finally:
+            workers.shutdown()
+    result.interrupted = stop.signal if stopped_early or stop.signal else None
     result.seconds = time.perf_counter() - started
     return result
 

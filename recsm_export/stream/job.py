@@ -9,6 +9,7 @@ problem mid-stream loses nothing already written and leaves no truncated file.
 from __future__ import annotations
 
 import json
+import queue
 import signal
 import time
 from collections import deque
@@ -180,7 +181,10 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     try:
         with stop:
             while stop.signal is None:
-                record = reader.frames.get()
+                try:  # never waiting long: a stop request ends the run within a second whatever the source does
+                    record = reader.frames.get(timeout=0.2)
+                except queue.Empty:
+                    continue
                 if record is END:
                     break
                 index = record.index
@@ -212,7 +216,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
         reader.stopping.set()
         writer.jobs.put(END)
         writer.join()
-        reader.join()
+        reader.join(1.0 if source.live else None)  # a stalled camera's read may hold it: it is a daemon thread
     seconds = time.perf_counter() - started
     for error in (writer.error, reader.error):
         if error is not None:

@@ -8,9 +8,11 @@ the others as dropped, so the runner always steps on the latest pair and nothing
 
 from __future__ import annotations
 
+import threading
 import time
 
 import cv2
+import numpy as np
 
 from .source import FrameRecord, StereoSource, StreamError, bgr_to_rgb
 
@@ -22,13 +24,8 @@ class LiveCamera(StereoSource):
     def __init__(self, device: str, open_timeout_s: float = 10.0):
         super().__init__()
         self.device = device
-        target = int(device) if device.isdigit() else device
-        params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000), cv2.CAP_PROP_READ_TIMEOUT_MSEC,
-                  int(open_timeout_s * 1000)]
-        self.capture = cv2.VideoCapture(target, cv2.CAP_ANY, params)
-        ok, first = self.capture.read() if self.capture.isOpened() else (False, None)
-        if not ok or first is None:
-            self.capture.release()
+        self.capture, first, self.raw_jpeg = self._open(device, open_timeout_s)
+        if first is None:
             raise StreamError(f"--camera {device}: no frame from it (not a camera index or device, or a stream OpenCV "
                               f"cannot open within {open_timeout_s:g} s)")
         self.first, self.first_time = first, time.perf_counter()
@@ -40,6 +37,35 @@ class LiveCamera(StereoSource):
         self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 30.0
         self.frames_read = 0
 
+    @staticmethod
+    def _open(device: str, timeout_s: float):
+        """(capture, first frame or None, whether frames arrive as JPEG packets). Opened on a thread of its own: FFmpeg's
+        open of a device nobody writes to (a FIFO, a dead host) blocks before OpenCV's timeout applies, where neither
+        the timeout nor Ctrl-C would reach it; here both do (a KeyboardInterrupt while waiting propagates)."""
+        target = int(device) if device.isdigit() else device
+        params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(timeout_s * 1000), cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(timeout_s * 1000)]
+        opened: dict = {}
+
+        def open_and_read() -> None:
+            capture = cv2.VideoCapture(target, cv2.CAP_ANY, params)
+            raw = False
+            if capture.isOpened() and capture.getBackendName() == "FFMPEG" and _fourcc(capture) == "MJPG":
+                # OpenCV scales every decoded frame to the stream's first size, so a camera that changes resolution
+                # would go unnoticed; the JPEG packets themselves, decoded here, keep their own size.
+                raw = bool(capture.set(cv2.CAP_PROP_FORMAT, -1))
+            ok, frame = capture.read() if capture.isOpened() else (False, None)
+            frame = _decoded(frame, raw) if ok else None
+            opened.update(capture=capture, frame=frame, raw=raw)
+            if frame is None:
+                capture.release()
+
+        worker = threading.Thread(target=open_and_read, daemon=True)
+        worker.start()
+        worker.join(timeout_s + 2.0)  # OpenCV's own timeouts end most opens first; this ends the ones they cannot
+        if worker.is_alive():  # still blocked in FFmpeg: left behind (a daemon thread), the run refused
+            return None, None, False
+        return opened["capture"], opened["frame"], opened["raw"]
+
     def __iter__(self):
         half, frame, captured, index = self.frame_size[1], self.first, self.first_time, 0
         try:
@@ -48,12 +74,27 @@ class LiveCamera(StereoSource):
                 yield FrameRecord(index, bgr_to_rgb(frame[:, :half]), bgr_to_rgb(frame[:, half:]), captured=captured)
                 ok, frame = self.capture.read()
                 captured, index = time.perf_counter(), index + 1
-                if not ok or frame is None:
+                frame = _decoded(frame, self.raw_jpeg) if ok else None
+                if frame is None:
                     self.problems.others.append(f"the camera stopped delivering frames after {index} frame(s)")
                     return
                 if frame.shape[:2] != (self.frame_size[0], 2 * half):
                     self.problems.truncated_at = index
-                    self.problems.truncated_detail = f"frame {index} of the camera has another size than frame 0"
+                    self.problems.truncated_detail = (f"frame {index} of the camera is {frame.shape[1]}x{frame.shape[0]}, frame 0 "
+                                                      f"was {2 * half}x{self.frame_size[0]}: the camera changed resolution")
                     return
         finally:
             self.capture.release()
+
+
+def _fourcc(capture) -> str:
+    code = int(capture.get(cv2.CAP_PROP_FOURCC) or 0)
+    return "".join(chr((code >> (8 * i)) & 0xFF) for i in range(4))
+
+
+def _decoded(frame, raw_jpeg: bool):
+    """The BGR frame; from a raw JPEG packet, decoded at its own size (None if it does not decode)."""
+    if frame is None or not raw_jpeg:
+        return frame
+    return cv2.imdecode(np.asarray(frame, np.uint8).reshape(-1), cv2.IMREAD_COLOR)
+
