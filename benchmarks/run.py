@@ -3,7 +3,8 @@
     python benchmarks/run.py [--checkpoint artifacts/recsm-lite.safetensors] [--out artifacts]
                              [--stream-bundle BUNDLE] [--variants-bundle BUNDLE] [--runs 5] [--threads 2]
 
-Prints a markdown table and writes OUT/benchmarks.md, OUT/benchmarks.json and OUT/benchmarks.png
+Prints a markdown table and writes OUT/benchmarks.md and OUT/benchmarks.json (the chart, OUT/benchmarks.png, is
+benchmarks/variants_chart.py's)
 (latency against K and against resolution).
 
 Timings on a shared machine drift by 10-30 % within minutes, so every graph is exported first and
@@ -182,16 +183,24 @@ def aloe_scores(models: dict[str, RecSM]) -> dict | None:
     return scores
 
 
-def speed_accuracy_plot(points: list[tuple[str, float, float | None]], path: Path) -> None:
+def speed_accuracy_plot(points: list[tuple[str, float, float | None]], path: Path,
+                        title: str = "speed against accuracy: 384x1248, ORT CPU fp32 / StereoSGBM, same cores and rounds") -> None:
     """ms per frame (x) against Aloe D1 % (y); a method without a D1 (an untrained reference) is a dashed vertical line."""
     canvas = np.full((440, 720, 3), 255, np.uint8)
     left, top, w, h = 50, 40, 620, 320
-    cv2.putText(canvas, "speed against accuracy: 384x1248, ORT CPU fp32 / StereoSGBM, same cores and rounds", (10, 22),
-                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    cv2.putText(canvas, title, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1)
     cv2.rectangle(canvas, (left, top), (left + w, top + h), (0, 0, 0), 1)
     xmax = max(ms for _, ms, _ in points) * 1.1
     ymax = max([d1 for _, _, d1 in points if d1 is not None] + [1.0]) * 1.2
     at = lambda ms, d1: (int(left + ms / xmax * w), int(top + h - d1 / ymax * h))  # noqa: E731
+    placed = []  # label boxes drawn so far: a label that would overlap one moves up a line
+
+    def free_spot(x: int, y: int, width: int) -> tuple[int, int]:
+        while any(x < bx + bw and bx < x + width and y - 12 < by and by - 12 < y for bx, by, bw in placed):
+            y -= 14
+        placed.append((x, y, width))
+        return x, y
+
     for name, ms, d1 in points:
         if d1 is None:
             x = at(ms, 0)[0]
@@ -204,12 +213,18 @@ def speed_accuracy_plot(points: list[tuple[str, float, float | None]], path: Pat
         cv2.circle(canvas, (x, y), 5, colour, -1)
         label = f"{name} {ms:.0f} ms, {d1:.1f} %"
         width = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0]
-        cv2.putText(canvas, label, (x + 8 if x + 8 + width < left + w else x - 8 - width, y - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        spot = free_spot(x + 8 if x + 8 + width < left + w else x - 8 - width, y - 8, width)
+        if spot[1] != y - 8:  # moved up: a thin line from the label to its point
+            cv2.line(canvas, (x, y), (spot[0] + (0 if spot[0] > x else width), spot[1] + 2), (170, 170, 170), 1)
+        cv2.putText(canvas, label, spot, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
     cv2.putText(canvas, "ms per frame (left is faster)", (left + w // 2 - 110, top + h + 30), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
     cv2.putText(canvas, "Aloe D1 % (lower is better)", (left, top + h + 52), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
-    for fraction in (0.0, 0.5, 1.0):
-        cv2.putText(canvas, f"{fraction * xmax:.0f}", (left + int(fraction * w) - 10, top + h + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
-        cv2.putText(canvas, f"{fraction * ymax:.0f}", (left - 28, top + h - int(fraction * h) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+    for fraction in np.linspace(0.0, 1.0, 6):  # ticks on both axes, in their units
+        x, y = left + int(fraction * w), top + h - int(fraction * h)
+        cv2.line(canvas, (x, top + h), (x, top + h + 4), (0, 0, 0), 1)
+        cv2.line(canvas, (left - 4, y), (left, y), (0, 0, 0), 1)
+        cv2.putText(canvas, f"{fraction * xmax:.0f}", (x - 10, top + h + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+        cv2.putText(canvas, f"{fraction * ymax:.0f}", (left - 30, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
     ok, encoded = cv2.imencode(".png", canvas)
     if not ok:
         raise RuntimeError(f"could not encode {path.name}")
@@ -263,31 +278,6 @@ def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, 
     at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)
     return {"bundle": str(bundle), "k": k, **throughput, **io, **io_bound(io, throughput["bare_fps"], threads),
             "rss_after_50_mb": at_50, "rss_after_n_mb": at_n, "memory_frames": memory_frames, "growth_mb": at_n - at_50}
-
-
-def plot(results: dict, path: Path) -> None:
-    """Two panels drawn with OpenCV: step latency against K, and against megapixels."""
-    canvas = np.full((420, 900, 3), 255, np.uint8)
-
-    def panel(x0, title, xs, ys, xlabel):
-        cv2.putText(canvas, title, (x0 + 10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
-        left, top, w, h = x0 + 60, 50, 340, 300
-        cv2.rectangle(canvas, (left, top), (left + w, top + h), (0, 0, 0), 1)
-        xmax, ymax = max(xs) * 1.1, max(ys) * 1.15
-        pts = [(int(left + x / xmax * w), int(top + h - y / ymax * h)) for x, y in zip(xs, ys)]
-        for a, b in zip(pts, pts[1:]):
-            cv2.line(canvas, a, b, (200, 60, 20), 2)
-        for (px, py), x, y in zip(pts, xs, ys):
-            cv2.circle(canvas, (px, py), 4, (200, 60, 20), -1)
-            cv2.putText(canvas, f"{y * 1000:.0f} ms", (px - 25, py - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-            cv2.putText(canvas, f"{x:.3g}", (px - 10, top + h + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-        cv2.putText(canvas, xlabel, (left + w // 2 - 40, top + h + 40), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
-
-    by_k = [r for r in results["graphs"] if r.get("k") and (r["height"], r["width"]) == MAIN]
-    panel(0, "ONNX Runtime CPU step latency vs K (384x1248)", [r["k"] for r in by_k], [r["ort_s"] for r in by_k], "K")
-    scaling = [r for r in results["graphs"] if r.get("k") == 3]
-    panel(450, "K=3 step latency vs resolution", [r["height"] * r["width"] / 1e6 for r in scaling], [r["ort_s"] for r in scaling], "megapixels")
-    cv2.imwrite(str(path), canvas)
 
 
 def where_the_rest_goes(results: dict, k3_row: dict) -> str:
@@ -513,7 +503,7 @@ def main() -> None:
     text = markdown(results)
     (args.out / "benchmarks.md").write_text(text)
     (args.out / "benchmarks.json").write_text(json.dumps(results, indent=1))
-    plot(results, args.out / "benchmarks.png")
+    # benchmarks.png is the speed/accuracy chart of the validated sessions: benchmarks/variants_chart.py.
     if args.compare:
         speed_accuracy_plot(speed_accuracy_points(results), args.out / "benchmarks-speed-accuracy.png")
     print(text)

@@ -159,9 +159,9 @@ def test_frames_of_another_size_are_refused(board_folder):
         rectifier(frame, frame)
 
 
-def test_opencv_sample_chessboards_if_installed():
-    folder = Path("/usr/share/doc/opencv-doc/examples/data")
-    if not (folder / "left01.jpg").is_file():
-        pytest.skip("OpenCV's sample chessboards are not installed (apt install opencv-doc)")
+def test_opencv_sample_chessboards_real_photographs():
+    """OpenCV's own sample boards (real photographs of one rig, tests/data/chess): the figures the README states."""
+    folder = Path(__file__).parent / "data" / "chess"
     run = calibrate_folder(folder, (9, 6), 0.025)
-    assert len(run.used) >= 10 and run.calibration.rms < 1.0
+    assert len(run.used) == 13 and run.calibration.rms < 0.5  # 13 of 14 pairs, RMS 0.448 px (artifacts/calibration)
+    assert run.calibration.baseline == pytest.approx(0.0836, abs=0.002)

@@ -75,6 +75,7 @@ def test_sparsification_and_calibration_measure_what_they_say():
     pred = np.where(wrong, gt + 10, gt + 0.5)
     perfect = sparsification(np.where(wrong, 0.1, 0.9), pred, gt)
     assert perfect.ause == pytest.approx(0, abs=1e-3) and perfect.d1_at(0.75) == 0
+    assert perfect.area == pytest.approx(np.trapezoid(perfect.oracle, perfect.fractions))
     blind = sparsification(rng.random(gt.size), pred, gt)  # a confidence that knows nothing: D1 flat at 20 %
     assert blind.d1_at(0.5) == pytest.approx(0.2, abs=0.02) and blind.ause > 0.05
     assert blind.oracle_at(0.5) == 0 and blind.oracle_at(1.0) == pytest.approx(wrong.mean())
@@ -122,7 +123,8 @@ def test_min_confidence_marks_the_same_pixels_invalid_in_every_output(tiny_bundl
         assert points == int(((expected_m > 0) & ~dropped).sum())
     assert stats["confidence"]["mean_kept_density"] == pytest.approx(np.mean(densities))
     mean = stats["metrics"]["mean"]
-    assert {"d1_kept", "density_kept", "ause"} <= set(mean) and 0 < mean["density_kept"] < 1
+    assert {"d1_kept", "density_kept", "ause", "sparsification_area"} <= set(mean) and 0 < mean["density_kept"] < 1
+    assert mean["sparsification_area"] >= mean["ause"] >= 0
 
 
 def test_confidence_options_on_a_bundle_without_one_are_one_line_errors(inputs, tmp_path):

@@ -157,15 +157,15 @@ def test_a_camera_that_changes_resolution_stops_the_run_with_exit_3(tmp_path):
 def test_ctrl_c_ends_a_run_whose_camera_stalled_within_a_second(tmp_path):
     """Issue 48.9: the main loop never waits on the reader for long, so a stop request acts at once."""
     clip = generate_clip(41, 64, 128, 8)
-    server = MjpegCamera([np.concatenate([l, r], axis=1) for l, r in zip(clip.left, clip.right)], stall_after=6)
+    server = MjpegCamera([np.concatenate([l, r], axis=1) for l, r in zip(clip.left, clip.right)], stall_after=30)  # 1 s
     out = tmp_path / "out"
     try:
         child = cli_process([BUNDLE, "--camera", server.url, "--out", out, "--threads", "1"], stderr=subprocess.PIPE, text=True)
         deadline = time.time() + 60
-        while not (out / "disp").is_dir() or len(list((out / "disp").glob("*.png"))) < 3:
+        while not (out / "disp").is_dir() or not list((out / "disp").glob("*.png")):
             assert child.poll() is None and time.time() < deadline, "the run ended before the stall"
             time.sleep(0.02)
-        time.sleep(1.5)  # the camera is silent now; the reader waits on it
+        time.sleep(2.0)  # the camera is silent now (its second of frames sent); the reader waits on it (10 s timeout)
         started = time.time()
         child.send_signal(signal.SIGINT)
         _, stderr = child.communicate(timeout=30)
@@ -190,3 +190,13 @@ def test_a_fifo_nobody_writes_to_is_refused_within_the_timeout_and_ctrl_c_ends_t
     child.send_signal(signal.SIGINT)
     child.communicate(timeout=30)
     assert child.returncode != 0 and time.time() - started < 3
+
+
+def test_resume_of_a_live_camera_is_refused_in_one_line(camera, tmp_path):
+    from typer.testing import CliRunner
+
+    from recsm_export.cli.run import app
+
+    result = CliRunner().invoke(app, [str(BUNDLE), "--camera", camera.url, "--out", str(tmp_path / "out"), "--resume"])
+    assert result.exit_code == 1 and "a live camera cannot be continued" in result.output, result.output
+    assert not (tmp_path / "out").exists()

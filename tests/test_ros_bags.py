@@ -81,9 +81,12 @@ class BagBuilder:
             header=self.header(ns, "cam"), height=H, width=W, distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi,
             **{name: np.asarray(v, np.float64) for name, v in zip(names, values)})
 
-    def write(self, path: Path, messages) -> Path:
-        """messages: (topic, bag time ns, message) in time order."""
-        writer = Writer1(path) if self.ros == 1 else Writer2(path, version=9)
+    def write(self, path: Path, messages, storage: str = "sqlite3") -> Path:
+        """messages: (topic, bag time ns, message) in time order; storage (ROS 2): sqlite3 or mcap."""
+        from rosbags.rosbag2 import StoragePlugin
+
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer = Writer1(path) if self.ros == 1 else Writer2(path, version=9, storage_plugin=plugin)
         writer.open()
         connections = {}
         for topic, ns, message in messages:
@@ -177,7 +180,7 @@ def test_mcap_output_reads_with_the_mcap_library(bags, tmp_path):
 
     out_bag = tmp_path / "out_mcap"
     result = run(BUNDLE, "--bag", bags[2], "--out", tmp_path / "run", "--threads", "1", "--out-bag", out_bag,
-                 "--out-bag-format", "mcap", "--bag-depth", "16UC1")
+                 "--out-bag-format", "mcap", "--bag-depth", "16UC1", "--npy")
     assert result.exit_code == 0, result.output
     (mcap_file,) = out_bag.glob("*.mcap")
     with open(mcap_file, "rb") as stream:
@@ -188,7 +191,13 @@ def test_mcap_output_reads_with_the_mcap_library(bags, tmp_path):
     assert [name for name, _ in by_topic["/recsm/disparity"]] == ["stereo_msgs/msg/DisparityImage"] * FRAMES
     assert [t for _, t in by_topic["/recsm/disparity"]] == [stamp_ns(i) for i in range(FRAMES)]
     assert len(by_topic["/recsm/depth"]) == FRAMES
-    assert read_topic(out_bag, "/recsm/depth")[0][1].encoding == "16UC1"
+    depth = read_topic(out_bag, "/recsm/depth")
+    assert depth[0][1].encoding == "16UC1"
+    for index in (0, FRAMES - 1):  # the millimetres themselves, against the disparity they come from
+        millimetres = np.frombuffer(depth[index][1].data.tobytes(), "<u2").reshape(H, W)
+        disparity = np.load(tmp_path / "run" / "npy" / f"{index:06d}.npy")
+        expected = np.where(disparity > 1e-3, np.rint(np.clip(FX * BASELINE / np.maximum(disparity, 1e-3) * 1000, 0, 65535)), 0)
+        assert np.abs(millimetres.astype(np.int64) - expected.astype(np.int64)).max() <= 1
 
 
 def test_list_topics_names_the_stereo_pair(bags):
@@ -413,3 +422,50 @@ def test_min_confidence_in_the_output_bag_marks_disparity_depth_and_points(clip,
         kept_with_depth = ~dropped & np.isfinite(expected)
         assert cloud.width == len(points) == int(kept_with_depth.sum())
         np.testing.assert_allclose(np.sort(points["z"]), np.sort(expected[kept_with_depth]), rtol=1e-4)
+
+
+def test_mcap_input_gives_the_same_disparities_as_sqlite3_and_ros1(clip, bags, tmp_path):
+    """The README's promise: the storage a bag was recorded in changes nothing."""
+    builder = BagBuilder(2)
+    mcap = builder.write(tmp_path / "stereo_mcap", builder.stereo_messages(clip), storage="mcap")
+    assert list(mcap.glob("*.mcap"))
+    outputs = {}
+    for name, bag in (("mcap", mcap), ("sqlite3", bags[2]), ("ros1", bags[1])):
+        result = run(BUNDLE, "--bag", bag, "--out", tmp_path / name, "--npy", "--threads", "1")
+        assert result.exit_code == 0, result.output
+        outputs[name] = [np.load(tmp_path / name / "npy" / f"{i:06d}.npy").tobytes() for i in range(FRAMES)]
+    assert outputs["mcap"] == outputs["sqlite3"] == outputs["ros1"]
+
+
+@pytest.mark.parametrize("option, value", [("--preview", None), ("--out-bag", "out.bag")])
+def test_resume_refuses_what_cannot_be_continued_before_anything_is_written(bags, tmp_path, option, value):
+    extra = [option] if value is None else [option, tmp_path / value]
+    result = run(BUNDLE, "--bag", bags[1], "--out", tmp_path / "run", "--resume", *extra)
+    assert result.exit_code == 1 and "cannot be continued" in result.output, result.output
+    assert not (tmp_path / "run").exists() and not (tmp_path / "out.bag").exists()
+
+
+def test_kill_9_while_writing_an_output_bag_leaves_nothing_at_its_path_and_a_rerun_writes_it_whole(clip, tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    from .processes import cli_process
+
+    builder = BagBuilder(1)
+    long_clip = generate_clip(78, H, W, 60)
+    bag = builder.write(tmp_path / "long.bag", builder.stereo_messages(long_clip, info=False))
+    target = tmp_path / "results.bag"
+    child = cli_process([BUNDLE, "--bag", bag, "--out", tmp_path / "run", "--threads", "1", "--out-bag", target],
+                        stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not (tmp_path / "run" / "disp").is_dir() or len(list((tmp_path / "run" / "disp").glob("*.png"))) < 5:
+        assert child.poll() is None and time.time() < deadline, "the run ended before the kill"
+        time.sleep(0.01)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert not target.exists()
+    result = run(BUNDLE, "--bag", bag, "--out", tmp_path / "again", "--threads", "1", "--out-bag", target)
+    assert result.exit_code == 0, result.output
+    assert len(read_topic(target, "/recsm/disparity")) == 60
+    assert not list(tmp_path.glob(".results.bag.*.partial"))  # the killed run's leftover is gone

@@ -58,7 +58,8 @@ def test_full_run_in_each_layout_with_ground_truth(tiny_bundle, inputs, tmp_path
     stats = json.loads((out / "stats.json").read_text())
     assert stats["frames"] == 4 and stats["runner"]["keyframes"] == 1
     # With a confidence (the tiny bundle has one), the area of each frame's sparsification curve too.
-    assert stats["metrics"]["frames_scored"] == 4 and set(stats["metrics"]["mean"]) == {"epe", "d1", "bad3", "tepe", "ause"}
+    assert stats["metrics"]["frames_scored"] == 4 and set(stats["metrics"]["mean"]) == {"epe", "d1", "bad3", "tepe", "ause",
+                                                                                            "sparsification_area"}
     assert "EPE" in result.output and "D1" in result.output
     preview = cv2.VideoCapture(str(out / "preview.mp4"))
     ok, frame = preview.read()

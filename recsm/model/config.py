@@ -226,7 +226,7 @@ _PRESETS: dict[str, RecSMConfig] = {
         dom_channels=32,
         dom_stride=1,
         keyframe_channels=64,
-        confidence_channels=32,
+        confidence_channels=16,
     ),
     # Sized for a 2-core CPU: the DOM at 1/4 with convex upsampling, four of its six blocks on the image
     # alone, once per frame (see dom.py). SCS 2 and 3 search a half and a quarter of SCS 1's range and
@@ -238,13 +238,13 @@ _PRESETS: dict[str, RecSMConfig] = {
     # without it, where it would amplify a seed difference (docs/design.md).
     "lite": RecSMConfig(preset="lite", aggregation_channels=(32, 16), dom_stride=4, dom_upsample="convex",
                         dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                        upsample_guidance=2.0, upsample_photometric=32.0, confidence_channels=16),
+                        upsample_guidance=2.0, upsample_photometric=32.0, confidence_channels=8),
     # lite with ImageNet-trained features (docs/design.md, issue 37): the first five blocks of EfficientNet-Lite0 on
     # the half-size image give 1/4, 1/8 and 1/16 for about 0.4x the lite pyramid's time; the rest is lite's, so
     # a run can start from the shipped lite weights (every module but the features) and the trunk's ImageNet weights.
     "cpu": RecSMConfig(preset="cpu", backbone=BackboneConfig(trunk="lite0"), aggregation_channels=(32, 16), dom_stride=4,
                        dom_upsample="convex", dom_dilations=(1, 2, 4, 8, 2, 1), dom_image_blocks=4, recursion_state="coarse",
-                       upsample_guidance=2.0, upsample_photometric=32.0, confidence_channels=16),
+                       upsample_guidance=2.0, upsample_photometric=32.0, confidence_channels=8),
     # The smallest network that still runs every module; for tests.
     "tiny": RecSMConfig(
         preset="tiny",

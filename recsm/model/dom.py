@@ -115,14 +115,17 @@ class DOM(nn.Module):
         return DOMFrame(left, right, image_features, upsample_bias, match_left, match_right)
 
     # No forward(): the model calls refine() once per SCS and add_residual() once or twice on its result.
-    def refine(self, estimate: MREMOutput, frame: DOMFrame) -> tuple[torch.Tensor, torch.Tensor]:
+    def refine(self, estimate: MREMOutput, frame: DOMFrame, keep: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """estimate: the MREM's output; frame: from prepare().
-        Returns the residual at the DOM's scale and the features it came from."""
+        Returns the residual at the DOM's scale and the features it came from. `keep`, a dict, receives the
+        photometric difference the DOM read (left - right warped by the estimate) under "photometric"."""
         d = self._estimate_at_dom_scale(estimate)
         inputs = [d / self.max_disparity]
         if frame.image_features is None:
             inputs.append(frame.left)
         inputs.append(frame.left - warp_horizontal(frame.right, d.detach()))
+        if keep is not None:
+            keep["photometric"] = inputs[-1]
         x = self.head(torch.cat(inputs, dim=1))
         if frame.image_features is not None:
             x = x + frame.image_features
@@ -130,17 +133,13 @@ class DOM(nn.Module):
         return self.residual(features), features
 
     def add_residual(self, estimate: MREMOutput, refined: tuple[torch.Tensor, torch.Tensor], frame: DOMFrame, sharp: bool,
-                     shown: bool = False, keep_logits: dict | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                     shown: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """relu(MREM estimate + DOM residual) at full resolution; `sharp` picks convex over bilinear
         upsampling when the DOM has an upsampler (the model uses it where an output leaves the graph).
 
         With `shown` (sharp, and the photometric term on) returns (state, shown): the same coarse estimate
-        upsampled without the photometric term, the recursion's next state, and with it, what a user sees.
-        `keep_logits`, a dict, receives under "upsample" the convex upsampler's weight logits that made the last
-        output returned (the confidence head brings its map to full resolution with them), None without them."""
+        upsampled without the photometric term, the recursion's next state, and with it, what a user sees."""
         residual, features = refined
-        kept = keep_logits if keep_logits is not None else {}
-        kept["upsample"] = None
         if shown and not (sharp and frame.match_left is not None):
             raise ValueError("add_residual: a shown output differs from the state only with sharp=True and the photometric term on")
         if estimate.coarse_state and estimate.stride == self.stride:
@@ -149,20 +148,17 @@ class DOM(nn.Module):
             if sharp and self.upsampler is not None:
                 logits = self.upsampler.logits(features, frame.upsample_bias)
                 state = F.relu(self.upsampler.combine(coarse, logits))
-                kept["upsample"] = logits
                 if not shown:
                     return state
                 # Scored at half resolution: as good as full resolution on the dev clips, a quarter of the work.
                 costs = match_costs(coarse, frame.match_left, frame.match_right, self.stride, self.stride // 2,
                                     self.upsample_photometric)
-                kept["upsample"] = logits + costs
-                return state, F.relu(self.upsampler.combine(coarse, kept["upsample"]))
+                return state, F.relu(self.upsampler.combine(coarse, logits + costs))
             return F.relu(upsample_disparity(coarse, self.stride))
         if frame.match_left is not None:
             raise ValueError("upsample_photometric scores whole disparities: it needs the coarse recursion state at the DOM's stride")
         if sharp and self.upsampler is not None:
-            kept["upsample"] = self.upsampler.logits(features, frame.upsample_bias)
-            return F.relu(estimate.disparity + self.upsampler.combine(residual, kept["upsample"]))
+            return F.relu(estimate.disparity + self.upsampler(residual, features, frame.upsample_bias))
         if estimate.stride == self.stride:
             # Both residuals live at one scale and upsampling is linear: add them first, upsample once.
             return F.relu(estimate.context + upsample_disparity(estimate.residual + residual, self.stride))

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
-from .confidence import ConfidenceHead, ConfidenceInputs, at_dom_scale, fine_cues
+from .confidence import ConfidenceHead, ConfidenceInputs, at_dom_scale
 from .correlation import CorrelationBand, row_correlation
 from .dom import DOM
 from .extractor import FeaturePyramid
@@ -47,10 +47,7 @@ class StepResult:
     state: torch.Tensor  # [B,1,H,W] px: the disparity the next frame's step takes as prev_disp
     shown: torch.Tensor  # [B,1,H,W] px: the disparity a user sees (state itself unless the config sets the photometric term)
     confidence: torch.Tensor | None = None  # [B,1,H,W] in 0..1: P(shown within KITTI's rule); None without a head
-    # What the confidence head read (ConfidenceInputs) and the upsampler's logits: kept for training the head.
-    confidence_inputs: ConfidenceInputs | None = None
-    upsample_logits: torch.Tensor | None = None
-    fine_cues: torch.Tensor | None = None
+    confidence_inputs: ConfidenceInputs | None = None  # what the head read: kept for training it
 
 
 class RecSM(nn.Module):
@@ -139,13 +136,13 @@ class RecSM(nn.Module):
         for index, mrem in enumerate(self.mrems[:k]):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
             first = out if first is None else first
-            refined = self.dom.refine(out, dom_frame)
             last = index == k - 1
             kept = {} if last and self.confidence_head is not None else None
+            refined = self.dom.refine(out, dom_frame, keep=kept)
             if last and split:
-                context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True, keep_logits=kept)
+                context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
             else:
-                context = self.dom.add_residual(out, refined, dom_frame, sharp=last, keep_logits=kept)
+                context = self.dom.add_residual(out, refined, dom_frame, sharp=last)
             if keep_branches:
                 # Every SCS is supervised as the graph of its K would emit it: sharp-upsampled, state and shown.
                 if last:
@@ -157,13 +154,11 @@ class RecSM(nn.Module):
                 stages.scs.append(SCSOutput(branches=out.branches, mrem=out.disparity, dom=emitted, shown=emitted_shown))
         result = StepResult(context, context if shown is None else shown)
         if kept is not None:
-            result.confidence_inputs = self._confidence_inputs(first, out, refined, dom_frame, context)
-            result.upsample_logits = None if kept["upsample"] is None else kept["upsample"].detach()
-            result.fine_cues = fine_cues(result.shown.detach(), context.detach(), left_n, right_n)
-            result.confidence = self.confidence_head(result.confidence_inputs, result.fine_cues, result.upsample_logits)
+            result.confidence_inputs = self._confidence_inputs(first, out, refined, kept["photometric"], context)
+            result.confidence = self.confidence_head(result.confidence_inputs)
         return result, stages
 
-    def _confidence_inputs(self, first, last, refined, frame, state) -> ConfidenceInputs:
+    def _confidence_inputs(self, first, last, refined, photometric, state) -> ConfidenceInputs:
         """What the confidence head reads of this step (confidence.py), detached: the head never moves the disparity."""
         stride = self.dom.stride
         residual, features = refined
@@ -173,7 +168,7 @@ class RecSM(nn.Module):
             estimate=at_dom_scale(state, coarse, last.stride, stride).detach(),
             mrem_input=at_dom_scale(last.context, last.context_coarse, last.stride, stride).detach(),
             frame_input=at_dom_scale(first.context, first.context_coarse, first.stride, stride).detach(),
-            left=frame.left.detach(), right=frame.right.detach(), max_disparity=self.cfg.max_disparity / stride)
+            photometric=photometric.detach(), max_disparity=self.cfg.max_disparity / stride)
 
     def _check_k(self, k: int | None) -> int:
         if k is None:

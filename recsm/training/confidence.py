@@ -3,8 +3,7 @@
 The network's weights are loaded and never change, so the shipped disparity stays byte for byte what it was.
 Each generated clip is run once in closed loop, as deployed (the keyframe path on frame 0, then the step
 fed its own state, K drawn per clip from `k_cycle`), and what the head reads is cached: its inputs at the
-DOM's scale, the shown output's convex-upsampling weights (uint8), the full-resolution cue and the target,
-whether the shown disparity is within KITTI's rule. Occluded pixels count: the generators' disparity is
+DOM's scale and the target at full resolution, whether the shown disparity is within KITTI's rule. Occluded pixels count: the generators' disparity is
 dense, and real ground truth scores them too. Training then only runs the head, so it fits two cores;
 the cache makes a rerun of the same command resume where it stopped (clips already cached are read back).
 
@@ -50,7 +49,7 @@ class ConfidenceTrainConfig:
     width: int = 512
     flying_fraction: float = field(default=0.75, metadata={"help": "share of flying-objects clips; the rest are road scenes"})
     k_cycle: tuple[int, ...] = field(default=(3, 3, 1, 3, 2), metadata={"help": "K of clip i is k_cycle[i % len]"})
-    channels: int = field(default=16, metadata={"help": "the head's width (RecSMConfig.confidence_channels)"})
+    channels: int = field(default=8, metadata={"help": "the head's width (RecSMConfig.confidence_channels)"})
     # Every frame runs (the closed loop needs it); frame i of clip j is cached when (i + j) % cache_every == 0: neighbouring
     # frames are much alike, so more clips at the same memory teach more.
     cache_every: int = field(default=1, metadata={"help": "cache every Nth frame of a clip (staggered across clips)"})
@@ -74,8 +73,6 @@ class ConfidenceTrainConfig:
 @dataclass
 class ClipCache:
     cues: torch.Tensor  # [N, C, h, w] float16
-    weights: torch.Tensor | None  # [N, 9, f*f, h, w] uint8 (x255), None without a convex upsampler
-    fine: torch.Tensor  # [N, len(FINE_CUES), H, W] float16
     correct: torch.Tensor  # [N, 1, H, W] bool
     mask: torch.Tensor  # [N, 1, H, W] bool: pixels with a true disparity
 
@@ -109,49 +106,35 @@ def correct_pixels(shown: np.ndarray, gt: np.ndarray) -> np.ndarray:
 @torch.no_grad()
 def cache_clip(model: RecSM, clip: StereoClip, k: int, path: Path, keep=lambda index: True) -> None:
     """Closed loop over the clip; what the head reads of each frame `keep` selects, written whole to `path` (.npz)."""
-    cues, weights, fine, correct, mask, state = [], [], [], [], [], None
+    cues, correct, mask, state = [], [], [], None
     for index, (left, right) in enumerate(zip(clip.left, clip.right)):
         result = model.step(to_tensor(left), to_tensor(right), state, k=None if state is None else k)
         state = result.state
         if not keep(index):
             continue
-        cues.append(cue_maps(result.confidence_inputs, result.fine_cues)[0].half().numpy())
-        if result.upsample_logits is not None:
-            b, _, h, w = result.upsample_logits.shape
-            soft = torch.softmax(result.upsample_logits.view(b, 9, -1, h, w), dim=1)[0]
-            weights.append(torch.round(soft * 255).to(torch.uint8).numpy())
-        fine.append(result.fine_cues[0].half().numpy())
+        cues.append(cue_maps(result.confidence_inputs)[0].half().numpy())
         gt = clip.disparity[index]
         shown = result.shown[0, 0].numpy()
         correct.append(correct_pixels(shown, gt)[None])
         mask.append((np.isfinite(gt) & (gt > 0))[None])
-    arrays = {"cues": np.stack(cues), "fine": np.stack(fine), "correct": np.stack(correct), "mask": np.stack(mask)}
-    if weights:
-        arrays["weights"] = np.stack(weights)
+    arrays = {"cues": np.stack(cues), "correct": np.stack(correct), "mask": np.stack(mask)}
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
     np.savez(tmp, **arrays)
     os.replace(tmp, path)
 
 
 def load_cache(paths: list[Path]) -> ClipCache:
-    parts = {"cues": [], "weights": [], "fine": [], "correct": [], "mask": []}
+    parts = {"cues": [], "correct": [], "mask": []}
     for path in paths:
         with np.load(path) as data:
             for name in parts:
-                if name in data:
-                    parts[name].append(torch.from_numpy(data[name]))
-    return ClipCache(torch.cat(parts["cues"]), torch.cat(parts["weights"]) if parts["weights"] else None, torch.cat(parts["fine"]),
-                     torch.cat(parts["correct"]), torch.cat(parts["mask"]))
+                parts[name].append(torch.from_numpy(data[name]))
+    return ClipCache(torch.cat(parts["cues"]), torch.cat(parts["correct"]), torch.cat(parts["mask"]))
 
 
 def head_probability(model: RecSM, cache: ClipCache, index: torch.Tensor) -> torch.Tensor:
     head = model.confidence_head
-    weights = None
-    if cache.weights is not None:
-        weights = cache.weights[index].float()
-        weights = weights / weights.sum(dim=1, keepdim=True).clamp_min(1.0)
-    coarse = head.coarse_logit(cache.cues[index].float())
-    return head.full_resolution(coarse, cache.fine[index].float(), upsample_weights=weights)
+    return head.full_resolution(head.coarse_logit(cache.cues[index].float()))
 
 
 def held_out_figures(model: RecSM, cache: ClipCache) -> dict:

@@ -83,6 +83,9 @@ def bundle_readme(manifest: Manifest) -> str:
                   "step's `prev_disp`\n(the runner does). `disp` is what to show: the same estimate with a photometric "
                   "term that settles each\ndepth edge by the right view, kept out of the recursion because there it "
                   "would amplify noise.") if manifest.separate_state else ""
+    confidence_text = ("\nThe last output, `confidence`, is the probability in 0..1 that `disp` at each pixel is within KITTI's "
+                       "rule\n(error <= 3 px or <= 5 %): keep the pixels above a threshold, mark the others invalid "
+                       "(`runner.confidence`).") if manifest.has_confidence else ""
     refused_text = "".join(f"\n- refused: {c['provider']} ({c['precision']}): {c['refused_because']}" for c in refused)
     return f"""# RecSM bundle
 
@@ -94,7 +97,7 @@ Weights: {trained}. Opset {manifest.opset}. Input size: {size}.
 {graphs}
 
 Inputs: RGB (not BGR), float32 in 0..255, NCHW, rectified; normalisation happens inside the graphs.
-Output: left-view disparity in pixels.{state_text}
+Output: left-view disparity in pixels.{state_text}{confidence_text}
 
 ## Run it (numpy + onnxruntime only)
 
@@ -102,13 +105,14 @@ Output: left-view disparity in pixels.{state_text}
 from runner import StreamRunner          # this folder's runner.py, a copy of recsm_export/runtime/runner.py
 runner = StreamRunner.open(".")          # verifies every file's sha256 first
 disp = runner.step(left_rgb, right_rgb)  # HxWx3 uint8 -> HxW float32 pixels; state is kept inside
+trust = runner.confidence                # HxW float32 in 0..1 (None for bundles without one)
 runner.reset()                           # e.g. after a scene cut; the next frame runs init.onnx
 
 from recsm_depth import depth_from_disparity, point_cloud   # metres and point clouds, numpy only
 depth_m = depth_from_disparity(disp, fx, baseline)          # fx: rectified px; baseline: metres; 0 = invalid
 ```
 
-`runner.py` needs `recsm_providers.py` (the execution providers it may use) and `recsm_manifest.py` (the\nmanifest's reader; `docs/bundle-format.md` in recsm-deploy documents every field) beside it.
+`runner.py` needs the `recsm_*.py` files beside it: the runtime's other modules (`recsm_providers.py` the\nexecution providers it may use, `recsm_manifest.py` the manifest's reader; `docs/bundle-format.md` in recsm-deploy\ndocuments every field).
 
 ## Sessions the runner picks from (fastest first; `StreamRunner.open(".", precision="int8")` names one)
 

@@ -33,7 +33,13 @@ class Sparsification:
 
     @property
     def ause(self) -> float:
+        """The area between this curve and the oracle's: 0 for a perfect ranking."""
         return float(np.trapezoid(self.d1 - self.oracle, self.fractions))
+
+    @property
+    def area(self) -> float:
+        """The area under the curve itself (AUSC): lower is better, the oracle's is the floor."""
+        return float(np.trapezoid(self.d1, self.fractions))
 
     def d1_at(self, fraction: float) -> float:
         return float(np.interp(fraction, self.fractions, self.d1))
@@ -43,7 +49,7 @@ class Sparsification:
 
     def to_dict(self) -> dict:
         return {"fractions": self.fractions.tolist(), "d1": self.d1.tolist(), "oracle": self.oracle.tolist(),
-                "ause": self.ause, "pixels": self.pixels}
+                "ause": self.ause, "area": self.area, "pixels": self.pixels}
 
 
 def _kept_error_rate(wrong_sorted: np.ndarray, fractions: np.ndarray) -> np.ndarray:

@@ -73,7 +73,8 @@ class GroundTruthScorer:
             prev_disp, (prev_gt, prev_valid) = self.previous
             row["tepe"] = metrics.tepe(prev_disp, disparity, prev_gt, gt, prev_valid, valid)
         if confidence is not None and valid.any():
-            row["ause"] = sparsification(confidence, disparity, gt, valid).ause
+            curve = sparsification(confidence, disparity, gt, valid)
+            row["ause"], row["sparsification_area"] = curve.ause, curve.area
         if kept is not None and valid.any():
             row["density_kept"] = float(kept[valid].mean())
             row["d1_kept"] = metrics.d1(disparity, gt, valid & kept) if (valid & kept).any() else float("nan")
@@ -82,7 +83,7 @@ class GroundTruthScorer:
 
     def summary(self) -> dict:
         scored = [r for r in self.rows if r.get("gt", True) is not None]
-        keys = ("epe", "d1", "bad3", "tepe", "ause", "d1_kept", "density_kept")
+        keys = ("epe", "d1", "bad3", "tepe", "ause", "sparsification_area", "d1_kept", "density_kept")
         def mean_of(key):
             values = [r[key] for r in scored if key in r and r[key] is not None and np.isfinite(r[key])]
             return float(np.mean(values)) if values else float("nan")

@@ -216,7 +216,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
         reader.stopping.set()
         writer.jobs.put(END)
         writer.join()
-        reader.join(1.0 if source.live else None)  # a stalled camera's read may hold it: it is a daemon thread
+        reader.join(0.3 if source.live else None)  # a stalled camera's read may hold it: a daemon thread, left
     seconds = time.perf_counter() - started
     for error in (writer.error, reader.error):
         if error is not None:
