@@ -192,11 +192,13 @@ def test_a_fifo_nobody_writes_to_is_refused_within_the_timeout_and_ctrl_c_ends_t
     assert child.returncode != 0 and time.time() - started < 3
 
 
-def test_resume_of_a_live_camera_is_refused_in_one_line(camera, tmp_path):
+def test_resume_of_a_live_camera_is_refused_in_one_line_before_the_camera_is_opened(tmp_path):
     from typer.testing import CliRunner
 
     from recsm_export.cli.run import app
 
-    result = CliRunner().invoke(app, [str(BUNDLE), "--camera", camera.url, "--out", str(tmp_path / "out"), "--resume"])
+    started = time.time()  # nothing listens at this address: opening it would take the 10 s timeout
+    result = CliRunner().invoke(app, [str(BUNDLE), "--camera", "http://127.0.0.1:9/none", "--out", str(tmp_path / "out"), "--resume"])
+    assert time.time() - started < 5
     assert result.exit_code == 1 and "a live camera cannot be continued" in result.output, result.output
     assert not (tmp_path / "out").exists()

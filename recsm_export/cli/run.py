@@ -201,6 +201,8 @@ def open_stream_source(command: RunCommand):
     if command.camera is not None:
         if command.out is None:
             raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
+        if command.resume:  # before the device is opened
+            raise RunError("a live camera cannot be continued: --resume is for files and bags (rerun to start again)")
         source = LiveCamera(command.camera)
     elif command.bag is not None or (command.right is None and is_ros_bag(command.video)):
         source = RosBag(command.bag or command.video, command.left_topic, command.right_topic, command.stamp_tolerance_ms)
