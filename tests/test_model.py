@@ -175,6 +175,44 @@ def test_the_confidence_head_reads_the_network_and_never_moves_the_disparity(tin
     assert model.shows_state and reached == head  # the full-resolution cues reach fine_weights though |shown - state| is 0
 
 
+def test_platt_scaling_is_fitted_to_the_outcomes_and_folded_into_the_graph_exactly(tiny_cfg, small_clip):
+    from recsm.training.confidence import ClipCache, fit_logit_scaling
+
+    torch.manual_seed(0)
+    model = RecSM(tiny_cfg).eval()
+    left, right, _ = stereo_batch(small_clip, 1)
+    prev = stereo_batch(small_clip, 0)[2] + 1.5
+    head = model.confidence_head
+    with torch.no_grad():
+        for parameter in head.parameters():
+            parameter.copy_(torch.randn_like(parameter))
+        result = model.step(left, right, prev)
+        cues = cue_maps_of(result).repeat(32, 1, 1, 1)  # the same frame 32 times, each with its own draw of outcomes
+        logit = head.full_resolution_logit(head.coarse_logit(cues))
+    # Outcomes drawn from a known miscalibration of this logit: the fit must find it back.
+    truth_scale, truth_offset = 0.5, -0.7
+    generator = torch.Generator().manual_seed(1)
+    outcomes = torch.rand(logit.shape, generator=generator) < torch.sigmoid(truth_scale * logit + truth_offset)
+    cache = ClipCache(cues.half().float(), outcomes, torch.ones_like(outcomes))
+    with torch.no_grad():
+        logit = head.full_resolution_logit(head.coarse_logit(cache.cues))
+    fit = fit_logit_scaling(model, cache)
+    assert fit["loss_after"] < fit["loss_before"]
+    assert abs(fit["scale"] - truth_scale) < 0.15 and abs(fit["offset"] - truth_offset) < 0.15, fit
+    head.fold_logit_scaling(fit["scale"], fit["offset"])
+    with torch.no_grad():
+        folded = head.full_resolution(head.coarse_logit(cache.cues))
+        after = model.step(left, right, prev)
+    torch.testing.assert_close(folded, torch.sigmoid(fit["scale"] * logit + fit["offset"]), atol=1e-5, rtol=0)
+    assert torch.equal(after.shown, result.shown) and torch.equal(after.state, result.state)
+
+
+def cue_maps_of(result):
+    from recsm.model.confidence import cue_maps
+
+    return cue_maps(result.confidence_inputs)
+
+
 def test_training_forward_returns_every_intermediate(tiny_cfg, small_clip):
     model = RecSM(tiny_cfg).train()
     left, right, disp = stereo_batch(small_clip)

@@ -89,10 +89,20 @@ class ConfidenceHead(nn.Module):
     def coarse_logit(self, cues: torch.Tensor) -> torch.Tensor:
         return self.body(cues)
 
+    def full_resolution_logit(self, coarse: torch.Tensor) -> torch.Tensor:
+        """The coarse logit brought to full resolution (bilinear: a fixed 3x3 convolution and a pixel shuffle)."""
+        return coarse if self.stride == 1 else upsample_bilinear(coarse, self.stride)
+
     def full_resolution(self, coarse: torch.Tensor) -> torch.Tensor:
-        """The coarse logit brought to full resolution (bilinear: a fixed 3x3 convolution and a pixel shuffle) -> probability."""
-        logit = coarse if self.stride == 1 else upsample_bilinear(coarse, self.stride)
-        return torch.sigmoid(logit)
+        return torch.sigmoid(self.full_resolution_logit(coarse))
+
+    @torch.no_grad()
+    def fold_logit_scaling(self, scale: float, offset: float) -> None:
+        """sigmoid(scale * logit + offset) from now on, folded into the last convolution (Platt scaling): the
+        bilinear return is linear, so the graph and its cost stay as they were."""
+        last = self.body[-1]
+        last.weight.mul_(scale)
+        last.bias.mul_(scale).add_(offset)
 
     def forward(self, inputs: ConfidenceInputs) -> torch.Tensor:
         return self.full_resolution(self.coarse_logit(cue_maps(inputs)))

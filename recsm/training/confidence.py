@@ -30,7 +30,8 @@ from recsm.data.flying import generate_flying_clip
 from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, StereoClip, generate_clip
 from recsm.data.texture_bank import TextureBank, ensure_texture_bank
 from recsm.evaluation.closed_loop import to_tensor
-from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint, load_matching_weights, save_checkpoint
+from recsm.model.checkpoint import (SHIPPED_CHECKPOINT, load_checkpoint, load_matching_weights, read_checkpoint_metadata,
+                                    save_checkpoint)
 from recsm.model.confidence import cue_maps
 from recsm.model.network import RecSM
 from recsm.training.synthetic_source import training_seeds
@@ -53,7 +54,11 @@ class ConfidenceTrainConfig:
     # Every frame runs (the closed loop needs it); frame i of clip j is cached when (i + j) % cache_every == 0: neighbouring
     # frames are much alike, so more clips at the same memory teach more.
     cache_every: int = field(default=1, metadata={"help": "cache every Nth frame of a clip (staggered across clips)"})
-    steps: int = 3000
+    steps: int = field(default=3000, metadata={"help": "training steps; 0 keeps the checkpoint's head (it must have one) and only calibrates it"})
+    # Training on a proper scoring rule still leaves the held-out clips' reliability off by a few points (c3: ECE
+    # 0.0525); a scale and an offset of the logit fitted on clips neither trained on nor held out correct that.
+    calibration_clips: int = field(default=32, metadata={"help": "generated clips, neither training nor held-out, on which the "
+                                                                 "logit's scale and offset are fitted (Platt scaling); 0: none"})
     batch_frames: int = 8
     lr: float = 2e-3
     seed: int = 47
@@ -66,8 +71,8 @@ class ConfidenceTrainConfig:
             raise ValueError(f"k_cycle must name Ks >= 1, got {self.k_cycle}")
         if not 0 <= self.flying_fraction <= 1:
             raise ValueError(f"flying_fraction must be in [0, 1], got {self.flying_fraction}")
-        if self.channels < 1 or self.steps < 1 or self.batch_frames < 1 or self.cache_every < 1:
-            raise ValueError("channels, steps and batch_frames must be positive")
+        if self.channels < 1 or self.steps < 0 or self.batch_frames < 1 or self.cache_every < 1 or self.calibration_clips < 0:
+            raise ValueError("channels, batch_frames and cache_every must be positive, steps and calibration_clips not negative")
 
 
 @dataclass
@@ -170,22 +175,8 @@ def _cache_clips(model: RecSM, cfg: ConfidenceTrainConfig, bank: TextureBank, se
     return paths
 
 
-def train_confidence(cfg: ConfidenceTrainConfig, log=print) -> dict:
-    torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    model = model_with_head(cfg)
-    bank = TextureBank.load(ensure_texture_bank(cfg.texture_bank, log))
-    train_seeds = training_seeds(cfg.clips, cfg.seed)
-    train_paths = _cache_clips(model, cfg, bank, train_seeds, [None] * cfg.clips, out / "cache", log, cfg.cache_every)
-    flying = math.ceil(cfg.held_out_clips * 3 / 4)
-    held_seeds = list(DEV_FLYING_SEEDS[:flying]) + list(DEV_ROAD_SEEDS[: cfg.held_out_clips - flying])
-    held_kinds = ["flying"] * flying + ["road"] * (cfg.held_out_clips - flying)
-    held_paths = _cache_clips(model, cfg, bank, held_seeds, held_kinds, out / "held-out", log)
-    train_cache, held_cache = load_cache(train_paths), load_cache(held_paths)
-    log(f"cache: {train_cache.cues.shape[0]} training frames, {held_cache.cues.shape[0]} held-out frames")
-
+def train_head(model: RecSM, train_cache: ClipCache, held_cache: ClipCache, cfg: ConfidenceTrainConfig, log) -> list[float]:
+    """AdamW on the head alone, cross-entropy against KITTI's rule on the cached frames; the held-out figures every 250 steps."""
     parameters = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.AdamW(parameters, lr=cfg.lr, weight_decay=1e-4)
     warm = max(1, cfg.steps // 20)  # a short warm-up, then a cosine decay to zero
@@ -211,11 +202,84 @@ def train_confidence(cfg: ConfidenceTrainConfig, log=print) -> dict:
             log(f"step {step}: loss {np.mean(history[-250:]):.4f}, held-out ECE {figures['ece']:.4f}, AUSE {figures['ause']:.4f}, "
                 f"D1 at 85 % {100 * figures['d1_at_85']:.2f} % (all {100 * figures['d1']:.2f} %), {time.time() - started:.0f} s")
     model.confidence_head.eval()
+    return history
+
+
+def fit_logit_scaling(model: RecSM, cache: ClipCache, max_pixels: int = 4_000_000, seed: int = 0) -> dict:
+    """Platt scaling: the scale and offset of the head's logit that minimise the cross-entropy on `cache`'s pixels
+    with a true disparity (a random subset of at most max_pixels), by L-BFGS on the two numbers."""
+    head, logits, outcomes = model.confidence_head, [], []
+    with torch.no_grad():
+        for start in range(0, cache.cues.shape[0], 8):
+            index = torch.arange(start, min(start + 8, cache.cues.shape[0]))
+            logit = head.full_resolution_logit(head.coarse_logit(cache.cues[index].float()))
+            mask = cache.mask[index]
+            logits.append(logit[mask])
+            outcomes.append(cache.correct[index][mask].float())
+    logit, outcome = torch.cat(logits), torch.cat(outcomes)
+    if logit.numel() > max_pixels:
+        chosen = torch.randperm(logit.numel(), generator=torch.Generator().manual_seed(seed))[:max_pixels]
+        logit, outcome = logit[chosen], outcome[chosen]
+    scale, offset = torch.ones((), requires_grad=True), torch.zeros((), requires_grad=True)
+    optimiser = torch.optim.LBFGS([scale, offset], lr=0.5, max_iter=100, line_search_fn="strong_wolfe")
+
+    def closure():
+        optimiser.zero_grad()
+        loss = F.binary_cross_entropy_with_logits(scale * logit + offset, outcome)
+        loss.backward()
+        return loss
+
+    optimiser.step(closure)
+    with torch.no_grad():
+        before = float(F.binary_cross_entropy_with_logits(logit, outcome))
+        after = float(F.binary_cross_entropy_with_logits(scale * logit + offset, outcome))
+    return {"scale": float(scale.detach()), "offset": float(offset.detach()), "pixels": int(logit.numel()), "loss_before": before, "loss_after": after}
+
+
+def train_confidence(cfg: ConfidenceTrainConfig, log=print) -> dict:
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = model_with_head(cfg)
+    carried = read_checkpoint_metadata(cfg.checkpoint)  # the network's provenance travels with its weights
+    if cfg.steps == 0 and json.loads(carried.get("recsm_config", "{}")).get("confidence_channels") != cfg.channels:
+        raise ValueError(f"--steps 0 calibrates the checkpoint's own head, and {cfg.checkpoint} has none of {cfg.channels} channels")
+    bank = TextureBank.load(ensure_texture_bank(cfg.texture_bank, log))
+    flying = math.ceil(cfg.held_out_clips * 3 / 4)
+    held_seeds = list(DEV_FLYING_SEEDS[:flying]) + list(DEV_ROAD_SEEDS[: cfg.held_out_clips - flying])
+    held_kinds = ["flying"] * flying + ["road"] * (cfg.held_out_clips - flying)
+    held_cache = load_cache(_cache_clips(model, cfg, bank, held_seeds, held_kinds, out / "held-out", log))
+    # Training and calibration seeds come from one sequence, so they never overlap (nor meet a held-out seed).
+    seeds = training_seeds(cfg.clips + cfg.calibration_clips, cfg.seed)
+    started, history = time.time(), []
+    if cfg.steps:
+        train_cache = load_cache(_cache_clips(model, cfg, bank, seeds[: cfg.clips], [None] * cfg.clips, out / "cache", log, cfg.cache_every))
+        log(f"cache: {train_cache.cues.shape[0]} training frames, {held_cache.cues.shape[0]} held-out frames")
+        history = train_head(model, train_cache, held_cache, cfg, log)
+        del train_cache
     figures = held_out_figures(model, held_cache)
+    scaling = None
+    if cfg.calibration_clips:
+        calibration_cache = load_cache(_cache_clips(model, cfg, bank, seeds[cfg.clips:], [None] * cfg.calibration_clips,
+                                                    out / "calibration", log, cfg.cache_every))
+        scaling = fit_logit_scaling(model, calibration_cache, seed=cfg.seed)
+        model.confidence_head.fold_logit_scaling(scaling["scale"], scaling["offset"])
+        scaling["held_out_before"] = {"ece": figures["ece"], "ause": figures["ause"], "d1_at_85": figures["d1_at_85"]}
+        figures = held_out_figures(model, held_cache)
+        log(f"calibrated on {calibration_cache.cues.shape[0]} frames: logit x {scaling['scale']:.3f} {scaling['offset']:+.3f}; held-out ECE "
+            f"{scaling['held_out_before']['ece']:.4f} -> {figures['ece']:.4f}, AUSE {scaling['held_out_before']['ause']:.4f} -> {figures['ause']:.4f}")
     target = out / "model.safetensors"
-    save_checkpoint(model, target, {"confidence_train_config": json.dumps(dataclasses.asdict(cfg)),
-                                    "confidence_head": f"trained on a frozen {cfg.checkpoint}; the disparity is the network's, unchanged"})
-    report = {"config": dataclasses.asdict(cfg), "held_out": figures, "seconds": time.time() - started, "checkpoint": str(target)}
+    metadata = {key: value for key, value in carried.items() if key not in ("format", "recsm_config")}
+    if cfg.steps:
+        metadata["confidence_train_config"] = json.dumps(dataclasses.asdict(cfg))
+        metadata["confidence_head"] = "trained by recsm-train-confidence on the frozen network (every other tensor is the checkpoint's, bit for bit)"
+    metadata["confidence_held_out"] = json.dumps({"clips": cfg.held_out_clips, **{k: figures[k] for k in ("ece", "ause", "d1", "d1_at_85")}})
+    if scaling:
+        metadata["confidence_logit_scaling"] = json.dumps({**scaling, "clips": cfg.calibration_clips, "seed": cfg.seed})
+    save_checkpoint(model, target, metadata)
+    report = {"config": dataclasses.asdict(cfg), "held_out": figures, "logit_scaling": scaling, "losses": history[-1:],
+              "seconds": time.time() - started, "checkpoint": str(target)}
     tmp = out / ".report.json.tmp"
     tmp.write_text(json.dumps(report, indent=1))
     os.replace(tmp, out / "report.json")

@@ -93,5 +93,7 @@ class OpenVINOSession:
         """Like InferenceSession.run: outputs in `output_names`' order (all, in the graph's order, for None). Copies:
         the request reuses its buffers on the next run."""
         results = self.request.infer({name: np.ascontiguousarray(value) for name, value in feeds.items()})
-        by_name = {port.get_any_name(): np.array(value, copy=True) for port, value in results.items()}
-        return [by_name[name] for name in (output_names or [p.name for p in self._outputs])]
+        # A port can carry several tensor names (the graph's output and an inner tensor it aliases), and which one
+        # get_any_name() picks changes when compiling: look every name up.
+        by_name = {name: value for port, value in results.items() for name in port.get_names()}
+        return [np.array(by_name[name], copy=True) for name in (output_names or [p.name for p in self._outputs])]
