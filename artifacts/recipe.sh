@@ -123,3 +123,13 @@ kept["config_switched"] = ("upsample_guidance 0 -> 2.0 and upsample_photometric 
 save_checkpoint(model, target, kept)
 print(f"written {target}")
 PY
+
+# The confidence head (session 31, run c3), trained on the frozen network: every other tensor stays the file's, bit for
+# bit. Then (session 32) its logit calibrated by Platt scaling on 32 further generated clips (the training seeds after
+# the 320, neither trained on nor held out). Today's defaults do both in one run (--calibration-clips 32).
+recsm-textures runs/textures
+recsm-train-confidence --out runs/recipe/confidence3 --texture-bank runs/textures --clips 320 --cache-every 2 \
+    --held-out-clips 64 --calibration-clips 0 --checkpoint runs/recipe/recsm-lite.safetensors
+recsm-train-confidence --out runs/recipe/confidence3-calibrated --texture-bank runs/textures --steps 0 --clips 320 \
+    --cache-every 2 --held-out-clips 64 --calibration-clips 32 --checkpoint runs/recipe/confidence3/model.safetensors
+cp runs/recipe/confidence3-calibrated/model.safetensors runs/recipe/recsm-lite.safetensors

@@ -12,15 +12,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
+from machine import cpu_name  # benchmarks/machine.py (the script's folder is on sys.path)
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
 from recsm.model.network import RecSM
 from recsm_export.export.graphs import step_spec
@@ -30,14 +29,6 @@ from recsm_export.files.staging import write_file_atomically
 from recsm_export.runtime.providers import SessionSettings, create_session
 
 
-def cpu_name() -> str:
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def median_ms(run, repeats: int) -> float:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from machine import cpu_name  # benchmarks/machine.py (the script's folder is on sys.path)
 from recsm_export.files.disparity_io import write_kitti_png
 from recsm_export.runtime import FrameGeometry, GraphOutputs, Manifest, StreamRunner, load_manifest, photometric_error
 from recsm_export.runtime.providers import SessionSettings, canonical, create_session
@@ -135,12 +136,6 @@ def memory_growth(bundle: Path, frames: list, k: int, total: int, threads: int) 
     return at_50, rss_mb()
 
 
-def cpu_name() -> str:
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return "unknown CPU"
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from machine import cpu_name  # noqa: E402
 from run import speed_accuracy_plot  # noqa: E402  (the chart's drawing, shared with run.py's --compare)
 
 from recsm.data.aloe import aloe_clip, find_aloe  # noqa: E402
@@ -29,12 +30,6 @@ from recsm_export.runtime import FrameGeometry, load_manifest  # noqa: E402
 from recsm_export.runtime.providers import SessionSettings, create_session, short_name  # noqa: E402
 
 
-def cpu_name() -> str:
-    with open("/proc/cpuinfo") as f:
-        for line in f:
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return "unknown CPU"
 
 
 def block_ms(run, repeats: int) -> float:

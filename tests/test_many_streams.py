@@ -23,7 +23,7 @@ from recsm_export.cli.run import app as run_app
 from recsm_export.fleet.driver import ManyStreamsRequest, run_many
 from recsm_export.fleet.job_lock import LOCK_FILE, JobLock
 from recsm_export.fleet.job_manifest import JOB_FILE
-from recsm_export.fleet.source_list import SourceListError, SourceSpec, read_sources
+from recsm_export.fleet.source_list import SourceListError, read_sources
 from recsm_export.runtime.runner import StreamRunner
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.sources import open_source
@@ -116,7 +116,6 @@ def test_source_list_names_every_source_and_rejects_a_bad_line(sources, tmp_path
 
 
 def test_two_workers_match_single_stream_runs_and_bad_sources_fail_alone(tiny_bundle, sources, tmp_path):
-    import ray
 
     bundle = tiny_bundle.bundle
     specs = read_sources(sources / "list.txt")

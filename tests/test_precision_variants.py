@@ -114,6 +114,12 @@ def test_bf16_on_openvino_is_gated_and_listed_with_its_figures(tmp_path):
     rows = {(r["provider"], r["precision"]): r for r in report.manifest.variants["candidates"]}
     assert set(rows) == {(CPU, "fp32"), (OPENVINO, "fp32"), (OPENVINO, "bf16")}
     bf16 = rows[(OPENVINO, "bf16")]
+    from recsm_export.runtime.openvino_backend import precision_unavailable_reason
+
+    if precision_unavailable_reason("bf16"):  # an AVX2 CPU: refused with the reason, never listed as a copy of fp32
+        assert not bf16["accepted"] and "no bf16 arithmetic" in bf16["refused_because"]
+        assert (OPENVINO, "bf16") not in {(e.provider, e.precision) for e in report.manifest.sessions}
+        return
     assert bf16["hint"] == "bf16" and bf16["accuracy"]["recsm_k1.onnx"]["synthetic_d1_percent"] is not None
     listed = {(e.provider, e.precision) for e in report.manifest.sessions}
     assert ((OPENVINO, "bf16") in listed) == bf16["accepted"]

@@ -164,6 +164,11 @@ def test_where_the_plugin_offers_no_device_openvinos_own_runtime_runs_the_same_g
     assert providers.runtime_name(OPENVINO).startswith("openvino ")
     reference = run(create_session(conv_model))
     for precision, tolerance in (("fp32", 1e-5), ("bf16", 2e-2)):
+        if precision == "bf16" and openvino_backend.precision_unavailable_reason("bf16"):
+            # A CPU without bf16 arithmetic (AVX2 only): OpenVINO would compile f32 under the bf16 name; refused instead.
+            with pytest.raises(RuntimeError, match="no bf16 arithmetic"):
+                create_session(conv_model, SessionSettings(OPENVINO, precision, threads=1))
+            continue
         session = create_session(conv_model, SessionSettings(OPENVINO, precision, threads=1))
         assert isinstance(session, openvino_backend.OpenVINOSession) and session.get_providers() == [OPENVINO]
         assert [(p.name, p.shape) for p in session.get_inputs()] == [("x", [1, 3, 32, 32])]
@@ -177,3 +182,22 @@ def test_where_the_plugin_offers_no_device_openvinos_own_runtime_runs_the_same_g
     assert not state.available and "offers no device" in state.reason and "openvino package is not installed" in state.reason
     with pytest.raises(ProviderUnavailableError, match="not installed"):
         create_session(conv_model, SessionSettings(OPENVINO, "fp32"))
+
+
+def test_a_variant_this_cpu_cannot_compute_is_passed_over_for_the_next_listed_session(monkeypatch):
+    """A bundle exported where OpenVINO's bf16 is native (AVX-512 BF16) lists it first; on a CPU without that arithmetic
+    the runner takes the next listed session and says why, rather than an f32 session under the bf16 name."""
+    from types import SimpleNamespace
+
+    from recsm_export.runtime import openvino_backend, session_choice
+    from recsm_export.runtime.manifest import Session
+
+    monkeypatch.setattr(providers, "_devices", lambda provider: [])  # the plugin sees no device: OpenVINO's own runtime
+    monkeypatch.setattr(openvino_backend, "precision_unavailable_reason",
+                        lambda precision: "" if precision == "fp32" else f"this CPU has no {precision} arithmetic")
+    bundle = SimpleNamespace(sessions=[Session(OPENVINO, "bf16", "bf16"), Session(OPENVINO, "fp32"), Session(providers.CPU, "fp32")])
+    choice = session_choice.choose_session(bundle)
+    assert (choice.settings.provider, choice.precision) == (OPENVINO, "fp32")
+    assert "bf16) not here: this CPU has no bf16 arithmetic" in choice.note
+    with pytest.raises(ValueError, match="no bf16 arithmetic"):
+        session_choice.choose_session(bundle, precision="bf16")

@@ -43,6 +43,18 @@ def unavailable_reason() -> str:
     return ""
 
 
+def precision_unavailable_reason(precision: str) -> str:
+    """"" when this CPU computes `precision` natively in OpenVINO, else why not (a bf16 or fp16 hint on a CPU without
+    that arithmetic is quietly compiled as f32)."""
+    needed = {"bf16": "BF16", "fp16": "FP16"}.get(precision)
+    if needed is None:
+        return ""
+    capabilities = list(_core().get_property("CPU", "OPTIMIZATION_CAPABILITIES"))
+    if needed in capabilities:
+        return ""
+    return f"this CPU has no {precision} arithmetic for OpenVINO (its capabilities: {', '.join(capabilities)}), which would run it as f32"
+
+
 def version() -> str:
     _core()
     return str(_runtime["openvino"].__version__)
@@ -77,6 +89,12 @@ class OpenVINOSession:
         # Names from the ONNX file, read before compiling: what the manifest's ports are checked against.
         self._inputs, self._outputs = _ports(model.inputs), _ports(model.outputs)
         self.compiled = core.compile_model(model, "CPU", config)
+        # OpenVINO takes the hint as a wish: a CPU without bf16 (or fp16) arithmetic compiles f32 and says nothing, and
+        # such a "bf16" session would be listed, gated and timed as a variant it is not.
+        ran = self.compiled.get_property("INFERENCE_PRECISION_HINT")
+        ran = ran.get_type_name() if hasattr(ran, "get_type_name") else str(ran)
+        if ran != HINTS[precision]:
+            raise RuntimeError(f"OpenVINO compiled this {precision} session as {ran}: {precision_unavailable_reason(precision) or 'the hint was not taken'}")
         self.request = self.compiled.create_infer_request()
         self.precision = precision
 

@@ -146,6 +146,12 @@ def status(name: str) -> ProviderStatus:
     return ProviderStatus(provider.name, False, f"not offered by this onnxruntime {ort.__version__} build ({build}); needs {provider.install}")
 
 
+def precision_unavailable_reason(state: ProviderStatus, precision: str) -> str:
+    """"" when an available provider computes `precision` as asked here; else why not. Only OpenVINO's own runtime
+    can tell (it reports the CPU's arithmetic); the other providers refuse an unsupported precision themselves."""
+    return _openvino_backend.precision_unavailable_reason(precision) if state.runtime == "openvino" else ""
+
+
 def table() -> list[ProviderStatus]:
     """Every provider the toolkit knows, in preference order, with its status here."""
     return [status(p.name) for p in PROVIDERS]

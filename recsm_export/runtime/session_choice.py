@@ -49,6 +49,10 @@ def choose_session(manifest: _manifest.Manifest, requested=None, threads: int = 
                              f"(it lists {', '.join(offered)})")
     for entry in candidates:
         state = _providers.status(entry.provider)
+        precision_reason = _providers.precision_unavailable_reason(state, entry.hint or entry.precision) if state.available else ""
+        if precision_reason:  # a variant validated on another CPU, which this one would run as something else
+            skipped.append(f"{entry.provider} ({entry.precision}) not here: {precision_reason}")
+            continue
         if state.available:
             note = "" if not (skipped and listed_by_bundle) else "; ".join(skipped) + f"; running on {entry.provider} ({entry.precision})"
             settings = _providers.SessionSettings(entry.provider, entry.hint or entry.precision, threads, stop_spinning=True)
