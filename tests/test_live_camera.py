@@ -184,6 +184,12 @@ def test_a_fifo_nobody_writes_to_is_refused_within_the_timeout_and_ctrl_c_ends_t
     with pytest.raises(Exception, match="no frame from it"):
         LiveCamera(str(fifo), open_timeout_s=1)
     assert time.time() - started < 10
+    # And the refused open leaves OpenCV usable in this process: an open still blocked in FFmpeg would hold its video
+    # I/O lock, and the next VideoWriter would wait for ever (it did, in the next test file of the same worker).
+    writer_made = threading.Event()
+    threading.Thread(target=lambda: (cv2.VideoWriter(str(tmp_path / "after.mkv"), cv2.VideoWriter_fourcc(*"FFV1"), 10, (64, 32)).release(),
+                                     writer_made.set()), daemon=True).start()
+    assert writer_made.wait(10), "a VideoWriter after the refused open never returned"
     child = cli_process([BUNDLE, "--camera", fifo, "--out", tmp_path / "out"], stderr=subprocess.PIPE, text=True)
     time.sleep(2.0)
     started = time.time()

@@ -103,6 +103,12 @@ def test_openvino_fp32_matches_the_cpu_provider_and_bf16_is_coarser(conv_model):
     exact = create_session(conv_model, SessionSettings("openvino", "fp32", threads=2))
     assert exact.get_providers()[0] == OPENVINO
     assert np.abs(run(exact) - reference).max() < 1e-3 * np.abs(reference).max()
+    from recsm_export.runtime import openvino_backend
+
+    if openvino_backend.precision_unavailable_reason("bf16"):  # no bf16 arithmetic here: refused, not run as fp32
+        with pytest.raises(RuntimeError, match="no bf16 arithmetic"):
+            create_session(conv_model, SessionSettings("openvino", "bf16"))
+        return
     coarse = run(create_session(conv_model, SessionSettings("openvino", "bf16")))
     assert np.abs(coarse - reference).max() > np.abs(run(exact) - reference).max()
 

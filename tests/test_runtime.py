@@ -109,7 +109,7 @@ def test_a_bundle_that_shows_more_than_its_state_feeds_the_state_back(clip, tmp_
         state = result.state
     assert runner.stats.keyframes == 0 and runner.stats.frames == len(clip)
     # The keyframe graph too: its state, not its disp, is what the first step starts from.
-    assert report.manifest.schema_version == 2  # runners that read only schema 1 refuse it
+    assert report.manifest.schema_version == 3 and model.confidence_head is not None  # runners that read only schema 1 refuse it
     runner = StreamRunner.open(report.bundle, consistency_ratio=1e9)
     state = None
     for left, right in zip(clip.left[:3], clip.right[:3]):

@@ -8,6 +8,8 @@ the others as dropped, so the runner always steps on the latest pair and nothing
 
 from __future__ import annotations
 
+import os
+import stat
 import threading
 import time
 
@@ -62,6 +64,12 @@ class LiveCamera(StereoSource):
         worker = threading.Thread(target=open_and_read, daemon=True)
         worker.start()
         worker.join(timeout_s + 2.0)  # OpenCV's own timeouts end most opens first; this ends the ones they cannot
+        if worker.is_alive() and _is_fifo(device):
+            # A thread blocked in FFmpeg's open holds OpenCV's video I/O lock: every later VideoCapture or VideoWriter
+            # of this process would wait on it for ever. A writer that opens and closes the FIFO at once lets that
+            # open return, and FFmpeg then reads an empty stream and gives up.
+            _open_and_close_for_writing(device)
+            worker.join(2.0)
         if worker.is_alive():  # still blocked in FFmpeg: left behind (a daemon thread), the run refused
             return None, None, False
         return opened["capture"], opened["frame"], opened["raw"]
@@ -85,6 +93,20 @@ class LiveCamera(StereoSource):
                     return
         finally:
             self.capture.release()
+
+
+def _is_fifo(device: str) -> bool:
+    try:
+        return stat.S_ISFIFO(os.stat(device).st_mode)
+    except (OSError, ValueError):
+        return False
+
+
+def _open_and_close_for_writing(path: str) -> None:
+    try:
+        os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))  # succeeds because a reader is waiting on it
+    except OSError:
+        pass  # the reader went meanwhile: nothing to release
 
 
 def _fourcc(capture) -> str:
