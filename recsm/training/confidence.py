@@ -6,6 +6,8 @@ fed its own state, K drawn per clip from `k_cycle`), and what the head reads is 
 DOM's scale and the target at full resolution, whether the shown disparity is within KITTI's rule. Occluded pixels count: the generators' disparity is
 dense, and real ground truth scores them too. Training then only runs the head, so it fits two cores;
 the cache makes a rerun of the same command resume where it stopped (clips already cached are read back).
+Last, the logit's scale and offset are fitted on further generated clips (Platt scaling, `calibration_clips`) and
+folded into the head's last convolution, so its probability means what it says on clips like these.
 
 Generated clips only (flying objects painted with photographs and road scenes, both seen through a drawn
 camera rig): real pairs with ground truth are evaluation data. The held-out clips are the dev seeds.

@@ -63,13 +63,15 @@ class LiveCamera(StereoSource):
 
         worker = threading.Thread(target=open_and_read, daemon=True)
         worker.start()
-        worker.join(timeout_s + 2.0)  # OpenCV's own timeouts end most opens first; this ends the ones they cannot
-        if worker.is_alive() and _is_fifo(device):
-            # A thread blocked in FFmpeg's open holds OpenCV's video I/O lock: every later VideoCapture or VideoWriter
-            # of this process would wait on it for ever. A writer that opens and closes the FIFO at once lets that
-            # open return, and FFmpeg then reads an empty stream and gives up.
-            _open_and_close_for_writing(device)
-            worker.join(2.0)
+        try:
+            worker.join(timeout_s + 2.0)  # OpenCV's own timeouts end most opens first; this ends the ones they cannot
+        finally:  # on Ctrl-C too: the process's exit would wait on the same lock
+            if worker.is_alive() and _is_fifo(device):
+                # A thread blocked in FFmpeg's open holds OpenCV's video I/O lock: every later VideoCapture or
+                # VideoWriter of this process would wait on it for ever. A writer that opens and closes the FIFO at
+                # once lets that open return, and FFmpeg then reads an empty stream and gives up.
+                _open_and_close_for_writing(device)
+                worker.join(2.0)
         if worker.is_alive():  # still blocked in FFmpeg: left behind (a daemon thread), the run refused
             return None, None, False
         return opened["capture"], opened["frame"], opened["raw"]
