@@ -1,6 +1,8 @@
 import json
+import os
 import re
 import shutil
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -501,3 +503,29 @@ def test_after_ctrl_c_the_advice_is_what_can_be_done(tiny_bundle, long_video, tm
         assert run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--resume", "--threads", "1").exit_code == 0
     else:
         assert run(tiny_bundle.bundle, "--video", long_video, "--out", out, "--overwrite", "--threads", "1", *extra).exit_code == 0
+
+
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="thread priorities are a POSIX notion")
+@pytest.mark.parametrize("live", [False, True])
+def test_a_files_reader_yields_the_cores_to_inference_and_a_cameras_keeps_up(live, tmp_path):
+    """On two cores the model's thread pool fills, decoding at normal priority stalls the whole pool: a file's or
+    bag's reader runs at the lowest priority; a live camera's must keep its newest frame fresh, so it keeps its own."""
+    from types import SimpleNamespace
+
+    from recsm_export.stream.reader import FrameReader
+    from recsm_export.stream.source import FrameRecord, StereoSource
+
+    seen = []
+
+    class Recording(StereoSource):
+        def __iter__(self):
+            seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+            yield FrameRecord(0, np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4, 3), np.uint8))
+
+    source = Recording()
+    source.live = live
+    reader = FrameReader(source, SimpleNamespace(max_frames=None, calibration=None, queue_size=2), 0)
+    reader.start()
+    reader.join(10)
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    assert seen == [own if live else 19]

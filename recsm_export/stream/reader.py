@@ -9,6 +9,7 @@ import threading
 
 from recsm_export.camera.rectify import Rectifier
 
+from . import side_threads
 from .source import StereoSource
 
 END = object()  # what the reader puts after the last frame
@@ -32,6 +33,8 @@ class FrameReader(threading.Thread):
         self.dropped = 0
 
     def run(self) -> None:
+        if not self.source.live:  # a camera's reader must keep up with the camera, so its newest frame is fresh
+            side_threads.lower_this_threads_priority()
         frames = iter(self.source)
         try:
             for record in frames:

@@ -19,6 +19,9 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff"}
 FOLDER_LAYOUTS = (("left", "right"), ("image_2", "image_3"))
 
 
+DECODER_THREADS = 1  # 0: OpenCV's default (one per core)
+
+
 class _Video:
     def __init__(self, path: Path):
         if not path.exists():
@@ -28,7 +31,9 @@ class _Video:
         if not os.access(path, os.R_OK):
             raise StreamError(f"{path}: not readable (permission denied)")
         self.path = path
-        self.capture = cv2.VideoCapture(str(path))
+        # Decoded on the reader's thread alone (FFmpeg's own threads would run at the main thread's priority; see
+        # side_threads.py), so the decoding waits for the cores inference leaves.
+        self.capture = cv2.VideoCapture(str(path), cv2.CAP_ANY, [cv2.CAP_PROP_N_THREADS, DECODER_THREADS])
         ok, first = self.capture.read() if self.capture.isOpened() else (False, None)
         if not ok or first is None:
             self.capture.release()

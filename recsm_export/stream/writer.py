@@ -15,6 +15,7 @@ import numpy as np
 
 from recsm_export.files.staging import write_file_atomically
 
+from . import side_threads
 from .output_folder import RESUME_FILE, OutputExistsError, ResumeFileError, is_run_output
 from .reader import END
 from .run_identity import identity_differences
@@ -32,6 +33,7 @@ class FrameWriter(threading.Thread):
         self.error: BaseException | None = None
 
     def run(self) -> None:
+        side_threads.lower_this_threads_priority()
         try:
             while True:
                 job = self.jobs.get()
