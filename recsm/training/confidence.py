@@ -37,7 +37,7 @@ from recsm.model.checkpoint import (SHIPPED_CHECKPOINT, load_checkpoint, load_ma
 from recsm.model.confidence import cue_maps
 from recsm.model.network import RecSM
 from recsm.training.synthetic_source import training_seeds
-from recsm_export.metrics.sparsification import calibration, sparsification
+from recsm_export.metrics.sparsification import calibration, d1_ratio, sparsification
 
 
 @dataclass(frozen=True)
@@ -105,11 +105,6 @@ def training_clip(index: int, seed: int, cfg: ConfidenceTrainConfig, bank: Textu
     return seen_by_rig(clip)
 
 
-def correct_pixels(shown: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    error = np.abs(shown - gt)
-    return (error <= 3.0) | (error <= 0.05 * gt)
-
-
 @torch.no_grad()
 def cache_clip(model: RecSM, clip: StereoClip, k: int, path: Path, keep=lambda index: True) -> None:
     """Closed loop over the clip; what the head reads of each frame `keep` selects, written whole to `path` (.npz)."""
@@ -122,7 +117,7 @@ def cache_clip(model: RecSM, clip: StereoClip, k: int, path: Path, keep=lambda i
         cues.append(cue_maps(result.confidence_inputs)[0].half().numpy())
         gt = clip.disparity[index]
         shown = result.shown[0, 0].numpy()
-        correct.append(correct_pixels(shown, gt)[None])
+        correct.append((d1_ratio(shown, gt) <= 1.0)[None])  # KITTI's rule, as recsm-eval and recsm-run --gt score it
         mask.append((np.isfinite(gt) & (gt > 0))[None])
     arrays = {"cues": np.stack(cues), "correct": np.stack(correct), "mask": np.stack(mask)}
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
@@ -139,6 +134,13 @@ def load_cache(paths: list[Path]) -> ClipCache:
     return ClipCache(torch.cat(parts["cues"]), torch.cat(parts["correct"]), torch.cat(parts["mask"]))
 
 
+def frame_batches(cache: ClipCache, size: int = 8):
+    """The cached frames' indices, `size` at a time (the whole cache at full resolution would not fit in memory)."""
+    frames = cache.cues.shape[0]
+    for start in range(0, frames, size):
+        yield torch.arange(start, min(start + size, frames))
+
+
 def head_probability(model: RecSM, cache: ClipCache, index: torch.Tensor) -> torch.Tensor:
     head = model.confidence_head
     return head.full_resolution(head.coarse_logit(cache.cues[index].float()))
@@ -148,8 +150,8 @@ def held_out_figures(model: RecSM, cache: ClipCache) -> dict:
     """ECE (10 bins), AUSE and D1 at 85 % over the held-out frames, pooled."""
     probabilities = []
     with torch.no_grad():
-        for start in range(0, cache.cues.shape[0], 8):
-            probabilities.append(head_probability(model, cache, torch.arange(start, min(start + 8, cache.cues.shape[0]))))
+        for index in frame_batches(cache):
+            probabilities.append(head_probability(model, cache, index))
     conf = torch.cat(probabilities).numpy()
     mask, correct = cache.mask.numpy(), cache.correct.numpy()
     cal = calibration(conf[mask], correct[mask])
@@ -212,8 +214,7 @@ def fit_logit_scaling(model: RecSM, cache: ClipCache, max_pixels: int = 4_000_00
     with a true disparity (a random subset of at most max_pixels), by L-BFGS on the two numbers."""
     head, logits, outcomes = model.confidence_head, [], []
     with torch.no_grad():
-        for start in range(0, cache.cues.shape[0], 8):
-            index = torch.arange(start, min(start + 8, cache.cues.shape[0]))
+        for index in frame_batches(cache):
             logit = head.full_resolution_logit(head.coarse_logit(cache.cues[index].float()))
             mask = cache.mask[index]
             logits.append(logit[mask])
