@@ -166,7 +166,7 @@ def test_where_the_plugin_offers_no_device_openvinos_own_runtime_runs_the_same_g
     assert openvino_backend.unavailable_reason() == ""  # the openvino extra (installed by the test command) brings it
     monkeypatch.setattr(providers, "_devices", lambda provider: [])  # the plugin as on that CPU: registered, no device
     state = providers.status(OPENVINO)
-    assert state.available and state.runtime == "openvino" and "offers no device" in state.reason
+    assert state.available and state.runtime == "openvino" and "OpenVINO's own runtime runs it" in state.reason
     assert providers.runtime_name(OPENVINO).startswith("openvino ")
     reference = run(create_session(conv_model))
     for precision, tolerance in (("fp32", 1e-5), ("bf16", 2e-2)):
@@ -185,9 +185,27 @@ def test_where_the_plugin_offers_no_device_openvinos_own_runtime_runs_the_same_g
             assert error > 1e-4
     monkeypatch.setattr(openvino_backend, "unavailable_reason", lambda: "the openvino package is not installed")
     state = providers.status(OPENVINO)
-    assert not state.available and "offers no device" in state.reason and "openvino package is not installed" in state.reason
+    assert not state.available and "onnxruntime_ep_openvino" in state.reason and "openvino package is not installed" in state.reason
     with pytest.raises(ProviderUnavailableError, match="not installed"):
         create_session(conv_model, SessionSettings(OPENVINO, "fp32"))
+
+
+@pytest.mark.parametrize("vendor, vendor_id, reason", [
+    ("AMD", 0x1022, "onnxruntime_ep_openvino offers Intel hardware only, and this machine has AMD CPU"),
+    ("Intel", 0x8086, "onnxruntime_ep_openvino is registered but offers no device here")])
+def test_why_the_plugin_offers_no_device_names_the_machines_hardware(monkeypatch, vendor, vendor_id, reason):
+    """The plugin matches Intel hardware only (an AMD EPYC gets no device from it): the provider table says so
+    rather than leaving the user to guess, and says OpenVINO's own runtime stands in."""
+    from types import SimpleNamespace
+
+    from recsm_export.runtime import openvino_backend
+
+    cpu = SimpleNamespace(ep_name="CPUExecutionProvider", device=SimpleNamespace(vendor=vendor, vendor_id=vendor_id, type=SimpleNamespace(name="CPU")))
+    monkeypatch.setattr(providers.ort, "get_ep_devices", lambda: [cpu])
+    monkeypatch.setattr(providers, "_register_plugin", lambda provider: "")  # registered, as with the openvino extra
+    monkeypatch.setattr(openvino_backend, "unavailable_reason", lambda: "")
+    state = providers.status(OPENVINO)
+    assert state.reason.startswith(reason) and state.reason.endswith("OpenVINO's own runtime runs it"), state.reason
 
 
 def test_a_variant_this_cpu_cannot_compute_is_passed_over_for_the_next_listed_session(monkeypatch):

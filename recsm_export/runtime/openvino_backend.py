@@ -1,10 +1,11 @@
 """OpenVINO's own runtime as a session backend, for the CPUs where ONNX Runtime's OpenVINO plugin offers no device.
 
-On some CPUs (an AMD EPYC with AVX-512 BF16 and no AMX, measured) the onnxruntime-ep-openvino plugin registers
-but enumerates no device, while OpenVINO's runtime (PyPI `openvino`) sees the CPU and runs the same ONNX files,
-bf16 included. `OpenVINOSession` compiles one ONNX file with the precision hint a bundle's session names and
-offers the part of onnxruntime.InferenceSession the toolkit uses (`run`, `get_inputs`, `get_outputs`,
-`get_providers`), so the runner, validation, profiling and the accuracy gate treat it like any session.
+The onnxruntime-ep-openvino plugin registers everywhere but offers a device only for Intel hardware (it matches
+the vendor id), so on an AMD CPU (two AMD EPYCs, measured) it offers none, while OpenVINO's runtime (PyPI
+`openvino`) sees the CPU and runs the same ONNX files, bf16 included where the CPU computes it.
+`OpenVINOSession` compiles one ONNX file with the precision hint a bundle's session names and offers the part of
+onnxruntime.InferenceSession the toolkit uses (`run`, `get_inputs`, `get_outputs`, `get_providers`), so the runner,
+validation, profiling and the accuracy gate treat it like any session.
 
 `openvino` is imported by name when first needed: a bundle carries this file, and a machine without the
 package never loads it.

@@ -124,6 +124,23 @@ def _devices(provider: ProviderSpec) -> list:
     return [d for d in ort.get_ep_devices() if d.ep_name == provider.name]
 
 
+INTEL_VENDOR_ID = 0x8086  # the OpenVINO plugin offers a device only for hardware of this vendor
+
+
+def _no_device_reason(provider: ProviderSpec) -> str:
+    """Why a registered plugin offers no device: for OpenVINO's, because it matches Intel hardware only."""
+    generic = f"{provider.plugin} is registered but offers no device here"
+    try:
+        hardware = {(d.device.vendor_id, d.device.type.name, d.device.vendor or f"vendor {d.device.vendor_id:#06x}")
+                    for d in ort.get_ep_devices()}
+    except Exception:  # an onnxruntime whose device records differ: the plain reason
+        return generic
+    if provider.name == "OpenVINOExecutionProvider" and hardware and all(v != INTEL_VENDOR_ID for v, _, _ in hardware):
+        named = ", ".join(sorted({f"{vendor} {kind}" for _, kind, vendor in hardware}))
+        return f"{provider.plugin} offers Intel hardware only, and this machine has {named}"
+    return generic
+
+
 def status(name: str) -> ProviderStatus:
     """Is this provider usable here, and if not, why."""
     try:
@@ -134,7 +151,7 @@ def status(name: str) -> ProviderStatus:
         reason = _register_plugin(provider)
         if not reason and _devices(provider):
             return ProviderStatus(provider.name, True)
-        reason = reason or f"{provider.plugin} is registered but offers no device here"
+        reason = reason or _no_device_reason(provider)
         native = _openvino_backend.unavailable_reason()
         if not native:  # the plugin cannot, OpenVINO's own runtime can
             return ProviderStatus(provider.name, True, f"{reason}; OpenVINO's own runtime runs it", runtime="openvino")
