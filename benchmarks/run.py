@@ -265,7 +265,7 @@ def ratio_cell(ratio: dict) -> str:
 
 
 def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, pairs: int) -> dict:
-    from stream_throughput import io_bound, io_cpu_ms, memory_growth, paired_throughput
+    from stream_throughput import check_length, memory_growth, model_disparities, paired_throughput
 
     from recsm_export.runtime.runner import load_manifest
     from recsm_export.stream.sources import open_source
@@ -273,10 +273,12 @@ def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, 
     manifest = load_manifest(bundle)
     k = max(manifest.step_graphs)
     frames = [(record.left, record.right) for record in open_source(video)]
-    throughput = paired_throughput(bundle, manifest, video, frames, k, threads, pairs)
-    io = io_cpu_ms(bundle, video, frames, k, threads)
+    check_length(video, len(frames))
+    disparities = model_disparities(bundle, frames, k, threads)
+    cores = threads or os.cpu_count() or 1
+    throughput = paired_throughput(bundle, manifest, video, frames, disparities, k, threads, cores, pairs, {})
     at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)
-    return {"bundle": str(bundle), "k": k, **throughput, **io, **io_bound(io, throughput["bare_fps"], threads),
+    return {"bundle": str(bundle), "k": k, **{key: value for key, value in throughput.items() if key != "rows"},
             "rss_after_50_mb": at_50, "rss_after_n_mb": at_n, "memory_frames": memory_frames, "growth_mb": at_n - at_50}
 
 
@@ -423,6 +425,12 @@ def main() -> None:
     parser.add_argument("--compare", type=Path, action="append", default=[], metavar="CHECKPOINT",
                         help="another checkpoint (e.g. another preset) whose K=3 step is timed in the same rounds and scored on Aloe")
     args = parser.parse_args()
+    if args.stream_bundle:  # before the hour of other benchmarks, not after
+        from stream_throughput import check_length
+
+        from recsm_export.stream.sources import open_source
+
+        check_length(args.video, sum(1 for _ in open_source(args.video)))
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)  # StereoSGBM on the same cores as the graphs
     if args.checkpoint.is_file():

@@ -113,12 +113,33 @@ def test_bad_ground_truth_fails_before_earlier_results_are_replaced(tiny_bundle,
 
 @pytest.mark.parametrize("option, value", [("--max-frames", "0"), ("--max-frames", "-3"), ("--keyframe-every", "0"),
                                            ("--ply-every", "-1"), ("--threads", "-3"), ("--workers", "0"), ("--fit", "stretch"),
-                                           ("--k", "0"), ("--resume-every", "0"), ("--min-confidence", "2")])
+                                           ("--k", "0"), ("--resume-every", "0"), ("--min-confidence", "2"),
+                                           ("--png-compression", "10"), ("--png-compression", "-1")])
 def test_a_bad_option_value_is_a_usage_error(tiny_bundle, inputs, tmp_path, option, value):
     """Issue 36.17: exit 2 for a bad value, as the README promises, before anything is read or written."""
     result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", option, value)
     assert result.exit_code == 2 and option in result.output, result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_png_compression_changes_the_file_size_never_the_pixels(tiny_bundle, inputs, tmp_path):
+    """The default stores the PNGs (the writer's CPU time, docs/experiments.md png-settings); any zlib level gives
+    the same disparity and confidence, and every file stays a PNG a KITTI reader opens."""
+    written = {}
+    for level in (None, "9"):
+        out = tmp_path / f"level-{level}"
+        extra = ["--png-compression", level] if level else []
+        result = run(tiny_bundle.bundle, "--video", inputs / "sbs.mkv", "--out", out, "--confidence", *extra)
+        assert result.exit_code == 0, result.output
+        written[level] = out
+    for folder in ("disp", "confidence"):
+        stored_files, deflated_files = sorted((written[None] / folder).iterdir()), sorted((written["9"] / folder).iterdir())
+        assert [p.name for p in stored_files] == [p.name for p in deflated_files] == [f"{i:06d}.png" for i in range(4)]
+        for stored, deflated in zip(stored_files, deflated_files):
+            pixels = cv2.imread(str(stored), cv2.IMREAD_UNCHANGED)
+            assert pixels.dtype == np.uint16
+            np.testing.assert_array_equal(pixels, cv2.imread(str(deflated), cv2.IMREAD_UNCHANGED))
+            assert stored.stat().st_size >= pixels.nbytes > deflated.stat().st_size  # stored: 2 bytes a pixel and more
 
 
 def _video(path, frames, size=(128, 64), fourcc="FFV1"):

@@ -101,6 +101,9 @@ class RunCommand:
     min_confidence: float = option(0.0, "mark pixels whose confidence is below this invalid in every output (PNG 0, npy NaN, "
                                         "no point, depth 0 / NaN, below the DisparityImage's min_disparity; 0: keep all)",
                                    "--min-confidence", min=0.0, max=1.0)
+    png_compression: int = option(OutputOptions.png_compression, "zlib level of the 16-bit PNGs, 0..9: 0 stores them (the fastest, "
+                                  "files 1.7x as large as level 1's), higher levels compress more slowly; the pixels are the same",
+                                  "--png-compression", min=0, max=9)
     resume_every: int = option(10, "save the resume point every N frames (and at the first and last frame and on SIGINT/SIGTERM)",
                                "--resume-every", min=1)
     gt: Path | None = option(None, "folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE", "--gt")
@@ -131,7 +134,7 @@ class RunCommand:
     def output_options(self) -> OutputOptions:
         """What each stream writes (one stream, or every stream of --videos)."""
         return OutputOptions(write_png=self.png, write_npy=self.npy, preview=self.preview, write_confidence=self.confidence,
-                             min_confidence=self.min_confidence)
+                             min_confidence=self.min_confidence, png_compression=self.png_compression)
 
     def runner_options(self) -> RunnerOptions:
         """How the runner runs (one stream, or each worker of --videos, whose threads the fleet may set)."""

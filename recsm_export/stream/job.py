@@ -107,18 +107,18 @@ def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[si
     chosen: list[sinks.Sink] = []
     fps = source.fps
     if options.write_png:
-        chosen.append(sinks.KittiPngSink(out))
+        chosen.append(sinks.KittiPngSink(out, options.png_compression))
     if options.write_npy:
         chosen.append(sinks.NpySink(out))
     if options.write_confidence:
-        chosen.append(sinks.ConfidencePngSink(out))
+        chosen.append(sinks.ConfidencePngSink(out, options.png_compression))
         if options.write_npy:
             chosen.append(sinks.ConfidenceNpySink(out))
     if options.preview:
         chosen.append(sinks.PreviewSink(out, fps))
     calibration = options.calibration
     if options.write_depth:
-        chosen.append(sinks.DepthPngSink(out, calibration))
+        chosen.append(sinks.DepthPngSink(out, calibration, options.png_compression))
     if options.write_depth_npy:
         chosen.append(sinks.DepthNpySink(out, calibration))
     if options.ply_every:

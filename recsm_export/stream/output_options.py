@@ -7,7 +7,7 @@ resume file and job.json record their `identity()`, so a rerun that asks for oth
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 
 @dataclass(kw_only=True)
@@ -18,11 +18,17 @@ class OutputOptions:
     write_confidence: bool = False  # confidence/NNNNNN.png: uint16, confidence x 65535
     # Pixels whose confidence is below this are invalid in every output, each in its format's convention; 0 keeps all.
     min_confidence: float = 0.0
+    # zlib level of every 16-bit PNG (disparity, confidence, depth). 0 stores them: 1.5-2.3 ms to encode a frame at
+    # 384x1248 against 18-27 ms deflated (OpenCV's default, level 1), for files 1.7x as large (docs/experiments.md,
+    # png-settings). Every level gives the same pixels, so it is not part of a run's identity: a resume may change it.
+    png_compression: int = 0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.min_confidence, (int, float)) and math.isfinite(self.min_confidence)
                 and 0.0 <= self.min_confidence <= 1.0):
             raise ValueError(f"--min-confidence must be a number in 0..1, got {self.min_confidence!r}")
+        if isinstance(self.png_compression, bool) or not isinstance(self.png_compression, int) or not 0 <= self.png_compression <= 9:
+            raise ValueError(f"--png-compression must be a zlib level 0..9, got {self.png_compression!r}")
 
     @property
     def needs_confidence(self) -> bool:
@@ -30,8 +36,7 @@ class OutputOptions:
 
     def output_options(self) -> "OutputOptions":
         """These options alone (a RunOptions is more)."""
-        return OutputOptions(write_png=self.write_png, write_npy=self.write_npy, preview=self.preview,
-                             write_confidence=self.write_confidence, min_confidence=self.min_confidence)
+        return OutputOptions(**{option.name: getattr(self, option.name) for option in fields(OutputOptions)})
 
     def identity(self) -> dict:
         """Plain values naming what is written (the resume file and job.json record them)."""

@@ -58,14 +58,20 @@ class _PerFrameFiles(Sink):
         return self.folder / f"{index:06d}{self.suffix}"
 
 
-class KittiPngSink(_PerFrameFiles):
+class _PngFiles(_PerFrameFiles):
+    def __init__(self, folder: Path, compression: int):
+        super().__init__(folder, ".png")
+        self.compression = compression  # a zlib level (OutputOptions.png_compression)
+
+
+class KittiPngSink(_PngFiles):
     """disp/NNNNNN.png: KITTI 16-bit disparity (x256, 0 = invalid)."""
 
-    def __init__(self, out: Path):
-        super().__init__(out / "disp", ".png")
+    def __init__(self, out: Path, compression: int):
+        super().__init__(out / "disp", compression)
 
     def write(self, frame):
-        write_kitti_png(self.path(frame.index), frame.disparity)  # NaN -> 0, KITTI's invalid
+        write_kitti_png(self.path(frame.index), frame.disparity, compression=self.compression)  # NaN -> 0, KITTI's invalid
 
 
 def _npy_bytes(array: np.ndarray) -> bytes:
@@ -84,14 +90,14 @@ class NpySink(_PerFrameFiles):
         write_file_atomically(self.path(frame.index), _npy_bytes(frame.disparity))
 
 
-class ConfidencePngSink(_PerFrameFiles):
+class ConfidencePngSink(_PngFiles):
     """confidence/NNNNNN.png: uint16, confidence x 65535 (the probability that the disparity is within KITTI's rule)."""
 
-    def __init__(self, out: Path):
-        super().__init__(out / "confidence", ".png")
+    def __init__(self, out: Path, compression: int):
+        super().__init__(out / "confidence", compression)
 
     def write(self, frame):
-        write_png(self.path(frame.index), confidence_png(frame.confidence))
+        write_png(self.path(frame.index), confidence_png(frame.confidence), self.compression)
 
 
 def confidence_png(confidence: np.ndarray) -> np.ndarray:
@@ -108,33 +114,31 @@ class ConfidenceNpySink(_PerFrameFiles):
         write_file_atomically(self.path(frame.index), _npy_bytes(frame.confidence.astype(np.float32)))
 
 
-class _DepthSink(_PerFrameFiles):
-    def __init__(self, folder: Path, suffix: str, calibration: StereoCalibration):
-        super().__init__(folder, suffix)
-        self.calibration = calibration
-
-    def depth(self, disparity: np.ndarray) -> np.ndarray:
-        return depth_from_disparity(disparity, self.calibration.fx, self.calibration.baseline)
+def _depth(disparity: np.ndarray, calibration: StereoCalibration) -> np.ndarray:
+    return depth_from_disparity(disparity, calibration.fx, calibration.baseline)
 
 
-class DepthPngSink(_DepthSink):
+class DepthPngSink(_PngFiles):
     """depth/NNNNNN.png: 16-bit depth in millimetres, 0 = invalid."""
 
-    def __init__(self, out: Path, calibration: StereoCalibration):
-        super().__init__(out / "depth", ".png", calibration)
+    def __init__(self, out: Path, calibration: StereoCalibration, compression: int):
+        super().__init__(out / "depth", compression)
+        self.calibration = calibration
 
     def write(self, frame):
-        write_png(self.path(frame.index), depth_png_millimetres(self.depth(frame.disparity)))  # not kept: 0
+        depth = depth_png_millimetres(_depth(frame.disparity, self.calibration))  # not kept: 0
+        write_png(self.path(frame.index), depth, self.compression)
 
 
-class DepthNpySink(_DepthSink):
+class DepthNpySink(_PerFrameFiles):
     """depth_npy/NNNNNN.npy: float32 depth in metres, 0 = no depth (a disparity at or below 0), NaN = not kept."""
 
     def __init__(self, out: Path, calibration: StereoCalibration):
-        super().__init__(out / "depth_npy", ".npy", calibration)
+        super().__init__(out / "depth_npy", ".npy")
+        self.calibration = calibration
 
     def write(self, frame):
-        depth = self.depth(frame.disparity)
+        depth = _depth(frame.disparity, self.calibration)
         depth[np.isnan(frame.disparity)] = np.nan
         write_file_atomically(self.path(frame.index), _npy_bytes(depth))
 
@@ -202,7 +206,7 @@ class DepthPreviewSink(_VideoSink):
         self.calibration = calibration
 
     def picture(self, disparity):
-        depth = depth_from_disparity(disparity, self.calibration.fx, self.calibration.baseline)
+        depth = _depth(disparity, self.calibration)
         if self.scale is None:
             valid = depth[depth > 0]
             self.scale = float(np.percentile(valid, 95)) if valid.size else 1.0
