@@ -172,6 +172,31 @@ def test_scene_cut_is_detected_as_lost_track(tiny_bundle):
     assert before < 6.0
 
 
+def test_a_fall_of_the_mean_confidence_is_lost_track_and_survives_a_snapshot(tiny_bundle):
+    """Issue 47.8 (docs/experiments.md, lost-track-signal): at a scene cut on dev clips the step's photometric error
+    hardly moves while its mean confidence falls; a frame whose mean confidence drops below the running mean / 1.065
+    is re-seeded through the keyframe graph. The confidence baseline is in the snapshot, so a resumed stream decides
+    the same."""
+    clip = generate_clip(33, 64, 128, 6)
+    runner = StreamRunner.open(tiny_bundle.bundle)
+    real_step = runner.sessions.run_step
+    dim = {"factor": 1.0}
+    runner.sessions.run_step = lambda *args: dataclasses.replace(
+        real_step(*args), confidence=real_step(*args).confidence * dim["factor"])
+    for i in range(3):
+        runner.step(clip.left[i], clip.right[i])
+    assert runner.stats.keyframe_reasons.get("lost track", 0) == 0, runner.stats.keyframe_reasons
+    twin = StreamRunner.open(tiny_bundle.bundle)
+    twin.restore(runner.snapshot())
+    assert twin.policy.baseline_confidence == pytest.approx(runner.policy.baseline_confidence)
+    dim["factor"] = 0.9  # the photometric error as before, the confidence 10 % lower: 1 / 0.9 > 1.065
+    runner.step(clip.left[3], clip.right[3])
+    assert runner.stats.keyframe_frames[-1] == (3, "lost track")
+    dim["factor"] = 0.97  # within the running mean's reach: kept
+    runner.step(clip.left[4], clip.right[4])
+    assert runner.stats.keyframe_frames[-1] == (3, "lost track")
+
+
 @pytest.mark.parametrize(
     "left, right, message",
     [

@@ -62,6 +62,14 @@ BundleMissingFileError, BundleUnsafePathError = _manifest.BundleMissingFileError
 FrameGeometry, KeyframePolicy, RunnerStats = _frame_geometry.FrameGeometry, _keyframe_policy.KeyframePolicy, _stats.RunnerStats
 
 
+def _mean(confidence: np.ndarray | None) -> float | None:
+    """A frame's mean confidence for the keyframe policy; None where there is none (or it is not finite)."""
+    if confidence is None:
+        return None
+    mean = float(confidence.mean())
+    return mean if np.isfinite(mean) else None
+
+
 class StreamRunner:
     """Runs a bundle frame after frame, owning the recursion's state.
 
@@ -196,9 +204,10 @@ class StreamRunner:
         size = counters.get("frame_size", "missing")
         if size is not None and not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
             raise ValueError(f"not a runner snapshot: frame_size {size!r}")
-        baseline = counters.get("baseline_error")
-        if baseline is not None and (not isinstance(baseline, (int, float)) or not np.isfinite(baseline) or baseline < 0):
-            raise ValueError(f"not a runner snapshot: baseline_error {baseline!r}")
+        for name in ("baseline_error", "baseline_confidence"):
+            baseline = counters.get(name)
+            if baseline is not None and (not isinstance(baseline, (int, float)) or not np.isfinite(baseline) or baseline < 0):
+                raise ValueError(f"not a runner snapshot: {name} {baseline!r}")
         if state.size:
             expected = (1, 1, *self.geometry.graph_size) if not self.geometry.dynamic else None
             if state.ndim != 4 or state.shape[:2] != (1, 1) or (expected is not None and state.shape != expected):
@@ -223,6 +232,10 @@ class StreamRunner:
         finally:
             self._busy.release()
 
+    def _frame_confidence(self, outputs, placement, h: int, w: int) -> np.ndarray | None:
+        """The outputs' confidence at the frame's own size (the keyframe policy reads its mean), None without one."""
+        return None if outputs.confidence is None else self.geometry.confidence_from_graph(outputs.confidence, placement, h, w)
+
     def _step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         left_f, right_f = _frames.check_frame(left, "left"), _frames.check_frame(right, "right")
         if left_f.shape != right_f.shape:
@@ -243,29 +256,30 @@ class StreamRunner:
             self.stats.external_seeds += 1
         if reason is None:
             outputs = self.sessions.run_step(left_g, right_g, self._state)
+            confidence = self._frame_confidence(outputs, placement, h, w)
             if not np.all(np.isfinite(outputs.shown)):
                 reason = "non-finite output"
             else:
                 error = _photometric.photometric_error(left_g, right_g, outputs.shown)
                 self.stats.last_photometric_error = error
-                if self.policy.lost_track(error):
+                if self.policy.lost_track(error, _mean(confidence)):
                     reason = "lost track"
                 else:
-                    self.policy.stepped(error)
+                    self.policy.stepped(error, _mean(confidence))
                     self._state = outputs.state
         if reason is not None:
             outputs = self.sessions.run_keyframe(left_g, right_g)
+            confidence = self._frame_confidence(outputs, placement, h, w)
             self._state = self.sessions.to_state(outputs.state)
             self.stats.keyframes += 1
             self.stats.keyframe_reasons[reason] += 1
             self.stats.keyframe_frames.append((self.stats.frames, reason))
             error = _photometric.photometric_error(left_g, right_g, outputs.shown)
-            self.policy.restarted(error)
+            self.policy.restarted(error, _mean(confidence))
             self.stats.last_photometric_error = error
         self.policy.done((h, w))
         out = self.geometry.disparity_from_graph(outputs.shown, placement, h, w)
-        self._confidence = (None if outputs.confidence is None
-                            else self.geometry.confidence_from_graph(outputs.confidence, placement, h, w))
+        self._confidence = confidence
         elapsed = (time.perf_counter() - started) * 1000
         self.stats.frames += 1
         self.stats.latency_ms.append(elapsed)
