@@ -20,13 +20,15 @@ from __future__ import annotations
 import numpy as np
 
 
-CONFIDENCE_DROP = 1.065  # the uncut dev frames' 99th percentile of running mean / mean (lost-track-signal)
+# Running mean / mean on uncut dev frames: 1.066 at their 99th percentile, 1.064 where the drop has as many false
+# triggers as the error rule (lost-track-signal).
+CONFIDENCE_DROP = 1.065
 
 
 class KeyframePolicy:
     """When the next frame goes through the keyframe graph instead of the step: the first frame,
     after a reset, a change of frame size, every `every` frames if set, a non-finite output, and
-    when the photometric error says the recursion lost track (see the module docstring)."""
+    when the photometric error or the mean confidence says the recursion lost track (see the module docstring)."""
 
     FIELDS = ("pending_reason", "frame_size", "since_keyframe", "baseline_error", "restart_had_evidence", "baseline_confidence")
 
