@@ -262,10 +262,11 @@ class StreamRunner:
             else:
                 error = _photometric.photometric_error(left_g, right_g, outputs.shown)
                 self.stats.last_photometric_error = error
-                if self.policy.lost_track(error, _mean(confidence)):
+                mean_confidence = _mean(confidence)
+                if self.policy.lost_track(error, mean_confidence):
                     reason = "lost track"
                 else:
-                    self.policy.stepped(error, _mean(confidence))
+                    self.policy.stepped(error, mean_confidence)
                     self._state = outputs.state
         if reason is not None:
             outputs = self.sessions.run_keyframe(left_g, right_g)
