@@ -168,7 +168,7 @@ def run(
         path = comparison_figure(clip, first_clip[best], first_clip["sgbm"], figures_dir / f"eval-synthetic-{clip.seed}.png",
                                  recsm_name=f"RecSM K={ks[-1]}")
         console.print(f"picture written to {path}")
-    if model.confidence_head is not None:
+    if model.has_confidence:
         named = [(name, clip, True) for name, clip in real_clips.items()] + [(f"synthetic {c.seed}", c, False) for c in clips]
         report["confidence"] = confidence_reports(model, named, ks[-1], figures_dir)
         console.print(render_confidence_table(report["confidence"]))

@@ -87,11 +87,11 @@ def capture(image: np.ndarray, sensor: ViewSensor, rng: np.random.Generator) -> 
     return np.ascontiguousarray(out)
 
 
-def seen_by_rig(clip: StereoClip) -> StereoClip:
+def seen_by_rig(clip: StereoClip, settings: CameraSettings = CameraSettings()) -> StereoClip:
     """The clip as a stereo rig drawn from its seed records it; the same seed gives the same rig and noise
     (`recsm-clip` and the dev clips share this, so `recsm-clip --seed S` shows dev clip S)."""
     rng = np.random.default_rng([clip.seed, 11])
-    left_sensor, right_sensor = draw_rig(rng)
+    left_sensor, right_sensor = draw_rig(rng, settings)
     left = np.stack([capture(frame, left_sensor, rng) for frame in clip.left])
     right = np.stack([capture(frame, right_sensor, rng) for frame in clip.right])
     return StereoClip(left, right, clip.disparity, clip.valid, clip.seed, {**clip.meta, "camera": True})

@@ -8,6 +8,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .analytic_confidence import AnalyticConfidenceConfig
+
 # Paper, table 3: residual range R per SCS, as (small 1/16, medium 1/8, large 1/4) in pixels of
 # each branch's own scale, so every branch of SCS_1 covers +-64 px at full resolution.
 PAPER_RESIDUAL_RANGES: tuple[tuple[int, int, int], ...] = ((4, 8, 16), (2, 4, 8), (1, 2, 4))
@@ -98,6 +100,10 @@ class RecSMConfig:
     keyframe_channels: int = 32
     # Width of the confidence head (confidence.py) on the last SCS's DOM pass; 0: no head, no confidence output.
     confidence_channels: int = 0
+    # What the graphs' confidence output is: "head" (the learned head above; none when it has 0 channels) or
+    # "analytic" (analytic_confidence.py's photometric + gradient map with the constants of `analytic`).
+    confidence_map: str = "head"
+    analytic: AnalyticConfidenceConfig = field(default_factory=AnalyticConfidenceConfig)
     # Loss (paper section 4.2): per-branch weights, per-SCS weights, weight of each DOM output.
     branch_loss_weights: tuple[float, float, float] = (0.5, 0.7, 0.9)
     scs_loss_weights: tuple[float, ...] = (0.5, 0.7, 0.9)
@@ -112,6 +118,8 @@ class RecSMConfig:
             raise ValueError(f"aggregation_channels must be positive ints, one per SCS, got {self.aggregation_channels}")
         if not isinstance(self.confidence_channels, int) or self.confidence_channels < 0:
             raise ValueError(f"confidence_channels must be an int >= 0 (0: no head), got {self.confidence_channels!r}")
+        if self.confidence_map not in ("head", "analytic"):
+            raise ValueError(f"confidence_map must be 'head' or 'analytic', got {self.confidence_map!r}")
         if self.max_disparity % 16 or self.max_disparity <= 0:
             raise ValueError(f"max_disparity must be a positive multiple of 16, got {self.max_disparity}")
         if self.dom_stride not in (1, 2, 4):
@@ -188,9 +196,10 @@ class RecSMConfig:
         if unknown:
             raise ValueError(f"unknown RecSMConfig fields: {', '.join(sorted(unknown))}")
         backbone = BackboneConfig(**_tuplify(data.pop("backbone", {})))
+        analytic = AnalyticConfidenceConfig(**data.pop("analytic", {}))
         if isinstance(data.get("aggregation_channels"), int):  # configs stored before widths were per SCS
             data["aggregation_channels"] = (data["aggregation_channels"],)
-        return cls(backbone=backbone, **_tuplify(data))
+        return cls(backbone=backbone, analytic=analytic, **_tuplify(data))
 
     @classmethod
     def from_json(cls, text: str) -> "RecSMConfig":

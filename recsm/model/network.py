@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
+from .analytic_confidence import analytic_confidence
 from .confidence import ConfidenceHead, ConfidenceInputs, at_dom_scale
 from .correlation import CorrelationBand, row_correlation
 from .dom import DOM
@@ -46,7 +47,7 @@ class Intermediates:
 class StepResult:
     state: torch.Tensor  # [B,1,H,W] px: the disparity the next frame's step takes as prev_disp
     shown: torch.Tensor  # [B,1,H,W] px: the disparity a user sees (state itself unless the config sets the photometric term)
-    confidence: torch.Tensor | None = None  # [B,1,H,W] in 0..1: P(shown within KITTI's rule); None without a head
+    confidence: torch.Tensor | None = None  # [B,1,H,W] in 0..1: P(shown within KITTI's rule); None without one
     confidence_inputs: ConfidenceInputs | None = None  # what the head read: kept for training it
 
 
@@ -105,6 +106,11 @@ class RecSM(nn.Module):
         return self._run(left, right, prev_disp, self._check_k(k), keep_branches=False, tiled=tiled_correlation)[0]
 
     @property
+    def has_confidence(self) -> bool:
+        """True when a step outputs a confidence: the analytic map, or the learned head."""
+        return self.cfg.confidence_map == "analytic" or self.confidence_head is not None
+
+    @property
     def shows_state(self) -> bool:
         """True when what a user sees is the state itself (no display-only term)."""
         return not self.dom.upsample_photometric
@@ -137,7 +143,7 @@ class RecSM(nn.Module):
             out = mrem(left_f, volumes, context, keep_branches=keep_branches)
             first = out if first is None else first
             last = index == k - 1
-            kept = {} if last and self.confidence_head is not None else None
+            kept = {} if last and self.confidence_head is not None and self.cfg.confidence_map == "head" else None
             refined = self.dom.refine(out, dom_frame, keep=kept)
             if last and split:
                 context, shown = self.dom.add_residual(out, refined, dom_frame, sharp=True, shown=True)
@@ -156,6 +162,8 @@ class RecSM(nn.Module):
         if kept is not None:
             result.confidence_inputs = self._confidence_inputs(first, out, refined, kept["photometric"], context)
             result.confidence = self.confidence_head(result.confidence_inputs)
+        elif self.cfg.confidence_map == "analytic":
+            result.confidence = analytic_confidence(left, right, result.shown, self.cfg.analytic)
         return result, stages
 
     def _confidence_inputs(self, first, last, refined, photometric, state) -> ConfidenceInputs:

@@ -117,6 +117,8 @@ class RunCommand:
     threads: int = option(0, "ONNX Runtime intra-op threads (0: default)", "--threads", min=0)
     fit: str = option("pad", "frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities scale too: "
                              "better for far scenes, worse for near ones)", "--fit")
+    left_right: bool = option(False, "the confidence from a second, mirrored pass of the bundle per frame (left-right agreement): "
+                                     "about twice the time per frame", "--left-right")
     calib: Path | None = option(None, "rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal fx/baseline "
                                       "file; raw frames are rectified first", "--calib")
     depth: bool = option(False, "depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs --calib)", "--depth")
@@ -140,7 +142,7 @@ class RunCommand:
         """How the runner runs (one stream, or each worker of --videos, whose threads the fleet may set)."""
         try:
             return RunnerOptions(tuple(comma_list(self.providers)) or None, self.k, self.precision, self.keyframe_every,
-                                 self.threads, self.fit)
+                                 self.threads, self.fit, self.left_right)
         except ValueError as error:  # a bad value of an option: typer's usage error (exit 2); the message names the field
             raise typer.BadParameter(str(error), param_hint=f"--{str(error).split()[0].replace('_', '-')}") from error
 

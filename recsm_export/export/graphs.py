@@ -4,7 +4,8 @@ Graph inputs are RGB 0..255 float32 [1,3,H,W] and the previous disparity [1,1,H,
 normalisation happens inside the model, so no application can get it wrong. The first output, `disp`, is
 the disparity a user sees. When the model's shown output differs from its recursion's state (the
 photometric term, recsm/dom.py) a second output, `state`, is what the next step takes as prev_disp. A model
-with a confidence head (recsm/model/confidence.py) outputs `confidence` last.
+with a confidence (the analytic map, recsm/model/analytic_confidence.py, or the learned head, confidence.py)
+outputs `confidence` last.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ class GraphSpec:
     name: str
     k: int | None
     separate_state: bool = False  # a second output, the recursion's state, beside the shown disparity
-    confidence: bool = False  # a last output, the per-pixel confidence (the model has a head)
+    confidence: bool = False  # a last output, the per-pixel confidence (the model has one)
 
     @property
     def file(self) -> str:
@@ -60,8 +61,8 @@ class GraphSpec:
 
     def for_model(self, model: RecSM) -> "GraphSpec":
         """This graph as `model` exports it: with a state output when what it shows is not its state, and a
-        confidence output when the model has a head."""
-        return dataclasses.replace(self, separate_state=not model.shows_state, confidence=model.confidence_head is not None)
+        confidence output when the model has one."""
+        return dataclasses.replace(self, separate_state=not model.shows_state, confidence=model.has_confidence)
 
 
 def step_spec(k: int) -> GraphSpec:

@@ -10,6 +10,7 @@ car computer has neither.
     runner.reset()                                # next step runs the keyframe graph
     runner.reset(initial_disparity=d0)            # seed from your own disparity
     runner.stats                                  # frames, keyframes and why, latency, provider
+    StreamRunner.open("bundle/", left_right=True)  # opt-in: the confidence from a second, mirrored pass (left_right.py)
 
 The runner owns the state: the previous step's disparity at graph resolution, or its `state` output
 where the graphs output one apart from the disparity shown (schema 2 and 3), kept where the session keeps it
@@ -37,6 +38,7 @@ try:
     from . import frames as _frames
     from . import graph_sessions as _graph_sessions
     from . import keyframe_policy as _keyframe_policy
+    from . import left_right as _left_right
     from . import manifest as _manifest
     from . import photometric as _photometric
     from . import session_choice as _session_choice
@@ -46,6 +48,7 @@ except ImportError:  # inside a bundle: runner.py sits beside its copies of the 
     import recsm_frames as _frames
     import recsm_graph_sessions as _graph_sessions
     import recsm_keyframe_policy as _keyframe_policy
+    import recsm_left_right as _left_right
     import recsm_manifest as _manifest
     import recsm_photometric as _photometric
     import recsm_session_choice as _session_choice
@@ -53,7 +56,7 @@ except ImportError:  # inside a bundle: runner.py sits beside its copies of the 
 
 # The runtime's modules a bundle carries beside runner.py, each as recsm_<name>.py (export/bundle.py copies them).
 BUNDLED_MODULES = ("manifest", "providers", "openvino_backend", "depth", "graph_sessions", "session_choice", "frame_geometry",
-                   "frames", "keyframe_policy", "photometric", "stats", "runner_options")
+                   "frames", "keyframe_policy", "left_right", "photometric", "stats", "runner_options")
 
 # The bundle errors, also under runner's names: an application of a bundle imports them from runner.py.
 Manifest, load_manifest = _manifest.Manifest, _manifest.load_manifest
@@ -80,7 +83,7 @@ class StreamRunner:
 
     def __init__(self, bundle_dir, manifest: _manifest.Manifest, providers=None, k: int | None = None, keyframe_every: int | None = None,
                  consistency_ratio: float = 2.0, consistency_floor: float = 6.0, threads: int = 0, fit: str = "pad",
-                 precision: str | None = None):
+                 precision: str | None = None, left_right: bool = False):
         self.bundle_dir = Path(bundle_dir)
         self.manifest = manifest
         steps = manifest.step_graphs
@@ -101,6 +104,31 @@ class StreamRunner:
         self._confidence = None  # the last frame's confidence at its own size (None before a step, or without one)
         self._seed = None  # a user's initial disparity waiting for the next step
         self._busy = threading.Lock()
+        self._mirror, self._left_right_weights = None, None
+        if left_right:
+            self._open_mirror()
+
+    def _open_mirror(self) -> None:
+        """The left-right mode's second stream: the mirrored, swapped pair through the same sessions, with its own state,
+        keyframe policy and stats."""
+        if not self.has_confidence:
+            raise ValueError("left_right needs a bundle whose graphs output a confidence (schema 3)")
+        weights = _left_right.weights_of(self.manifest.model)
+        if weights is None:
+            raise ValueError(f"{self.bundle_dir}: this bundle records no left-right weights (model.config.analytic.left_right): "
+                             "export it again with this toolkit to use left_right")
+        mirror = object.__new__(StreamRunner)
+        mirror.__dict__.update(self.__dict__)
+        mirror.policy = _keyframe_policy.KeyframePolicy(self.policy.every, self.policy.ratio, self.policy.floor)
+        mirror.stats = _stats.RunnerStats(provider=self.provider, precision=self.stats.precision, fallback=self.stats.fallback, k=self.k,
+                                          fit=self.geometry.fit)
+        mirror._busy, mirror._mirror = threading.Lock(), None
+        self._mirror, self._left_right_weights = mirror, weights
+
+    @property
+    def left_right(self) -> bool:
+        """The confidence comes from the left-right mode (a second, mirrored pass per frame)."""
+        return self._mirror is not None
 
     @classmethod
     def open(cls, bundle_dir, providers=None, k: int | None = None, **options) -> "StreamRunner":
@@ -130,6 +158,8 @@ class StreamRunner:
         (HxW px at the size of the frames you will pass) if given."""
         with self._exclusive("reset"):
             self._reset(initial_disparity)
+            if self._mirror is not None:
+                self._mirror._reset(None)
 
     def new_stream(self) -> None:
         """Start another stream with the same sessions: state, keyframe policy and stats as a freshly
@@ -139,6 +169,8 @@ class StreamRunner:
             self.policy.start("first frame")
             self.stats = _stats.RunnerStats(provider=self.provider, precision=self.stats.precision, fallback=self.stats.fallback, k=self.k,
                                      fit=self.geometry.fit)
+        if self._mirror is not None:
+            self._mirror.new_stream()
 
     def _reset(self, initial_disparity: np.ndarray | None) -> None:
         if initial_disparity is not None:
@@ -164,12 +196,21 @@ class StreamRunner:
             state = self.sessions.state_to_host(self._state)
             counters = {**self.stats.counters(), **self.policy.to_dict(), "k": self.k, "fit": self.geometry.fit,
                         "precision": self.stats.precision}
-            return {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
-                    "counters": np.array(json.dumps(counters))}
+            snapshot = {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
+                        "counters": np.array(json.dumps(counters))}
+        if self._mirror is not None:  # the mirrored stream's own recursion, so a resumed left-right run continues exactly
+            snapshot.update({f"mirror_{name}": value for name, value in self._mirror.snapshot().items()})
+        return snapshot
 
     def restore(self, snapshot: dict) -> None:
         """Continue from a `snapshot` of a runner of the same bundle and K. A snapshot that is not one (a missing or
         malformed field, a state of another size or not finite) raises ValueError and leaves the runner as it was."""
+        if self._mirror is not None:
+            if not hasattr(snapshot, "keys") or "mirror_state" not in snapshot.keys():
+                raise ValueError("the snapshot was taken without left_right: this runner's mirrored pass has no state to continue from")
+            self._mirror.restore({name[len("mirror_"):]: snapshot[name] for name in ("mirror_state", "mirror_counters")})
+        elif hasattr(snapshot, "keys") and "mirror_state" in snapshot.keys():
+            raise ValueError("the snapshot was taken with left_right: open the runner with left_right=True to continue it")
         with self._exclusive("restore"):
             counters, state = self._checked_snapshot(snapshot)
             if counters["k"] != self.k:
@@ -236,6 +277,12 @@ class StreamRunner:
         """The outputs' confidence at the frame's own size (the keyframe policy reads its mean), None without one."""
         return None if outputs.confidence is None else self.geometry.confidence_from_graph(outputs.confidence, placement, h, w)
 
+    def _left_right_confidence(self, left_f, right_f, disparity, confidence) -> np.ndarray:
+        """The mirrored pass's right-view disparity checks this frame's (left_right.py); its frames count in the mirror's stats."""
+        mirrored = self._mirror._step(np.ascontiguousarray(right_f[:, ::-1]), np.ascontiguousarray(left_f[:, ::-1]))
+        difference = _left_right.left_right_difference(disparity, np.ascontiguousarray(mirrored[:, ::-1]))
+        return _left_right.left_right_confidence(confidence, difference, self._left_right_weights)
+
     def _step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         left_f, right_f = _frames.check_frame(left, "left"), _frames.check_frame(right, "right")
         if left_f.shape != right_f.shape:
@@ -280,6 +327,8 @@ class StreamRunner:
             self.stats.last_photometric_error = error
         self.policy.done((h, w))
         out = self.geometry.disparity_from_graph(outputs.shown, placement, h, w)
+        if self._mirror is not None:
+            confidence = self._left_right_confidence(left_f, right_f, out, confidence)
         self._confidence = confidence
         elapsed = (time.perf_counter() - started) * 1000
         self.stats.frames += 1

@@ -16,6 +16,7 @@ class RunnerOptions:
     keyframe_every: int | None = None  # re-seed through the keyframe graph every N frames
     threads: int = 0  # ONNX Runtime intra-op threads (0: its default)
     fit: str = "pad"
+    left_right: bool = False  # the confidence from a second, mirrored pass per frame (left_right.py): twice the cost
 
     def __post_init__(self) -> None:
         if self.fit not in FITS:

@@ -1,0 +1,327 @@
+"""Which confidence ships, decided on held-out families of generated clips (docs/experiments.md, confidence-families).
+
+A design that ranks one kind of generated clip well can rank real video badly: the learned head did (issue 53).
+So the candidates are judged family by family, each family a different way of making clips, and a learned
+design is adopted only where it beats the analytic map (model/analytic_confidence.py) on every one of them,
+fitted without the family it is judged on. Real clips never enter here: they accept or refuse the choice after.
+
+Per family the shipped network runs its clips closed loop at K; for the pixels with ground truth of frames 1..N-1
+are kept whether the shown disparity is wrong (KITTI's rule), the head's logit and the analytic map's two terms.
+The same pixels give the taxonomy of the wrong pixels: why they are wrong (outside the right view, occluded in it,
+at a depth edge, moving, textureless) and how photometrically visible each kind is.
+
+`python -m recsm.evaluation.confidence_families --out DIR` writes DIR/report.json and DIR/report.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from recsm.data.camera import CameraSettings, seen_by_rig
+from recsm.data.flying import FlyingSettings, generate_flying_clip
+from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, StereoClip, generate_clip
+from recsm.data.texture_bank import TextureBank
+from recsm.evaluation.closed_loop import to_tensor
+from recsm.model.analytic_confidence import SCORE_FLOOR, AnalyticConfidenceConfig, analytic_terms
+from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
+from recsm.model.network import RecSM
+from recsm.training.synthetic_source import training_seeds
+from recsm_export.files.staging import write_file_atomically
+from recsm_export.runtime.left_right import FLOOR as LEFT_RIGHT_FLOOR
+from recsm_export.runtime.left_right import left_right_difference
+from recsm_export.metrics.sparsification import calibration, d1_ratio, sparsification
+
+FAMILIES = ("flying-photo", "road-procedural", "road-photo", "no-camera", "view-mismatch", "crowded")
+# Two cameras that differ as much as cheap real rigs do: exposure, colour balance and gamma per view.
+MISMATCHED_RIG = CameraSettings(view_gain_spread=0.35, colour_balance=0.2, gamma=(0.7, 1.4))
+CROWDED = FlyingSettings(min_objects=22, max_objects=34, max_disparity_fraction=0.34, bar_probability=0.3)
+SEED_OFFSET = 500  # dev seeds from here on: the head's held-out clips use the first ones
+CATEGORIES = ("outside", "occluded", "depth-edge", "moving", "textureless", "other")
+
+
+@dataclass(frozen=True)
+class FamilyStudyConfig:
+    out: str = field(default="runs/confidence-families", metadata={"help": "folder for report.json and report.md"})
+    checkpoint: str = field(default=str(SHIPPED_CHECKPOINT), metadata={"help": "the network (with its head) under study"})
+    texture_bank: str | None = field(default="runs/textures", metadata={"help": "photographs for the photo families; None: procedural"})
+    clips: int = 10  # dev clips per family
+    calibration_clips: int = 4  # training-seed clips per family, for the fixed scales and Platt scaling
+    frames: int = 8
+    height: int = 160
+    width: int = 384
+    k: int = 3
+    window: int = 7
+    max_fit_pixels: int = 400_000
+    threads: int = 2
+    seed: int = 53
+
+    def __post_init__(self) -> None:
+        if self.clips < 1 or self.calibration_clips < 1 or self.frames < 2:
+            raise ValueError("need at least one dev clip and one calibration clip per family, and two frames per clip")
+
+
+def family_clip(family: str, seed: int, cfg: FamilyStudyConfig, bank: TextureBank | None) -> StereoClip:
+    h, w, n = cfg.height, cfg.width, cfg.frames
+    if family == "flying-photo":
+        return seen_by_rig(generate_flying_clip(seed, h, w, n, bank))
+    if family == "road-procedural":
+        return seen_by_rig(generate_clip(seed, h, w, n))
+    if family == "road-photo":
+        return seen_by_rig(generate_clip(seed, h, w, n, bank=bank, photo_share=1.0))
+    if family == "no-camera":
+        return generate_flying_clip(seed, h, w, n, bank) if seed % 2 else generate_clip(seed, h, w, n, bank=bank)
+    if family == "view-mismatch":
+        return seen_by_rig(generate_flying_clip(seed, h, w, n, bank), MISMATCHED_RIG)
+    if family == "crowded":
+        return seen_by_rig(generate_flying_clip(seed, h, w, n, bank, CROWDED))
+    raise ValueError(f"unknown family {family!r}; choose one of {', '.join(FAMILIES)}")
+
+
+def dev_seeds(family: str, count: int) -> list[int]:
+    seeds = DEV_ROAD_SEEDS if family.startswith("road") else DEV_FLYING_SEEDS
+    start = SEED_OFFSET + 100 * FAMILIES.index(family)
+    return list(seeds[start:start + count])
+
+
+@dataclass
+class PixelTable:
+    """The pixels with ground truth of a family's frames 1..N-1, one entry each."""
+
+    wrong: np.ndarray  # bool
+    head_logit: np.ndarray
+    photometric: np.ndarray  # e, 8-bit levels
+    gradient: np.ndarray  # g, pixels
+    photometric_frame: np.ndarray  # e / the frame's mean e
+    gradient_frame: np.ndarray
+    left_right: np.ndarray  # |d_left - d_right(x - d_left)| px, the mirrored pass's (runtime/left_right.py)
+    category: np.ndarray  # index into CATEGORIES
+
+    @staticmethod
+    def concatenate(tables: list["PixelTable"]) -> "PixelTable":
+        return PixelTable(*(np.concatenate([getattr(t, f.name) for t in tables]) for f in dataclasses.fields(PixelTable)))
+
+
+def _box_max(x: np.ndarray, radius: int) -> np.ndarray:
+    t = torch.from_numpy(np.ascontiguousarray(x, np.float32))[None, None]
+    return F.max_pool2d(t, 2 * radius + 1, 1, radius)[0, 0].numpy()
+
+
+def right_view_occlusion(gt: np.ndarray) -> np.ndarray:
+    """Pixels of the left view hidden in the right one: another pixel of the row lands on the same right column
+    with a larger disparity (a z-buffer of the ground truth, forward-mapped)."""
+    h, w = gt.shape
+    column = np.rint(np.arange(w)[None, :] - gt).astype(np.int64)
+    inside = (column >= 0) & (column < w)
+    flat = (np.arange(h)[:, None] * w + np.clip(column, 0, w - 1))
+    nearest = np.full(h * w, -np.inf)
+    np.maximum.at(nearest, flat[inside], gt[inside])
+    return inside & (nearest[flat] > gt + 1.0)
+
+
+def wrong_pixel_categories(left: np.ndarray, gt: np.ndarray, previous_gt: np.ndarray) -> np.ndarray:
+    """[H, W] index into CATEGORIES, the first that applies."""
+    h, w = gt.shape
+    category = np.full((h, w), CATEGORIES.index("other"), np.int8)
+    grey = left.astype(np.float32).mean(axis=2)
+    local = torch.from_numpy(grey)[None, None]
+    mean = F.avg_pool2d(local, 7, 1, 3, count_include_pad=False)
+    std = torch.sqrt((F.avg_pool2d(local ** 2, 7, 1, 3, count_include_pad=False) - mean ** 2).clamp_min(0))[0, 0].numpy()
+    gy, gx = np.gradient(gt)
+    rules = [("textureless", std < 3.0), ("moving", np.abs(gt - previous_gt) > 3.0),
+             ("depth-edge", _box_max(np.abs(gx) + np.abs(gy), 2) > 2.0),
+             ("occluded", right_view_occlusion(gt)), ("outside", np.arange(w)[None, :] - gt < 0)]
+    for name, where in rules:  # later rules win: outside > occluded > depth edge > moving > textureless
+        category[where] = CATEGORIES.index(name)
+    return category
+
+
+@torch.no_grad()
+def clip_table(model, clip: StereoClip, cfg: FamilyStudyConfig) -> PixelTable:
+    tables, state, mirrored_state = [], None, None
+    for index, (left, right) in enumerate(zip(clip.left, clip.right)):
+        l, r = to_tensor(left), to_tensor(right)
+        result = model.step(l, r, state, k=None if state is None else cfg.k)
+        # The left-right mode's second pass: the views mirrored and swapped, with a state of its own.
+        mirrored = model.step(r.flip(-1), l.flip(-1), mirrored_state, k=None if mirrored_state is None else cfg.k)
+        state, mirrored_state = result.state, mirrored.state
+        if index == 0:
+            continue
+        difference = left_right_difference(result.shown[0, 0].numpy(), mirrored.shown[0, 0].flip(-1).numpy())
+        e, g = (t[0, 0].numpy() for t in analytic_terms(l, r, result.shown, cfg.window))
+        gt, valid = clip.disparity[index], clip.valid[index] & (clip.disparity[index] > 0)
+        shown = result.shown[0, 0].numpy()
+        p = result.confidence[0, 0].double().clamp(1e-7, 1 - 1e-7).numpy()
+        logit = np.log(p / (1 - p))
+        category = wrong_pixel_categories(left, gt, clip.disparity[index - 1])
+        tables.append(PixelTable(d1_ratio(shown, gt)[valid] > 1.0, logit[valid], e[valid], g[valid],
+                                 (e / max(e.mean(), 1e-3))[valid], (g / max(g.mean(), 1e-3))[valid], difference[valid], category[valid]))
+    return PixelTable.concatenate(tables)
+
+
+def _ause(score: np.ndarray, wrong: np.ndarray) -> float:
+    # A wrong pixel as error 100 px on a true 100, a correct one exact: the D1 rule sees exactly `wrong`.
+    return sparsification(score, np.where(wrong, 200.0, 100.0), np.full(wrong.size, 100.0)).ause
+
+
+def _subsample(n: int, limit: int, seed: int) -> np.ndarray:
+    return np.arange(n) if n <= limit else np.random.default_rng(seed).choice(n, limit, replace=False)
+
+
+def fit_logistic(features: np.ndarray, correct: np.ndarray, steps: int = 100) -> np.ndarray:
+    """Weights (bias last) of P(correct) = sigmoid(features @ w[:-1] + w[-1]) by L-BFGS on the cross-entropy."""
+    x = torch.from_numpy(np.concatenate([features, np.ones((features.shape[0], 1))], axis=1))
+    y = torch.from_numpy(correct.astype(np.float64))
+    w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
+    optimiser = torch.optim.LBFGS([w], lr=0.5, max_iter=steps, line_search_fn="strong_wolfe")
+
+    def closure():
+        optimiser.zero_grad()
+        loss = F.binary_cross_entropy_with_logits(x @ w, y)
+        loss.backward()
+        return loss
+
+    optimiser.step(closure)
+    return w.detach().numpy()
+
+
+def log_score(table: PixelTable, normalise: str, scales: tuple[float, float]) -> np.ndarray:
+    """log(floor + score) of the analytic map: its logit is an affine function of this."""
+    if normalise == "frame":
+        score = table.photometric_frame + table.gradient_frame
+    else:
+        score = table.photometric / scales[0] + table.gradient / scales[1]
+    return np.log(SCORE_FLOOR + score)
+
+
+def learned_features(table: PixelTable, scales: tuple[float, float]) -> np.ndarray:
+    return np.stack([table.head_logit, np.log(SCORE_FLOOR + table.photometric / scales[0]),
+                     np.log(SCORE_FLOOR + table.gradient / scales[1]), log_score(table, "fixed", scales)], axis=1)
+
+
+def taxonomy(table: PixelTable) -> dict:
+    wrong = table.wrong
+    rows = {}
+    for index, name in enumerate(CATEGORIES):
+        here = table.category == index
+        rows[name] = {"share_of_pixels": float(here.mean()), "share_of_wrong": float((here & wrong).sum() / max(1, wrong.sum())),
+                      "d1": float(wrong[here].mean()) if here.any() else None,
+                      "photometric_wrong": float(table.photometric[here & wrong].mean()) if (here & wrong).any() else None}
+    rows["all"] = {"d1": float(wrong.mean()), "photometric_wrong": float(table.photometric[wrong].mean()) if wrong.any() else None,
+                   "photometric_correct": float(table.photometric[~wrong].mean()) if (~wrong).any() else None}
+    return rows
+
+
+def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
+    torch.set_num_threads(cfg.threads)
+    network = load_checkpoint(cfg.checkpoint)
+    if network.confidence_head is None:
+        raise ValueError(f"{cfg.checkpoint}: the study compares the learned head with the analytic map, and this network has no head")
+    model = RecSM(dataclasses.replace(network.cfg, confidence_map="head"))  # the head's output, whatever the checkpoint ships
+    model.load_state_dict(network.state_dict())
+    model.eval()
+    bank = TextureBank.load(cfg.texture_bank) if cfg.texture_bank else None
+    calibration_seeds = iter(training_seeds(cfg.calibration_clips * len(FAMILIES), cfg.seed))
+    dev, held = {}, {}
+    for family in FAMILIES:
+        dev[family] = PixelTable.concatenate([clip_table(model, family_clip(family, s, cfg, bank), cfg) for s in dev_seeds(family, cfg.clips)])
+        held[family] = PixelTable.concatenate([clip_table(model, family_clip(family, next(calibration_seeds), cfg, bank), cfg)
+                                               for _ in range(cfg.calibration_clips)])
+        log(f"{family}: {dev[family].wrong.size} dev pixels, D1 {100 * dev[family].wrong.mean():.2f} %")
+    calib = PixelTable.concatenate(list(held.values()))
+    scales = (float(np.median(calib.photometric)), float(np.median(calib.gradient)))
+    report = {"config": dataclasses.asdict(cfg), "scales": {"photometric": scales[0], "gradient": scales[1]}, "families": {}}
+
+    # The analytic variants: Platt-scaled on the calibration clips, AUSE per family.
+    analytic = {}
+    for normalise in ("fixed", "frame"):
+        sub = _subsample(calib.wrong.size, cfg.max_fit_pixels, cfg.seed)
+        w = fit_logistic(log_score(calib, normalise, scales)[sub, None], ~calib.wrong[sub])
+        analytic[normalise] = {"logit_scale": float(w[0]), "logit_offset": float(w[1]),
+                               "ause": {f: _ause(log_score(dev[f], normalise, scales), dev[f].wrong) for f in FAMILIES}}
+        analytic[normalise]["mean_ause"] = float(np.mean(list(analytic[normalise]["ause"].values())))
+    normalise = min(analytic, key=lambda n: analytic[n]["mean_ause"])
+    chosen = analytic[normalise]
+    analytic_cfg = AnalyticConfidenceConfig(window=cfg.window, normalise=normalise, photometric_scale=scales[0], gradient_scale=scales[1],
+                                            logit_scale=chosen["logit_scale"], logit_offset=chosen["logit_offset"])
+
+    def analytic_logit(table: PixelTable) -> np.ndarray:
+        return chosen["logit_offset"] + chosen["logit_scale"] * log_score(table, normalise, scales)
+
+    def left_right_features(table: PixelTable) -> np.ndarray:
+        return np.stack([analytic_logit(table), np.log(LEFT_RIGHT_FLOOR + table.left_right)], axis=1)
+
+    sub = _subsample(calib.wrong.size, cfg.max_fit_pixels, cfg.seed)
+    left_right_weights = fit_logistic(left_right_features(calib)[sub], ~calib.wrong[sub])
+    analytic_cfg = dataclasses.replace(analytic_cfg, left_right=tuple(float(v) for v in left_right_weights))
+
+    learned = {"head": {}, "head+analytic": {}}
+    for family in FAMILIES:
+        table = dev[family]
+        learned["head"][family] = _ause(table.head_logit, table.wrong)
+        others = PixelTable.concatenate([dev[f] for f in FAMILIES if f != family])
+        sub = _subsample(others.wrong.size, cfg.max_fit_pixels, cfg.seed)
+        w = fit_logistic(learned_features(others, scales)[sub], ~others.wrong[sub])
+        learned["head+analytic"][family] = _ause(learned_features(table, scales) @ w[:-1], table.wrong)
+        probability = 1 / (1 + np.exp(-analytic_logit(table)))
+        left_right_logit = left_right_features(table) @ left_right_weights[:-1] + left_right_weights[-1]
+        report["families"][family] = {
+            "pixels": int(table.wrong.size), "d1": float(table.wrong.mean()), "ece": calibration(probability, ~table.wrong).ece,
+            "ece_left_right": calibration(1 / (1 + np.exp(-left_right_logit)), ~table.wrong).ece,
+            "ause": {"analytic-fixed": analytic["fixed"]["ause"][family], "analytic-frame": analytic["frame"]["ause"][family],
+                     "head": learned["head"][family], "head+analytic": learned["head+analytic"][family],
+                     "left-right": _ause(left_right_logit, table.wrong)},
+            "taxonomy": taxonomy(table)}
+    beats = {name: all(values[f] < chosen["ause"][f] for f in FAMILIES) for name, values in learned.items()}
+    winners = [name for name, ok in beats.items() if ok]
+    report["analytic"] = {"variants": analytic, "chosen": dataclasses.asdict(analytic_cfg)}  # left-right: opt-in, never the choice
+    report["learned_beats_analytic_on_every_family"] = beats
+    report["choice"] = min(winners, key=lambda n: np.mean(list(learned[n].values()))) if winners else "analytic"
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_file_atomically(out / "report.json", json.dumps(report, indent=1).encode())
+    write_file_atomically(out / "report.md", render_report(report).encode())
+    log(f"choice: {report['choice']} (report in {out})")
+    return report
+
+
+def render_report(report: dict) -> str:
+    names = ("analytic-fixed", "analytic-frame", "head", "head+analytic", "left-right")
+    lines = ["# Confidence by held-out family of generated clips", "",
+             f"Rule: docs/experiments.md, confidence-families. Choice: **{report['choice']}**; the analytic map normalised "
+             f"{report['analytic']['chosen']['normalise']!r}.", "",
+             "| family | pixels | D1 % | " + " | ".join(f"AUSE {n}" for n in names) + " | ECE analytic | ECE left-right |",
+             "|---|---:|---:|" + "---:|" * len(names) + "---:|---:|"]
+    for family, row in report["families"].items():
+        lines.append(f"| {family} | {row['pixels']} | {100 * row['d1']:.2f} | " + " | ".join(f"{row['ause'][n]:.4f}" for n in names)
+                     + f" | {row['ece']:.4f} | {row['ece_left_right']:.4f} |")
+    lines += ["", "## Why the wrong pixels are wrong (share of the wrong pixels; their mean photometric error e, 8-bit levels)", "",
+              "| family | " + " | ".join(CATEGORIES) + " | e of wrong / e of correct |", "|---|" + "---:|" * (len(CATEGORIES) + 1)]
+    for family, row in report["families"].items():
+        t = row["taxonomy"]
+        cells = [f"{100 * t[c]['share_of_wrong']:.0f} % (e {t[c]['photometric_wrong']:.1f})" if t[c]["photometric_wrong"] is not None
+                 else f"{100 * t[c]['share_of_wrong']:.0f} %" for c in CATEGORIES]
+        ratio = (t["all"]["photometric_wrong"] or math.nan) / (t["all"]["photometric_correct"] or math.nan)
+        lines.append(f"| {family} | " + " | ".join(cells) + f" | {ratio:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    import typer
+
+    from recsm_export.cli.config_options import config_command
+
+    app = typer.Typer(add_completion=False, help=__doc__)
+    config_command(app, FamilyStudyConfig, run_study)
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,90 @@
+"""The analytic confidence: how well the right view confirms the shown disparity, and how smooth it is there.
+
+    e = box(mean_c |left - right warped by d|)      the photometric error, 8-bit levels
+    g = box(|d(x+1) - d(x)| + |d(y+1) - d(y)|)      the disparity's gradient magnitude, pixels
+    score = e / photometric_scale + g / gradient_scale
+    confidence = sigmoid(logit_offset + logit_scale * log(SCORE_FLOOR + score))
+
+On real video the wrong pixels of a recursive estimate are where the right view disagrees (a wrong match,
+an occlusion, a match outside the view: the warp reads 0 there) or where the disparity jumps (depth edges,
+where the upsampler and the recursion lag). The learned head (confidence.py) ranked generated clips well and
+real ones worse than this map (docs/experiments.md, confidence-families), so this map is both the shipped
+confidence and the floor any learned design must beat on every held-out family of generated clips.
+
+Everything runs at full resolution on the graph's own inputs: a warp (two gathers), two separable box filters
+(AveragePool, border pixels averaged over the window's inside) and a few elementwise operations. The scales are
+either fixed (measured on generated calibration clips) or the frame's own means (`normalise="frame"`); the
+logit's scale and offset are Platt scaling, fitted on generated clips, so the probability means what it says.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from .warp import warp_horizontal
+
+SCORE_FLOOR = 0.05  # keeps log() finite where the view confirms a flat disparity exactly
+
+
+@dataclass(frozen=True)
+class AnalyticConfidenceConfig:
+    window: int = 7  # side of the box filters, odd
+    normalise: str = "fixed"  # "fixed": the scales below; "frame": each term divided by its mean over the frame
+    photometric_scale: float = 8.0  # 8-bit levels
+    gradient_scale: float = 1.0  # pixels
+    logit_scale: float = -1.0  # Platt scaling of log(SCORE_FLOOR + score)
+    logit_offset: float = 1.0
+    # The opt-in left-right mode's logistic weights (recsm_export/runtime/left_right.py), fitted beside the map; the
+    # graphs never use them: the runtime reads them from the manifest. None: not fitted.
+    left_right: tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.window, int) or self.window < 1 or self.window % 2 == 0:
+            raise ValueError(f"analytic confidence window must be an odd int >= 1, got {self.window!r}")
+        if self.normalise not in ("fixed", "frame"):
+            raise ValueError(f"analytic confidence normalise must be 'fixed' or 'frame', got {self.normalise!r}")
+        if not (self.photometric_scale > 0 and self.gradient_scale > 0):
+            raise ValueError("analytic confidence scales must be > 0")
+        if not self.logit_scale < 0:
+            raise ValueError(f"analytic confidence logit_scale must be < 0 (a larger score is less confident), got {self.logit_scale}")
+        if self.left_right is not None:
+            object.__setattr__(self, "left_right", tuple(float(v) for v in self.left_right))  # JSON gives a list
+            if len(self.left_right) != 3:
+                raise ValueError(f"analytic confidence left_right must be three weights, got {self.left_right}")
+
+
+def box_filter(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Mean over a window x window box, border pixels over the part inside the image; separable (two AveragePools)."""
+    if window == 1:
+        return x
+    half = window // 2
+    x = F.avg_pool2d(x, (1, window), stride=1, padding=(0, half), count_include_pad=False)
+    return F.avg_pool2d(x, (window, 1), stride=1, padding=(half, 0), count_include_pad=False)
+
+
+def analytic_terms(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(e, g) [B, 1, H, W]: left/right RGB 0..255, disparity [B, 1, H, W] px of the left view."""
+    photometric = (left - warp_horizontal(right, disparity)).abs().mean(dim=1, keepdim=True)
+    padded = F.pad(disparity, (0, 1, 0, 1), mode="replicate")
+    gradient = (padded[:, :, :-1, 1:] - disparity).abs() + (padded[:, :, 1:, :-1] - disparity).abs()
+    return box_filter(photometric, window), box_filter(gradient, window)
+
+
+def analytic_score(e: torch.Tensor, g: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
+    if cfg.normalise == "frame":
+        # The frame's own means (a tiny floor: a flat frame has no gradient at all)
+        return e / e.mean(dim=(2, 3), keepdim=True).clamp_min(1e-3) + g / g.mean(dim=(2, 3), keepdim=True).clamp_min(1e-3)
+    return e / cfg.photometric_scale + g / cfg.gradient_scale
+
+
+def score_logit(score: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
+    return cfg.logit_offset + cfg.logit_scale * torch.log(SCORE_FLOOR + score)
+
+
+def analytic_confidence(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
+    """[B, 1, H, W] in 0..1: the probability that `disparity` is within KITTI's rule, by the map above."""
+    e, g = analytic_terms(left, right, disparity, cfg.window)
+    return torch.sigmoid(score_logit(analytic_score(e, g, cfg), cfg))

@@ -1,0 +1,128 @@
+"""The analytic confidence (recsm/model/analytic_confidence.py): the graph computes the map a numpy reference does,
+and the study that chooses the shipped confidence runs end to end."""
+
+import dataclasses
+import json
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from recsm import RecSM, RecSMConfig
+from recsm.evaluation.confidence_families import FAMILIES, FamilyStudyConfig, right_view_occlusion, run_study
+from recsm.model.analytic_confidence import SCORE_FLOOR, AnalyticConfidenceConfig, analytic_confidence
+from recsm.model.checkpoint import save_checkpoint
+from recsm_export.export.graphs import step_spec
+from recsm_export.export.torch_to_onnx import export_graph
+
+
+def reference_box(x: np.ndarray, window: int) -> np.ndarray:
+    """Mean over the part of the window inside the image, by loops."""
+    h, w = x.shape
+    half = window // 2
+    out = np.empty_like(x)
+    for y in range(h):
+        for c in range(w):
+            out[y, c] = x[max(0, y - half):y + half + 1, max(0, c - half):c + half + 1].mean()
+    return out
+
+
+def reference_map(left, right, disparity, cfg: AnalyticConfidenceConfig) -> np.ndarray:
+    """left/right [H, W, 3] 0..255, disparity [H, W]: the map as its docstring defines it, one pixel at a time."""
+    h, w = disparity.shape
+    warped = np.zeros_like(right)
+    for y in range(h):
+        for x in range(w):
+            position = x - disparity[y, x]
+            x0 = int(np.floor(position))
+            t = position - x0
+            sample = lambda c: right[y, c] if 0 <= c <= w - 1 else 0.0  # outside reads 0
+            warped[y, x] = sample(x0) * (1 - t) + sample(x0 + 1) * t
+    e = reference_box(np.abs(left - warped).mean(axis=2), cfg.window)
+    padded = np.pad(disparity, ((0, 1), (0, 1)), mode="edge")
+    g = reference_box(np.abs(padded[:-1, 1:] - disparity) + np.abs(padded[1:, :-1] - disparity), cfg.window)
+    if cfg.normalise == "frame":
+        score = e / e.mean() + g / g.mean()
+    else:
+        score = e / cfg.photometric_scale + g / cfg.gradient_scale
+    return 1 / (1 + np.exp(-(cfg.logit_offset + cfg.logit_scale * np.log(SCORE_FLOOR + score))))
+
+
+@pytest.fixture()
+def frame():
+    rng = np.random.default_rng(3)
+    left = rng.uniform(0, 255, (24, 40, 3))
+    right = np.roll(left, -3, axis=1) + rng.normal(0, 4, left.shape)
+    disparity = 3 + rng.uniform(-1, 1, (24, 40))
+    disparity[:, 20:] += 6  # a depth edge, and matches beyond the view's left border
+    disparity[:, :2] = 5
+    return left, right, disparity
+
+
+@pytest.mark.parametrize("normalise", ["fixed", "frame"])
+def test_the_torch_map_equals_the_numpy_reference(frame, normalise):
+    left, right, disparity = frame
+    cfg = AnalyticConfidenceConfig(window=5, normalise=normalise, photometric_scale=6.0, gradient_scale=0.7, logit_scale=-1.3,
+                                   logit_offset=0.4)
+    as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32)).permute(2, 0, 1)[None]
+    got = analytic_confidence(as_tensor(left), as_tensor(right), torch.from_numpy(disparity.astype(np.float32))[None, None], cfg)
+    np.testing.assert_allclose(got[0, 0].numpy(), reference_map(left, right, disparity.astype(np.float32), cfg), atol=2e-5)
+
+
+def test_the_step_graphs_confidence_is_the_analytic_map_of_its_disparity(tmp_path):
+    """Exported as a bundle exports it: ONNX Runtime's confidence output is the reference map of its own disp output."""
+    analytic = AnalyticConfidenceConfig(window=7, photometric_scale=9.0, gradient_scale=1.5, logit_scale=-1.1, logit_offset=1.2)
+    torch.manual_seed(0)
+    model = RecSM(RecSMConfig.preset("tiny", confidence_map="analytic", analytic=analytic)).eval()
+    spec = step_spec(2).for_model(model)
+    assert spec.output_names[-1] == "confidence"
+    path = tmp_path / spec.file
+    export_graph(model, spec, path, 17, 32, 64)
+    rng = np.random.default_rng(1)
+    left = rng.uniform(0, 255, (32, 64, 3)).astype(np.float32)
+    right = np.roll(left, -4, axis=1)
+    prev = np.full((1, 1, 32, 64), 4.0, np.float32)
+    feeds = {"left": left.transpose(2, 0, 1)[None], "right": right.transpose(2, 0, 1)[None], "prev_disp": prev}
+    outputs = dict(zip(spec.output_names, ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, feeds)))
+    np.testing.assert_allclose(outputs["confidence"][0, 0], reference_map(left, right, outputs["disp"][0, 0], analytic), atol=1e-4)
+
+
+def test_a_checkpoint_stored_before_the_analytic_map_loads_with_its_head():
+    stored = RecSMConfig.preset("tiny").to_dict()
+    del stored["confidence_map"], stored["analytic"]
+    cfg = RecSMConfig.from_dict(stored)
+    assert cfg.confidence_map == "head" and RecSM(cfg).has_confidence
+
+
+def test_bad_analytic_settings_are_refused_naming_them():
+    with pytest.raises(ValueError, match="window"):
+        AnalyticConfidenceConfig(window=4)
+    with pytest.raises(ValueError, match="confidence_map"):
+        RecSMConfig.preset("tiny", confidence_map="learned")
+
+
+def test_occlusion_is_what_a_nearer_surface_hides_in_the_right_view():
+    gt = np.full((1, 12), 2.0)
+    gt[0, 6:] = 5.0  # nearer from column 6: its pixels land 3 columns further left, over columns 4..5's matches
+    occluded = right_view_occlusion(gt)
+    assert occluded[0].tolist() == [False] * 3 + [True] * 3 + [False] * 6
+
+
+@pytest.mark.slow
+def test_the_choosing_rule_runs_on_a_tiny_configuration(tmp_path):
+    torch.manual_seed(0)
+    checkpoint = tmp_path / "tiny.safetensors"
+    save_checkpoint(RecSM(RecSMConfig.preset("tiny")).eval(), checkpoint, {})
+    cfg = FamilyStudyConfig(out=str(tmp_path / "study"), checkpoint=str(checkpoint), texture_bank=None, clips=1, calibration_clips=1,
+                            frames=2, height=32, width=64, max_fit_pixels=5000)
+    report = run_study(cfg, log=lambda m: None)
+    stored = json.loads((tmp_path / "study" / "report.json").read_text())
+    assert set(stored["families"]) == set(FAMILIES) and stored["choice"] == report["choice"]
+    # the rule as written: a learned design only where it beats the analytic map on every family
+    chosen = stored["analytic"]["chosen"]["normalise"]
+    for name in ("head", "head+analytic"):
+        beats = all(row["ause"][name] < row["ause"][f"analytic-{chosen}"] for row in stored["families"].values())
+        assert stored["learned_beats_analytic_on_every_family"][name] == beats
+    assert (stored["choice"] == "analytic") == (not any(stored["learned_beats_analytic_on_every_family"].values()))
+    AnalyticConfidenceConfig(**stored["analytic"]["chosen"])  # what it chose is a valid configuration
