@@ -1,11 +1,12 @@
-"""What the confidence head costs: the K step graph with and without it, in the same interleaved rounds.
+"""What a confidence costs: the K step graph without one, with the learned head and with the analytic map, in the
+same interleaved rounds.
 
     python benchmarks/confidence_cost.py [--checkpoint artifacts/recsm-lite.safetensors] [--k 3] [--rounds 9]
 
-Both graphs are exported from the same weights by the export chain (simplified, CPU layout), at 384x1248 by default,
-and run on ONNX Runtime's CPU provider with the same threads on the same frames; each round times both (order
-alternating), and the ratio is taken within each round (this machine's speed drifts). Prints a markdown table
-and writes it to OUT/confidence-cost.md (with the CPU's name).
+Every graph is exported from the same weights by the export chain (simplified, CPU layout), at 384x1248 by default,
+and run on ONNX Runtime's CPU provider with the same threads on the same frames; each round times all of them
+(order rotating), and the ratio to the graph without a confidence is taken within each round (this machine's speed
+drifts). Prints a markdown table and writes it to OUT/confidence-cost.md (with the CPU's name).
 """
 
 from __future__ import annotations
@@ -52,17 +53,21 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("artifacts"))
     args = parser.parse_args()
 
-    with_head = load_checkpoint(args.checkpoint)
-    if with_head.confidence_head is None:
+    shipped = load_checkpoint(args.checkpoint)
+    if shipped.confidence_head is None:
         raise SystemExit(f"error: {args.checkpoint} has no confidence head")
-    without = RecSM(dataclasses.replace(with_head.cfg, confidence_channels=0)).eval()
-    without.load_state_dict({k: v for k, v in with_head.state_dict().items() if not k.startswith("confidence_head.")})
+    network = {k: v for k, v in shipped.state_dict().items() if not k.startswith("confidence_head.")}
+    models = {}
+    for name, overrides in (("without", dict(confidence_channels=0, confidence_map="head")), ("head", dict(confidence_map="head")),
+                            ("analytic", dict(confidence_channels=0, confidence_map="analytic"))):
+        models[name] = RecSM(dataclasses.replace(shipped.cfg, **overrides)).eval()
+        models[name].load_state_dict(shipped.state_dict() if name == "head" else network)
     spec = step_spec(args.k)
     inputs = example_inputs(spec, args.height, args.width, seed=1)
     settings = SessionSettings(threads=args.threads)
     sessions = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, model in (("with", with_head), ("without", without)):
+        for name, model in models.items():
             path = export_unvalidated(model, spec.for_model(model), Path(tmp) / f"{name}.onnx", args.height, args.width)
             sessions[name] = create_session(path, settings)
         feeds = as_feeds(spec, inputs)
@@ -70,25 +75,27 @@ def main() -> None:
             session.run(None, feeds)
         rows = []
         for round_index in range(args.rounds):
-            order = ("with", "without") if round_index % 2 == 0 else ("without", "with")
+            names = list(sessions)
+            order = names[round_index % len(names):] + names[:round_index % len(names)]
             figures = {name: median_ms(lambda s=sessions[name]: s.run(None, feeds), args.repeats) for name in order}
             rows.append(figures)
-    ratios = [r["with"] / r["without"] for r in rows]
-    with_ms = statistics.median(r["with"] for r in rows)
-    without_ms = statistics.median(r["without"] for r in rows)
+    ratios = {name: [r[name] / r["without"] for r in rows] for name in sessions}
+    ms = {name: statistics.median(r[name] for r in rows) for name in sessions}
+    labels = {"without": "without a confidence", "head": "the learned head (c3)", "analytic": "the analytic map (full resolution)"}
     torch_threads = torch.get_num_threads()
     table = "\n".join([
-        f"# The confidence head's cost: K={args.k} step at {args.height}x{args.width}",
+        f"# What a confidence costs: K={args.k} step at {args.height}x{args.width}",
         "",
         f"{cpu_name()}, ONNX Runtime CPU provider, fp32, {args.threads} threads; {args.rounds} interleaved rounds of "
         f"{args.repeats} runs each (median per round), the ratio taken within each round. `python benchmarks/confidence_cost.py`.",
         "",
         "| graph | median ms | ratio to without (median, min-max over rounds) |",
         "|---|---:|---:|",
-        f"| without the head | {without_ms:.1f} | 1.000 |",
-        f"| with the head (confidence output) | {with_ms:.1f} | {statistics.median(ratios):.3f} ({min(ratios):.3f}-{max(ratios):.3f}) |",
+        *(f"| {labels[name]} | {ms[name]:.1f} | {statistics.median(ratios[name]):.3f} ({min(ratios[name]):.3f}-{max(ratios[name]):.3f}) |"
+          for name in sessions),
         "",
-        f"Added: {100 * (statistics.median(ratios) - 1):+.1f} % of the step (torch threads here: {torch_threads}).",
+        "Added: " + ", ".join(f"{labels[name]} {100 * (statistics.median(ratios[name]) - 1):+.1f} %" for name in sessions if name != "without")
+        + f" of the step (torch threads here: {torch_threads}).",
         "",
     ])
     print(table)

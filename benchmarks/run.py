@@ -186,49 +186,9 @@ def aloe_scores(models: dict[str, RecSM]) -> dict | None:
 def speed_accuracy_plot(points: list[tuple[str, float, float | None]], path: Path,
                         title: str = "speed against accuracy: 384x1248, ORT CPU fp32 / StereoSGBM, same cores and rounds") -> None:
     """ms per frame (x) against Aloe D1 % (y); a method without a D1 (an untrained reference) is a dashed vertical line."""
-    canvas = np.full((440, 720, 3), 255, np.uint8)
-    left, top, w, h = 50, 40, 620, 320
-    cv2.putText(canvas, title, (10, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1)
-    cv2.rectangle(canvas, (left, top), (left + w, top + h), (0, 0, 0), 1)
-    xmax = max(ms for _, ms, _ in points) * 1.1
-    ymax = max([d1 for _, _, d1 in points if d1 is not None] + [1.0]) * 1.2
-    at = lambda ms, d1: (int(left + ms / xmax * w), int(top + h - d1 / ymax * h))  # noqa: E731
-    placed = []  # label boxes drawn so far: a label that would overlap one moves up a line
+    from recsm.evaluation.charts import speed_accuracy_chart
 
-    def free_spot(x: int, y: int, width: int) -> tuple[int, int]:
-        while any(x < bx + bw and bx < x + width and y - 12 < by and by - 12 < y for bx, by, bw in placed):
-            y -= 14
-        placed.append((x, y, width))
-        return x, y
-
-    for name, ms, d1 in points:
-        if d1 is None:
-            x = at(ms, 0)[0]
-            for y in range(top, top + h, 8):
-                cv2.line(canvas, (x, y), (x, y + 4), (150, 150, 150), 1)
-            cv2.putText(canvas, f"{name} (untrained)", (x + 4, top + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (110, 110, 110), 1)
-            continue
-        colour = (40, 40, 200) if name == "StereoSGBM" else (200, 60, 20)
-        x, y = at(ms, d1)
-        cv2.circle(canvas, (x, y), 5, colour, -1)
-        label = f"{name} {ms:.0f} ms, {d1:.1f} %"
-        width = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)[0][0]
-        spot = free_spot(x + 8 if x + 8 + width < left + w else x - 8 - width, y - 8, width)
-        if spot[1] != y - 8:  # moved up: a thin line from the label to its point
-            cv2.line(canvas, (x, y), (spot[0] + (0 if spot[0] > x else width), spot[1] + 2), (170, 170, 170), 1)
-        cv2.putText(canvas, label, spot, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-    cv2.putText(canvas, "ms per frame (left is faster)", (left + w // 2 - 110, top + h + 30), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
-    cv2.putText(canvas, "Aloe D1 % (lower is better)", (left, top + h + 52), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
-    for fraction in np.linspace(0.0, 1.0, 6):  # ticks on both axes, in their units
-        x, y = left + int(fraction * w), top + h - int(fraction * h)
-        cv2.line(canvas, (x, top + h), (x, top + h + 4), (0, 0, 0), 1)
-        cv2.line(canvas, (left - 4, y), (left, y), (0, 0, 0), 1)
-        cv2.putText(canvas, f"{fraction * xmax:.0f}", (x - 10, top + h + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
-        cv2.putText(canvas, f"{fraction * ymax:.0f}", (left - 30, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
-    ok, encoded = cv2.imencode(".png", canvas)
-    if not ok:
-        raise RuntimeError(f"could not encode {path.name}")
-    write_file_atomically(path, encoded.tobytes())
+    speed_accuracy_chart(points, path, title)
 
 
 def where_time_goes(path: Path, feeds: dict, threads: int, runs: int = 5) -> dict:

@@ -54,22 +54,24 @@ def render_real_table(name: str, report: dict) -> Table:
 def render_confidence_table(reports: dict) -> Table:
     table = Table(title="confidence: D1 of the most confident pixels (closed loop, frames 1..N-1 pooled, pixels with ground truth)")
     for column in ("clip", "D1 all %", "SGBM density %", "SGBM D1 %", "ours at SGBM's density %", "oracle %", "ours at 85 % %",
-                   "oracle %", "AUSE", "ECE"):
+                   "oracle %", "top 10 % kept %", "top 25 % kept %", "AUSE", "ECE"):
         table.add_column(column, justify="right")
     for name, r in reports.items():
         table.add_row(name, f"{100 * r['d1_all']:.2f}", f"{100 * r['sgbm']['density']:.1f}", f"{100 * r['sgbm']['d1']:.2f}",
                       f"{100 * r['d1_at_sgbm_density']:.2f}", f"{100 * r['oracle_at_sgbm_density']:.2f}", f"{100 * r['d1_at_85']:.2f}",
-                      f"{100 * r['oracle_at_85']:.2f}", f"{r['ause']:.4f}", f"{r['ece']:.3f}")
+                      f"{100 * r['oracle_at_85']:.2f}", f"{100 * r['d1_top_10']:.2f}", f"{100 * r['d1_top_25']:.2f}", f"{r['ause']:.4f}",
+                      f"{r['ece']:.3f}")
     return table
 
 
-def confidence_reports(model, named_clips: list, k: int, figures_dir: Path | None) -> dict:
-    """recsm/evaluation/confidence_report.py per clip, and for the generated clips pooled (their calibration)."""
+def confidence_reports(model, named_clips: list, k: int, figures_dir: Path | None, left_right: bool = False) -> dict:
+    """recsm/evaluation/confidence_report.py per clip, and for the generated clips pooled (their calibration); with
+    `left_right`, each clip's left-right mode too (its row named "<clip> (left-right)")."""
     import numpy as np
 
     from recsm.data.synthetic import StereoClip
     from recsm.evaluation.baselines import sgbm_disparity, sgbm_for_width, sgbm_matcher
-    from recsm.evaluation.closed_loop import run_closed_loop_with_confidence
+    from recsm.evaluation.closed_loop import run_closed_loop_left_right, run_closed_loop_with_confidence
     from recsm.evaluation.confidence_report import confidence_clip_report, confidence_figure
 
     reports, pooled = {}, []
@@ -83,6 +85,9 @@ def confidence_reports(model, named_clips: list, k: int, figures_dir: Path | Non
         if figures_dir:
             path = confidence_figure(name, reports[name], figures_dir / f"eval-confidence-{name.replace(' ', '-')}.png")
             console.print(f"picture written to {path}")
+        if left_right:
+            predictions, confidences = run_closed_loop_left_right(model, clip, model.cfg.analytic.left_right, k=k)
+            reports[f"{name} (left-right)"] = confidence_clip_report(predictions, confidences, clip, sgbm)
     if len(pooled) > 1:
         clip = StereoClip(np.concatenate([p[3].left[1:] for p in pooled]), np.concatenate([p[3].right[1:] for p in pooled]),
                           np.concatenate([p[3].disparity[1:] for p in pooled]), np.concatenate([p[3].valid[1:] for p in pooled]), 0, {})
@@ -115,6 +120,8 @@ def run(
     k: Optional[str] = typer.Option(None, help="comma-separated K values (default 1..num_scs)"),
     out: Optional[Path] = typer.Option(None, help="write the JSON report here (and the pictures beside it)"),
     threads: int = typer.Option(0, help="torch threads (0: default)"),
+    left_right: bool = typer.Option(False, "--left-right", help="also the confidence of the left-right mode (a second, mirrored "
+                                                                "pass per frame; needs its weights in the checkpoint's analytic config)"),
     aloe: Optional[Path] = typer.Option(None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png (default: OpenCV's sample data, opencv-doc)"),
     real: bool = typer.Option(True, help="evaluate the real Aloe clip too (skipped with a note when it is not installed)"),
     stability: bool = typer.Option(True, help="measure perturbation growth, static-scene convergence and the flicker of a still "
@@ -170,7 +177,9 @@ def run(
         console.print(f"picture written to {path}")
     if model.has_confidence:
         named = [(name, clip, True) for name, clip in real_clips.items()] + [(f"synthetic {c.seed}", c, False) for c in clips]
-        report["confidence"] = confidence_reports(model, named, ks[-1], figures_dir)
+        if left_right and model.cfg.analytic.left_right is None:
+            raise typer.BadParameter("this checkpoint records no left-right weights (its analytic config's left_right)", param_hint="--left-right")
+        report["confidence"] = confidence_reports(model, named, ks[-1], figures_dir, left_right)
         console.print(render_confidence_table(report["confidence"]))
     if stability:
         report["stability"] = {}

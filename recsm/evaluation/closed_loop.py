@@ -34,6 +34,19 @@ def run_closed_loop_with_confidence(model: RecSM, clip: StereoClip, k: int | Non
     return predictions, np.stack(confidences)
 
 
+@torch.no_grad()
+def run_closed_loop_left_right(model: RecSM, clip: StereoClip, weights, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(predictions, confidences) [N,H,W] of the left-right mode (recsm_export/runtime/left_right.py): the clip's
+    closed loop, and beside it a second one on the mirrored, swapped views whose right-view disparity checks it."""
+    from recsm_export.runtime.left_right import left_right_confidence, left_right_difference
+
+    predictions, confidences = _closed_loop(model, clip, k, None)
+    mirrored = StereoClip(clip.right[:, :, ::-1], clip.left[:, :, ::-1], clip.disparity, clip.valid, clip.seed, clip.meta)
+    right_views = _closed_loop(model, mirrored, k, None)[0][:, :, ::-1]
+    return predictions, np.stack([left_right_confidence(c, left_right_difference(p, np.ascontiguousarray(r)), weights)
+                                  for p, c, r in zip(predictions, confidences, right_views)])
+
+
 def _closed_loop(model: RecSM, clip: StereoClip, k: int | None, seed: np.ndarray | None):
     model.eval()
     predictions, confidences, state = [], [], None

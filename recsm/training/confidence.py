@@ -87,7 +87,8 @@ class ClipCache:
 def model_with_head(cfg: ConfidenceTrainConfig) -> RecSM:
     """The frozen network from cfg.checkpoint with a fresh head of cfg.channels (or the one it already has)."""
     network = load_checkpoint(cfg.checkpoint)
-    model = RecSM(dataclasses.replace(network.cfg, confidence_channels=cfg.channels))
+    # The head's own output, also where the checkpoint ships the analytic map: this trains and judges the head.
+    model = RecSM(dataclasses.replace(network.cfg, confidence_channels=cfg.channels, confidence_map="head"))
     model.load_state_dict(network.state_dict(), strict=False)
     if network.confidence_head is not None and network.cfg.confidence_channels == cfg.channels:
         load_matching_weights(model, cfg.checkpoint)
