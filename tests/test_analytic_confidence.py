@@ -1,8 +1,8 @@
 """The analytic confidence (recsm/model/analytic_confidence.py): the graph computes the map a numpy reference does,
 and the study that chooses the shipped confidence runs end to end."""
 
-import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
@@ -126,3 +126,28 @@ def test_the_choosing_rule_runs_on_a_tiny_configuration(tmp_path):
         assert stored["learned_beats_analytic_on_every_family"][name] == beats
     assert (stored["choice"] == "analytic") == (not any(stored["learned_beats_analytic_on_every_family"].values()))
     AnalyticConfidenceConfig(**stored["analytic"]["chosen"])  # what it chose is a valid configuration
+
+
+HEAD_BUNDLE = Path(__file__).parent / "data" / "head-bundle"  # exported at f2f9800: its confidence is the learned head's
+
+
+def test_a_bundle_exported_before_the_analytic_map_runs_with_its_own_confidence(tmp_path):
+    """Its graphs' confidence output is what the runner gives, as the bundle's own runner.py gives it."""
+    from recsm.data.synthetic import generate_clip
+    from recsm_export.runtime import StreamRunner
+
+    clip = generate_clip(900_007, 32, 64, 3)
+    runner = StreamRunner.open(HEAD_BUNDLE, threads=1)
+    assert runner.manifest.schema_version == 3 and runner.has_confidence
+    assert runner.manifest.model["config"].get("confidence_map") is None  # written before the field existed
+    for left, right in zip(clip.left, clip.right):
+        runner.step(left, right)
+    session = ort.InferenceSession(str(HEAD_BUNDLE / "recsm_k1.onnx"), providers=["CPUExecutionProvider"])
+    feeds = {"left": clip.left[-1].astype(np.float32).transpose(2, 0, 1)[None],
+             "right": clip.right[-1].astype(np.float32).transpose(2, 0, 1)[None]}
+    first = StreamRunner.open(HEAD_BUNDLE, threads=1)
+    for left, right in zip(clip.left[:-1], clip.right[:-1]):
+        first.step(left, right)
+    feeds["prev_disp"] = first.sessions.state_to_host(first._state)
+    outputs = dict(zip([o.name for o in session.get_outputs()], session.run(None, feeds)))
+    np.testing.assert_allclose(runner.confidence, outputs["confidence"][0, 0], atol=1e-6)

@@ -1,0 +1,99 @@
+"""The step graph of one K and the keyframe graph, as sessions on one provider, their ports checked against the manifest."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+try:
+    from . import manifest as _manifest
+    from . import providers as _providers
+except ImportError:  # inside a bundle the runtime's modules sit side by side as recsm_<name>.py
+    import recsm_manifest as _manifest
+    import recsm_providers as _providers
+
+
+def check_graph_ports(path: Path, name: str, graph: _manifest.Graph, session) -> None:
+    """The ONNX file's inputs and outputs must be the ones the manifest declares (names and shapes)."""
+    for side, ports in (("inputs", session.get_inputs()), ("outputs", session.get_outputs())):
+        declared = [(p.name, [d if isinstance(d, int) else None for d in p.shape]) for p in getattr(graph, side)]
+        actual = [(p.name, [d if isinstance(d, int) else None for d in p.shape]) for p in ports]
+        if declared != actual:
+            raise _manifest.BundleSchemaError(f"{path}: graph {name!r} declares {side} {declared}, its ONNX file has {actual}")
+
+
+class GraphSessions:
+    """The step graph of one K and the keyframe graph, on one provider, with their input and output
+    names read from the manifest. Runs return `GraphOutputs` (shown, state, confidence) by output name.
+    On a GPU provider the state stays on the device between steps; the shown disparity and the
+    confidence come to the host."""
+
+    def __init__(self, bundle_dir: Path, manifest: _manifest.Manifest, step_graph: str, settings: _providers.SessionSettings,
+                 files: dict | None = None):
+        """files: graph name -> file of the precision variant to run (default: the graphs' own files)."""
+        graphs = manifest.graphs
+        files = files or {}
+        self.settings = settings
+        self.on_device = _providers.spec(settings.provider).device == "gpu"
+        init = manifest.init_graph
+        self.step_file = files.get(step_graph, graphs[step_graph].file)
+        self.keyframe_file = files.get(init, graphs[init].file)
+        self.step = _providers.create_session(bundle_dir / self.step_file, settings)
+        self.keyframe = _providers.create_session(bundle_dir / self.keyframe_file, settings)
+        where = bundle_dir / _manifest.MANIFEST
+        for name, session in ((step_graph, self.step), (init, self.keyframe)):
+            check_graph_ports(where, name, graphs[name], session)
+        step_ports, key_ports = graphs[step_graph], graphs[init]
+        if len(step_ports.inputs) != 3 or len(key_ports.inputs) != 2:
+            raise _manifest.BundleSchemaError(f"{where}: a step graph takes (left, right, previous disparity) and the "
+                                              "keyframe graph (left, right)")
+        # By name, not only by count: a state taken for the disparity (or the reverse) would run without an error.
+        allowed = _manifest.OUTPUT_NAMES[manifest.schema_version]
+        for name, ports in ((step_graph, step_ports), (init, key_ports)):
+            names = tuple(p.name for p in ports.outputs)
+            if names not in allowed:
+                raise _manifest.BundleSchemaError(f"{where}: graph {name!r} outputs {list(names)}; a schema {manifest.schema_version} "
+                                                  f"bundle's graphs output {' or '.join(str(list(a)) for a in allowed)}")
+        if tuple(p.name for p in step_ports.outputs) != tuple(p.name for p in key_ports.outputs):
+            raise _manifest.BundleSchemaError(f"{where}: the step and keyframe graphs must output the same names")
+        self.step_inputs = [p.name for p in step_ports.inputs]  # left, right, previous disparity
+        self.outputs = [p.name for p in step_ports.outputs]  # disp[, state][, confidence]
+        self.keyframe_inputs = [p.name for p in key_ports.inputs]
+        self.has_confidence = "confidence" in self.outputs
+
+    def to_state(self, disparity: np.ndarray):
+        """The recursion's state as the step graph takes it (an OrtValue on the device for GPU providers)."""
+        return ort.OrtValue.ortvalue_from_numpy(disparity, "cuda", 0) if self.on_device else disparity
+
+    def state_to_host(self, state) -> np.ndarray | None:
+        """The state as a host array (a copy from the device where it lives there; only for a snapshot)."""
+        return state.numpy() if isinstance(state, ort.OrtValue) else state
+
+    def run_keyframe(self, left: np.ndarray, right: np.ndarray) -> _manifest.GraphOutputs:
+        """Everything on the host."""
+        return _manifest.GraphOutputs.of(self.outputs, self.keyframe.run(None, dict(zip(self.keyframe_inputs, (left, right)))))
+
+    def run_step(self, left: np.ndarray, right: np.ndarray, state) -> _manifest.GraphOutputs:
+        """The shown disparity and the confidence on the host; the new state where the session keeps it."""
+        if not self.on_device:
+            return _manifest.GraphOutputs.of(self.outputs, self.step.run(None, dict(zip(self.step_inputs, (left, right, state)))))
+        state = state if isinstance(state, ort.OrtValue) else self.to_state(state)
+        binding = self.step.io_binding()
+        binding.bind_cpu_input(self.step_inputs[0], left)
+        binding.bind_cpu_input(self.step_inputs[1], right)
+        binding.bind_ortvalue_input(self.step_inputs[2], state)
+        state_name = "state" if "state" in self.outputs else "disp"
+        for name in self.outputs:  # the state stays on the device, what a user reads comes to the host
+            if name == state_name:
+                binding.bind_output(name, "cuda", 0)
+            else:
+                binding.bind_output(name, "cpu")
+        self.step.run_with_iobinding(binding)
+        values = binding.get_outputs()
+        named = dict(zip(self.outputs, values))
+        shown = named["disp"] if state_name != "disp" else None
+        shown = shown.numpy() if shown is not None else named["disp"].numpy()  # one-output graphs: a copy of the state
+        confidence = named["confidence"].numpy() if "confidence" in named else None
+        return _manifest.GraphOutputs(shown, named[state_name], confidence)
