@@ -11,7 +11,6 @@ CameraInfo is what a driver publishes for an uncalibrated camera: no rig, said o
 
 from __future__ import annotations
 
-from collections import deque
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from recsm_export.camera.camera_info import CameraInfo, calibration_from_camera_
 
 from .ros_images import ImageDecodeError, compressed_to_rgb, image_to_rgb
 from .source import FrameRecord, FrameStamp, StereoSource, StreamError
+from .stamp_pairing import StampPairer
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -212,28 +212,14 @@ class RosBag(StereoSource):
         """(left message, right message, bag time) of each pair, in order; unpaired frames counted."""
         with closing(open_bag(self.path)) as reader:
             wanted = [c for c in reader.connections if c.topic in (self.left_topic, self.right_topic)]
-            waiting = (deque(), deque())
-            self.unpaired, self.duplicates, last = [0, 0], [0, 0], [None, None]
+            pairer = StampPairer(self.tolerance_ns)
+            self.unpaired, self.duplicates = pairer.unpaired, pairer.duplicates
             for connection, bag_time, raw in reader.messages(connections=wanted):
                 side = 0 if connection.topic == self.left_topic else 1
                 message = reader.deserialize(raw, connection.msgtype)
-                stamp = _stamp_ns(message)
-                if stamp == last[side]:  # the same image recorded twice: one frame, not two
-                    self.duplicates[side] += 1
-                    continue
-                last[side] = stamp
-                waiting[side].append((stamp, bag_time, message))
-                while waiting[0] and waiting[1]:
-                    (left_ns, left_time, left), (right_ns, _, right) = waiting[0][0], waiting[1][0]
-                    if abs(left_ns - right_ns) <= self.tolerance_ns:
-                        waiting[0].popleft()
-                        waiting[1].popleft()
-                        yield left, right, left_time
-                    else:  # the older one can no longer find a partner: stamps only grow
-                        waiting[0 if left_ns < right_ns else 1].popleft()
-                        self.unpaired[0 if left_ns < right_ns else 1] += 1
-            self.unpaired[0] += len(waiting[0])
-            self.unpaired[1] += len(waiting[1])
+                for (left, left_time), (right, _) in pairer.add(side, _stamp_ns(message), (message, bag_time)):
+                    yield left, right, left_time
+            pairer.finish()
 
     def _decode(self, pair):
         try:

@@ -1,4 +1,5 @@
-"""recsm-run --out-bag: the results as ROS messages in a new bag, each stamped with its source pair's header.
+"""recsm-run --out-bag: the results as ROS messages in a new bag, each stamped with its source pair's header
+(the messages' content is ros_messages.py's, as the live node publishes them).
 
 Topics (what stereo_image_proc and Isaac ROS publish, so RViz and Foxglove show them as they are):
 - `/recsm/disparity`: `stereo_msgs/DisparityImage` (32FC1 image, f and T of the rig, min/max disparity);
@@ -18,26 +19,17 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.files.staging import process_alive
-from recsm_export.runtime.depth import (
-    depth_from_disparity,
-    depth_png_millimetres,
-    point_cloud,
-)
 
+from . import ros_messages
 from .ros_bag import BagFormat
-from .source import FrameStamp
-from .ros_images import float_image_fields, millimetre_image_fields
+from .ros_messages import DEPTH_ENCODINGS  # noqa: F401  (recsm-run's --bag-depth choices)
 from .sinks import Sink
+from .source import FrameStamp
 
 FORMATS = {"ros1": BagFormat(1, "bag"), "ros2": BagFormat(2, "sqlite3"), "mcap": BagFormat(2, "mcap")}
-DEPTH_ENCODINGS = ("32FC1", "16UC1")
 TOPICS = {"disparity": "/recsm/disparity", "depth": "/recsm/depth", "points": "/recsm/points", "confidence": "/recsm/confidence"}
-MIN_DISPARITY = 0.0  # the DisparityImage's min_disparity: a pixel the run does not keep is written below it
-_FLOAT32 = 7  # sensor_msgs/PointField.FLOAT32
 
 
 @dataclass(frozen=True)
@@ -75,6 +67,7 @@ class BagSink(Sink):
         self.ros1 = output.format.ros == 1
         self.store = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.ROS2_HUMBLE)
         self.types = self.store.types
+        self.kit = ros_messages.MessageKit(self.types.__getitem__, ros1=self.ros1)
         path = Path(output.path)
         # This run's own temporary bag: another run writing the same path has its own, and only the leftovers of a
         # run that is no longer alive (killed before it renamed its bag into place) are removed.
@@ -107,55 +100,23 @@ class BagSink(Sink):
         for name, msgtype in topics.items():
             self.connections[name] = self.writer.add_connection(TOPICS[name], msgtype, typestore=self.store)
 
-    def _header(self, index: int, stamp: FrameStamp):
-        time = self.types["builtin_interfaces/msg/Time"](sec=stamp.sec, nanosec=stamp.nanosec)
-        if self.ros1:
-            return self.types["std_msgs/msg/Header"](seq=index, stamp=time, frame_id=stamp.frame_id)
-        return self.types["std_msgs/msg/Header"](stamp=time, frame_id=stamp.frame_id)
-
     def _put(self, topic: str, message, stamp: FrameStamp) -> None:
         msgtype = message.__msgtype__
         data = self.store.serialize_ros1(message, msgtype) if self.ros1 else self.store.serialize_cdr(message, msgtype)
         self.writer.write(self.connections[topic], stamp.bag_time, data)
 
     def write(self, frame):
-        index, left, disparity = frame.index, frame.left, frame.disparity
+        index, disparity, stamp, kit = frame.index, frame.disparity, frame.stamp, self.kit
         if self.writer is None:
             self._open_writer(frame.confidence is not None)
-        stamp = frame.stamp
-        header = self._header(index, stamp)
-        # stereo_image_proc's convention: a pixel below min_disparity is invalid.
-        marked = np.where(np.isnan(disparity), np.float32(MIN_DISPARITY - 1.0), disparity).astype(np.float32)
-        image = self.types["sensor_msgs/msg/Image"](header=header, **float_image_fields(marked))
-        height, width = disparity.shape
-        window = self.types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=height, width=width,
-                                                                do_rectify=False)
-        f, baseline = (self.calibration.fx, self.calibration.baseline) if self.calibration is not None else (0.0, 0.0)
-        rig = {"T" if self.ros1 else "t": float(baseline)}  # ROS 1 spells it T
-        self._put("disparity", self.types["stereo_msgs/msg/DisparityImage"](
-            header=header, image=image, f=float(f), valid_window=window, min_disparity=MIN_DISPARITY, max_disparity=float(width),
-            delta_d=1.0 / 256, **rig), stamp)
+        head = ros_messages.header(kit, stamp.sec, stamp.nanosec, stamp.frame_id, seq=index)
+        self._put("disparity", ros_messages.disparity_image(kit, head, disparity, self.calibration), stamp)
         if frame.confidence is not None:
-            self._put("confidence", self.types["sensor_msgs/msg/Image"](header=header, **float_image_fields(frame.confidence)), stamp)
+            self._put("confidence", ros_messages.confidence_image(kit, head, frame.confidence), stamp)
         if self.output.depth_encoding:
-            depth = depth_from_disparity(disparity, f, baseline)
-            fields = (float_image_fields(np.where(depth > 0, depth, np.nan)) if self.output.depth_encoding == "32FC1"
-                      else millimetre_image_fields(depth_png_millimetres(depth)))
-            self._put("depth", self.types["sensor_msgs/msg/Image"](header=header, **fields), stamp)
+            self._put("depth", ros_messages.depth_image(kit, head, disparity, self.calibration, self.output.depth_encoding), stamp)
         if self.output.cloud_every and index % self.output.cloud_every == 0:
-            self._put("points", self._cloud(header, disparity, left), stamp)
-
-    def _cloud(self, header, disparity, left):
-        points, colours = point_cloud(disparity, self.calibration.q, colours=left)
-        packed = np.zeros(len(points), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4")])
-        packed["x"], packed["y"], packed["z"] = points[:, 0], points[:, 1], points[:, 2]
-        rgb = colours.astype(np.uint32)
-        packed["rgb"] = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]  # PCL's packed rgb, read as a float32 field
-        point_field = self.types["sensor_msgs/msg/PointField"]
-        fields = [point_field(name=name, offset=4 * i, datatype=_FLOAT32, count=1) for i, name in enumerate(("x", "y", "z", "rgb"))]
-        return self.types["sensor_msgs/msg/PointCloud2"](
-            header=header, height=1, width=len(points), fields=fields, is_bigendian=False, point_step=16,
-            row_step=16 * len(points), data=packed.view(np.uint8).ravel(), is_dense=True)
+            self._put("points", ros_messages.point_cloud2(kit, head, disparity, frame.left, self.calibration), stamp)
 
     def close(self) -> None:
         if self.writer is None:  # no frame: still a whole, empty bag
