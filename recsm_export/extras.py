@@ -17,6 +17,8 @@ EXTRA_MODULES = {
     "export": ("torch", "onnx", "onnxsim", "safetensors"),
     "ros": ("rosbags",),
     "ray": ("ray",),
+    "foxglove": ("foxglove",),  # foxglove-sdk: the live view (--foxglove)
+    "ros2": ("rclpy", "sensor_msgs", "stereo_msgs"),  # recsm-ros2; a robot's sourced ROS 2 provides them as well
 }
 
 # command -> (module holding its main(), the extra it needs)

@@ -37,6 +37,7 @@ class FrameResult:
     disparity: np.ndarray  # HxW float32 px, NaN = not kept
     confidence: np.ndarray | None = None  # HxW float32 in 0..1; None for bundles without one
     stamp: object = None  # the source's own stamp (source.FrameStamp of a bag), None where it has none
+    calibration: StereoCalibration | None = None  # the rig of this frame where it can change (a live ROS 2 pair's)
 
 
 class Sink:

@@ -36,6 +36,7 @@ class FrameRecord:
     right: np.ndarray
     captured: float | None = None  # a live source: time.perf_counter() when the pair was read
     stamp: FrameStamp | None = None  # the source's own stamp (a bag's header), None where it has none
+    calibration: StereoCalibration | None = None  # a live ROS 2 pair's rig, from its CameraInfo (which can change)
 
 
 class StreamError(RunError, ValueError):

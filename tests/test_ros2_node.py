@@ -1,0 +1,231 @@
+"""recsm-ros2 on a real ROS 2 graph: the node in a process of its own, a separately written rclpy peer
+(tests/ros2_peer.py: a camera publishing a generated clip's frames with CameraInfo, and a recorder of what the node
+publishes) in another, over Fast DDS on loopback in a domain of the test's own.
+
+The disparities the peer receives are recsm-run's on the same frames and bundle, bit for bit on the CPU; pixels
+below min_confidence are exactly the invalid ones; points2 has one point per kept pixel with a depth; CompressedImage
+input, a missing right frame, a change of resolution, no camera info and a peer faster than inference are each what
+the README says. Skipped, with the reason, where no python with rclpy is found (tests/ros2_env.py says where it looks).
+"""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from recsm.data.synthetic import generate_clip
+from recsm_export.runtime.depth import valid_disparity
+
+from .ros2_env import ROOT, environment, ros_environment, ros_python
+
+SMALL_BUNDLE = ROOT / "tests" / "data" / "small-bundle"
+PEER = ROOT / "tests" / "ros2_peer.py"
+H, W = 64, 128
+RIG = {"fx": 100.0, "cx": 63.5, "cy": 31.5, "baseline": 0.1, "width": W, "height": H}
+NODE_START = "import sys; from recsm_export.cli.ros2 import main; main(sys.argv[1:])"
+
+PYTHON, WHY = ros_python()
+needs_ros = pytest.mark.skipif(PYTHON is None, reason=WHY)
+
+
+@pytest.fixture(scope="module")
+def clip():
+    return generate_clip(31, H, W, 8)
+
+
+class Graph:
+    """The node and the peer on one ROS domain of their own."""
+
+    def __init__(self, tmp_path: Path):
+        self.tmp, self.env = tmp_path, ros_environment()
+        self.node = None
+
+    def start_node(self, bundle: Path, *parameters: str, extra=()):
+        self.log = self.tmp / "node.log"
+        args = [str(bundle), *extra, "--ros-args", *[x for p in parameters for x in ("-p", p)]]
+        with open(self.log, "w") as log:
+            self.node = subprocess.Popen([PYTHON, "-c", NODE_START, *args], cwd=self.tmp, env=self.env, stdout=log,
+                                         stderr=subprocess.STDOUT)
+
+    def run_peer(self, frames: dict, plan: list, **settings) -> dict:
+        np.savez(self.tmp / "frames.npz", **frames)
+        config = {"frames": str(self.tmp / "frames.npz"), "plan": plan, "rig": RIG, "transport": "raw", "encoding": "rgb8",
+                  "qos": "sensor_data", "rate": 10, "lockstep": True, "settle_s": 1.0, **settings}
+        (self.tmp / "plan.json").write_text(json.dumps(config))
+        out = self.tmp / "peer.npz"
+        peer = subprocess.run([PYTHON, str(PEER), str(self.tmp / "plan.json"), str(out)], env=self.env, capture_output=True,
+                              text=True, timeout=180)
+        assert peer.returncode == 0, peer.stderr[-3000:] + self.node_log()
+        report = json.loads(out.with_suffix(".json").read_text())
+        with np.load(out) as data:
+            report["received"] = {key: data[key] for key in data.files}
+        return report
+
+    def stop_node(self, how=signal.SIGINT) -> str:
+        self.node.send_signal(how)
+        code = self.node.wait(30)
+        text = self.node_log()
+        assert code == 0, text
+        assert "Traceback" not in text, text
+        return text
+
+    def node_log(self) -> str:
+        return self.log.read_text() if self.log.exists() else ""
+
+    def close(self):
+        if self.node is not None and self.node.poll() is None:
+            self.node.kill()
+            self.node.wait()
+
+
+@pytest.fixture()
+def graph(tmp_path):
+    g = Graph(tmp_path)
+    yield g
+    g.close()
+
+
+def frames_and_plan(clip, skip_right=(), info=True, size_from=None, size=None):
+    frames, plan = {}, []
+    for i in range(len(clip)):
+        left, right = clip.left[i], clip.right[i]
+        if size_from is not None and i >= size_from:
+            left, right = (cv2.resize(v, size, interpolation=cv2.INTER_AREA) for v in (left, right))
+        frames[f"left_{i}"], frames[f"right_{i}"] = left, right
+        plan.append({"left": f"left_{i}", "right": None if i in skip_right else f"right_{i}", "info": info})
+    return frames, plan
+
+
+def received(report: dict, name: str, stamp: int):
+    return report["received"].get(f"{name}_{stamp}")
+
+
+def status_of(log: str) -> dict:
+    line = [l for l in log.splitlines() if "stopped: status:" in l][-1]
+    numbers = re.search(r"(\d+) pairs in, (\d+) out, (\d+) dropped, unmatched left/right (\d+)/(\d+)", line).groups()
+    latency = re.search(r"latency stamp to publish p50 ([\d.]+) / p99 ([\d.]+) ms", line)
+    fps = float(re.search(r"([\d.]+) fps", line).group(1))
+    return {"in": int(numbers[0]), "out": int(numbers[1]), "dropped": int(numbers[2]), "unmatched": (int(numbers[3]), int(numbers[4])),
+            "latency_p50": float(latency.group(1)) if latency else None, "latency_p99": float(latency.group(2)) if latency else None,
+            "fps": fps}
+
+
+def recsm_run(bundle: Path, clip, out: Path, *options) -> Path:
+    """recsm-run on the same frames (left/ and right/ PNG folders), in the node's python: the same ONNX Runtime."""
+    for side in ("left", "right"):
+        (out.parent / "frames" / side).mkdir(parents=True, exist_ok=True)
+        for i, image in enumerate(getattr(clip, side)):
+            cv2.imwrite(str(out.parent / "frames" / side / f"{i:06d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    code = "import sys; from recsm_export.cli.run import main; sys.argv[1:] = sys.argv[1:]; main()"
+    run = subprocess.run([PYTHON, "-c", code, str(bundle), "--video", str(out.parent / "frames"), "--out", str(out), "--npy",
+                          "--no-png", "--providers", "cpu", "--threads", "1", *options], env=environment(), capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    return out
+
+
+@needs_ros
+def test_the_node_publishes_recsm_runs_disparities_with_confidence_depth_and_points(graph, tiny_bundle, clip, tmp_path):
+    bundle = tiny_bundle.bundle
+    reference = recsm_run(bundle, clip, tmp_path / "run", "--confidence")
+    disparities = [np.load(reference / "npy" / f"{i:06d}.npy") for i in range(len(clip))]
+    confidences = [np.load(reference / "confidence" / f"{i:06d}.npy") for i in range(len(clip))]
+    threshold = float(np.median(confidences[0]))  # about half the pixels kept
+    graph.start_node(bundle, "providers:=cpu", "threads:=1", f"min_confidence:={threshold!r}", "qos:=reliable", "status_every:=4")
+    report = graph.run_peer(*frames_and_plan(clip), qos="reliable")
+    log = graph.stop_node(signal.SIGTERM)
+    assert "CPUExecutionProvider" in log and "confidence yes" in log, log
+    stamps = [s["stamp_ns"] for s in report["sent"]]
+    for i, stamp in enumerate(stamps):
+        published, confidence = received(report, "disparity", stamp), received(report, "confidence", stamp)
+        assert published is not None, f"frame {i}: no disparity\n{log}"
+        np.testing.assert_array_equal(confidence, confidences[i])  # the run's confidence, bit for bit
+        kept = confidences[i] >= threshold
+        assert 0 < kept.mean() < 1
+        np.testing.assert_array_equal(published >= 0, kept)  # invalid (below min_disparity 0) exactly where not kept
+        np.testing.assert_array_equal(published[kept], disparities[i][kept])  # bit for bit
+        assert np.all(published[~kept] == -1.0)
+        shown = np.where(kept, disparities[i], np.nan)
+        depth = received(report, "depth", stamp)
+        expected_depth = np.where(valid_disparity(shown), RIG["fx"] * RIG["baseline"] / np.where(valid_disparity(shown), shown, 1),
+                                  np.nan).astype(np.float32)
+        np.testing.assert_allclose(depth, expected_depth, rtol=1e-6, equal_nan=True)
+        points = received(report, "points2", stamp)
+        assert len(points) == int(valid_disparity(shown).sum())  # one point per kept pixel with a depth
+        meta = report["meta"][str(stamp)]
+        assert meta["f"] == pytest.approx(RIG["fx"]) and meta["t"] == pytest.approx(RIG["baseline"])
+        assert meta["frame_id"] == "left_camera" and meta["min_disparity"] == 0.0
+    status = status_of(log)
+    assert status["out"] == len(clip) and status["dropped"] == 0 and status["unmatched"] == (0, 0)
+
+
+@needs_ros
+def test_compressed_images_and_a_missing_right_frame(graph, clip):
+    graph.start_node(SMALL_BUNDLE, "image_transport:=compressed", "providers:=cpu")
+    report = graph.run_peer(*frames_and_plan(clip, skip_right=(2, 5)), transport="compressed")
+    log = graph.stop_node()
+    stamps = [s["stamp_ns"] for s in report["sent"]]
+    got = [i for i, stamp in enumerate(stamps) if received(report, "disparity", stamp) is not None]
+    assert got == [0, 1, 3, 4, 6, 7], log
+    status = status_of(log)
+    assert status["unmatched"] == (2, 0) and status["out"] == 6, log
+    assert "image_rect/compressed" in log
+
+
+@needs_ros
+def test_a_change_of_resolution_resets_once_and_no_camera_info_gives_disparity_only(graph, clip):
+    graph.start_node(SMALL_BUNDLE, "providers:=cpu")
+    report = graph.run_peer(*frames_and_plan(clip, info=False, size_from=4, size=(96, 48)))
+    log = graph.stop_node()
+    stamps = [s["stamp_ns"] for s in report["sent"]]
+    shapes = [received(report, "disparity", s).shape for s in stamps]
+    assert shapes == [(H, W)] * 4 + [(48, 96)] * 4, log
+    assert log.count("state reset:") == 1 and "changed size from 128x64 to 96x48" in log, log
+    assert log.count("no camera info on left/camera_info, right/camera_info: publishing disparity only") == 1, log
+    assert not any(key.startswith(("depth_", "points2_")) for key in report["received"])
+    assert all(report["meta"][str(s)]["f"] == 0.0 and report["meta"][str(s)]["t"] == 0.0 for s in stamps)
+
+
+@needs_ros
+def test_a_peer_faster_than_inference_is_kept_up_with_by_dropping(graph, clip):
+    frames, plan = frames_and_plan(clip)
+    plan = [plan[i % len(plan)] for i in range(300)]  # as fast as the peer can send: far faster than the node steps
+    graph.start_node(SMALL_BUNDLE, "providers:=cpu", "threads:=1")
+    report = graph.run_peer(frames, plan, rate=0, lockstep=False, settle_s=2.0)
+    log = graph.stop_node()
+    status = status_of(log)
+    assert status["dropped"] > 0 and status["out"] < 300, log
+    assert status["in"] == status["out"] + status["dropped"], log
+    assert status["latency_p99"] < 1000, log  # bounded: never a backlog behind the newest pair
+    print(f"peer: 300 pairs in {report['seconds']:.2f} s; node: {status}")
+
+
+@needs_ros
+def test_a_bad_parameter_is_refused_with_its_reason(tmp_path):
+    result = subprocess.run([PYTHON, "-c", NODE_START, str(SMALL_BUNDLE), "--ros-args", "-p", "min_confidence:=2.0"],
+                            env=ros_environment(), capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert result.returncode == 1
+    assert "error: parameter min_confidence: min_confidence must be a number in 0..1, got 2.0" in result.stderr
+    assert "Traceback" not in result.stderr
+    result = subprocess.run([PYTHON, "-c", NODE_START, str(tmp_path / "nothing"), "--ros-args", "-p", "providers:=cpu"],
+                            env=ros_environment(), capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("error: "), result.stderr
+
+
+def test_without_rclpy_the_command_names_what_to_install():
+    missing = subprocess.run([sys.executable, "-c", "import rclpy"], capture_output=True).returncode != 0
+    if not missing:
+        pytest.skip("this python has rclpy")
+    result = subprocess.run([sys.executable, "-c", NODE_START, str(SMALL_BUNDLE)], env=environment(), capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "recsm-deploy[ros2]" in lines[0] and "source" in lines[0], result.stderr
