@@ -34,9 +34,10 @@ from recsm_export.stream.live_camera import LiveCamera
 from recsm_export.stream.output_options import OutputOptions
 from recsm_export.stream.ros_bag import RosBag, bag_topics, stereo_topics
 from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, FORMATS as BAG_FORMATS, BagOutput
+from recsm_export.stream.foxglove_sink import DEFAULT_PORT as FOXGLOVE_PORT, FoxgloveOptions
 from recsm_export.stream.sources import is_ros_bag, open_source
 
-from .arguments import comma_list
+from .arguments import comma_list, optional_value
 
 app = typer.Typer(add_completion=False, help=__doc__)
 # soft_wrap: an error stays on one line, whatever the terminal width. The terminal is decided now:
@@ -123,10 +124,14 @@ class RunCommand:
     depth_npy: bool = option(False, "depth_npy/: float32 depth in metres, 0 = invalid (needs --calib)", "--depth-npy")
     ply_every: int = option(0, "ply/: a coloured point cloud every N frames (needs --calib; 0: none)", "--ply-every", min=0)
     depth_preview: bool = option(False, "depth_preview.mp4: left frame beside its colourised depth (needs --calib)", "--depth-preview")
+    foxglove: int | None = option(None, f"also serve a Foxglove live view on this port (alone: {FOXGLOVE_PORT}; 0: any free port): "
+                                        "left image, disparity, confidence, point cloud (with the rig)", "--foxglove",
+                                  metavar="[PORT]")
+    foxglove_host: str = option("127.0.0.1", "the address the Foxglove live view binds", "--foxglove-host")
 
     # The options of one stream only, by field: what --videos refuses.
     ONE_STREAM_ONLY = ("video", "right", "camera", "gt", "calib", "depth", "depth_npy", "ply_every", "depth_preview", "resume", "overwrite",
-                       "bag", "out_bag", "list_topics")
+                       "bag", "out_bag", "list_topics", "foxglove")
 
     def given_for_one_stream(self) -> list[str]:
         return [f"--{name.replace('_', '-')}" for name in self.ONE_STREAM_ONLY if getattr(self, name)]
@@ -244,7 +249,9 @@ def one_stream(command: RunCommand) -> int:
                              calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
                              ply_every=command.ply_every, depth_preview=command.depth_preview,
                              protected=tuple(p for p in inputs if p is not None), resume=command.resume,
-                             out_bag=bag_output(command, source, calibration))
+                             out_bag=bag_output(command, source, calibration),
+                             foxglove=None if command.foxglove is None else FoxgloveOptions(command.foxglove, command.foxglove_host),
+                             log=lambda message: console.print(escape(message)))
     except ValueError as error:
         raise RunError(str(error)) from error
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
@@ -354,4 +361,4 @@ def many_streams(command: RunCommand) -> int:
 
 
 def main() -> None:
-    app()
+    app(optional_value(sys.argv[1:], "--foxglove", str(FOXGLOVE_PORT)), prog_name="recsm-run")

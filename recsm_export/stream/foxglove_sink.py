@@ -88,7 +88,7 @@ class FoxgloveSink(Sink):
             with self._wake:
                 while self._slot is None and not self._closing:
                     self._wake.wait()
-                if self._closing:
+                if self._slot is None:  # closing, and the last frame sent
                     return
                 frame, self._slot = self._slot, None
             try:

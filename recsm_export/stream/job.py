@@ -20,6 +20,8 @@ from typing import Callable
 import numpy as np
 
 from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.errors import RunError
+from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.runtime.runner import StreamRunner
 
@@ -28,6 +30,7 @@ from .ground_truth import GroundTruthScorer, ground_truth_files
 from .output_folder import RESUME_FILE, ResumeFileError, prepare_output
 from .output_options import OutputOptions
 from .reader import END, FrameReader
+from .foxglove_sink import FoxgloveOptions, FoxgloveSink
 from .ros_bag_writer import BagOutput, BagSink
 from .run_identity import encode, run_identity
 from .signals import EXIT_CODES, StopOnSignal
@@ -57,6 +60,8 @@ class RunOptions(OutputOptions):
     # ~2 MB at 384x1248 (fsynced): ~7 ms, 4-5 % of a frame's time on two cores, so every 10 frames costs < 0.5 %.
     resume_every: int = 10
     out_bag: BagOutput | None = None  # the results as ROS messages in a new bag (a ROS bag source only: its stamps)
+    foxglove: FoxgloveOptions | None = None  # a live view: a Foxglove WebSocket server (foxglove_sink.py)
+    log: Callable[[str], None] | None = None  # where the run says what a person should know while it runs (the view's URL)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -81,6 +86,11 @@ class RunOptions(OutputOptions):
             self.out_bag.check(self.calibration)
         if self.resume and self.overwrite:
             raise ValueError("--resume continues the results in --out, --overwrite replaces them: choose one")
+        if self.foxglove is not None:
+            try:  # before the output folder is touched
+                require_extra("foxglove", "--foxglove")
+            except MissingExtraError as error:
+                raise ValueError(str(error)) from None
 
 
 @dataclass
@@ -129,6 +139,14 @@ def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[si
         if not source.stamps:
             raise ValueError("--out-bag needs a ROS bag as the input (--bag): its messages carry the source frames' stamps")
         chosen.append(BagSink(options.out_bag, calibration))
+    if options.foxglove is not None:
+        try:
+            viewer = FoxgloveSink(options.foxglove, calibration)
+        except MissingExtraError as error:
+            raise RunError(str(error)) from None
+        chosen.append(viewer)
+        if options.log is not None:
+            options.log(f"Foxglove live view on {viewer.url}")
     return chosen
 
 
