@@ -151,3 +151,16 @@ def test_a_bundle_exported_before_the_analytic_map_runs_with_its_own_confidence(
     feeds["prev_disp"] = first.sessions.state_to_host(first._state)
     outputs = dict(zip([o.name for o in session.get_outputs()], session.run(None, feeds)))
     np.testing.assert_allclose(runner.confidence, outputs["confidence"][0, 0], atol=1e-6)
+
+
+def test_the_study_ranks_the_analytic_map_most_confident_where_its_score_is_lowest():
+    """A table whose wrong pixels are exactly those the right view disagrees with: the analytic map ranks it perfectly."""
+    from recsm.evaluation.confidence_families import PixelTable, analytic_ause
+
+    rng = np.random.default_rng(0)
+    e = rng.uniform(0, 40, 10_000).astype(np.float32)
+    wrong = e > 30
+    zeros = np.zeros_like(e)
+    table = PixelTable(wrong, zeros, e, zeros, e / e.mean(), zeros, zeros, np.zeros(e.size, np.int8))
+    assert analytic_ause(table, "fixed", (10.0, 1.0)) < 1e-3
+    assert analytic_ause(table, "frame", (10.0, 1.0)) < 1e-3

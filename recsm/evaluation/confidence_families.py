@@ -35,6 +35,7 @@ from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
 from recsm.model.network import RecSM
 from recsm.training.synthetic_source import training_seeds
 from recsm_export.files.staging import write_file_atomically
+from recsm_export.runtime.manifest import sha256_file
 from recsm_export.runtime.left_right import FLOOR as LEFT_RIGHT_FLOOR
 from recsm_export.runtime.left_right import left_right_difference
 from recsm_export.metrics.sparsification import calibration, d1_ratio, sparsification
@@ -109,6 +110,19 @@ class PixelTable:
         return PixelTable(*(np.concatenate([getattr(t, f.name) for t in tables]) for f in dataclasses.fields(PixelTable)))
 
 
+def cached_table(path: Path, compute) -> PixelTable:
+    """A family's pixel table, computed once per configuration and checkpoint (a rerun reads it back)."""
+    if path.exists():
+        with np.load(path) as data:
+            return PixelTable(*(data[f.name] for f in dataclasses.fields(PixelTable)))
+    table = PixelTable.concatenate(compute())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.npz")
+    np.savez(tmp, **{f.name: getattr(table, f.name) for f in dataclasses.fields(PixelTable)})
+    tmp.replace(path)
+    return table
+
+
 def _box_max(x: np.ndarray, radius: int) -> np.ndarray:
     t = torch.from_numpy(np.ascontiguousarray(x, np.float32))[None, None]
     return F.max_pool2d(t, 2 * radius + 1, 1, radius)[0, 0].numpy()
@@ -161,8 +175,8 @@ def clip_table(model, clip: StereoClip, cfg: FamilyStudyConfig) -> PixelTable:
         p = result.confidence[0, 0].double().clamp(1e-7, 1 - 1e-7).numpy()
         logit = np.log(p / (1 - p))
         category = wrong_pixel_categories(left, gt, clip.disparity[index - 1])
-        tables.append(PixelTable(d1_ratio(shown, gt)[valid] > 1.0, logit[valid], e[valid], g[valid],
-                                 (e / max(e.mean(), 1e-3))[valid], (g / max(g.mean(), 1e-3))[valid], difference[valid], category[valid]))
+        columns = [logit, e, g, e / max(e.mean(), 1e-3), g / max(g.mean(), 1e-3), difference]
+        tables.append(PixelTable(d1_ratio(shown, gt)[valid] > 1.0, *(c[valid].astype(np.float32) for c in columns), category[valid]))
     return PixelTable.concatenate(tables)
 
 
@@ -201,6 +215,11 @@ def log_score(table: PixelTable, normalise: str, scales: tuple[float, float]) ->
     return np.log(SCORE_FLOOR + score)
 
 
+def analytic_ause(table: PixelTable, normalise: str, scales: tuple[float, float]) -> float:
+    """The analytic map's AUSE: a larger score is a less confident pixel."""
+    return _ause(-log_score(table, normalise, scales), table.wrong)
+
+
 def learned_features(table: PixelTable, scales: tuple[float, float]) -> np.ndarray:
     return np.stack([table.head_logit, np.log(SCORE_FLOOR + table.photometric / scales[0]),
                      np.log(SCORE_FLOOR + table.gradient / scales[1]), log_score(table, "fixed", scales)], axis=1)
@@ -229,11 +248,15 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     model.eval()
     bank = TextureBank.load(cfg.texture_bank) if cfg.texture_bank else None
     calibration_seeds = iter(training_seeds(cfg.calibration_clips * len(FAMILIES), cfg.seed))
+    out = Path(cfg.out)
+    cache = out / "cache" / f"{sha256_file(cfg.checkpoint)[:12]}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}_{cfg.height}x{cfg.width}_k{cfg.k}_w{cfg.window}"
     dev, held = {}, {}
     for family in FAMILIES:
-        dev[family] = PixelTable.concatenate([clip_table(model, family_clip(family, s, cfg, bank), cfg) for s in dev_seeds(family, cfg.clips)])
-        held[family] = PixelTable.concatenate([clip_table(model, family_clip(family, next(calibration_seeds), cfg, bank), cfg)
-                                               for _ in range(cfg.calibration_clips)])
+        seeds = [next(calibration_seeds) for _ in range(cfg.calibration_clips)]
+        dev[family] = cached_table(cache / f"{family}-dev.npz", lambda: [clip_table(model, family_clip(family, s, cfg, bank), cfg)
+                                                                      for s in dev_seeds(family, cfg.clips)])
+        held[family] = cached_table(cache / f"{family}-calibration.npz", lambda: [clip_table(model, family_clip(family, s, cfg, bank), cfg)
+                                                                               for s in seeds])
         log(f"{family}: {dev[family].wrong.size} dev pixels, D1 {100 * dev[family].wrong.mean():.2f} %")
     calib = PixelTable.concatenate(list(held.values()))
     scales = (float(np.median(calib.photometric)), float(np.median(calib.gradient)))
@@ -245,7 +268,7 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
         sub = _subsample(calib.wrong.size, cfg.max_fit_pixels, cfg.seed)
         w = fit_logistic(log_score(calib, normalise, scales)[sub, None], ~calib.wrong[sub])
         analytic[normalise] = {"logit_scale": float(w[0]), "logit_offset": float(w[1]),
-                               "ause": {f: _ause(log_score(dev[f], normalise, scales), dev[f].wrong) for f in FAMILIES}}
+                               "ause": {f: analytic_ause(dev[f], normalise, scales) for f in FAMILIES}}
         analytic[normalise]["mean_ause"] = float(np.mean(list(analytic[normalise]["ause"].values())))
     normalise = min(analytic, key=lambda n: analytic[n]["mean_ause"])
     chosen = analytic[normalise]
@@ -284,7 +307,6 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     report["analytic"] = {"variants": analytic, "chosen": dataclasses.asdict(analytic_cfg)}  # left-right: opt-in, never the choice
     report["learned_beats_analytic_on_every_family"] = beats
     report["choice"] = min(winners, key=lambda n: np.mean(list(learned[n].values()))) if winners else "analytic"
-    out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     write_file_atomically(out / "report.json", json.dumps(report, indent=1).encode())
     write_file_atomically(out / "report.md", render_report(report).encode())
