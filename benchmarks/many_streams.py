@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from recsm_export.files.json_text import json_text
 from recsm_export.fleet.driver import ManyStreamsRequest, run_many
 from recsm_export.fleet.source_list import read_sources
 from recsm_export.runtime.runner import StreamRunner
@@ -108,7 +109,7 @@ def main() -> None:
                                                                      "ray_overhead_ms_per_stream")}
     print(f"medians: {medians}")
     if args.json:
-        args.json.write_text(json.dumps({"streams": args.streams, "video": str(args.video), "cores": cores, "rounds": rows,
+        args.json.write_text(json_text({"streams": args.streams, "video": str(args.video), "cores": cores, "rounds": rows,
                                          "medians": medians}, indent=1))
 
 

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from machine import cpu_name  # benchmarks/machine.py (the script's folder is on sys.path)
+from recsm_export.files.json_text import json_text
 from recsm_export.files.disparity_io import png_parameters
 
 FILTERS = {"none": cv2.IMWRITE_PNG_FILTER_NONE, "sub": cv2.IMWRITE_PNG_FILTER_SUB, "up": cv2.IMWRITE_PNG_FILTER_UP,
@@ -78,7 +79,7 @@ def main() -> None:
     for row in rows:
         print(f"| {row['setting']} | {row['cpu_ms']:.2f} | {row['bytes'] / 1e3:.1f} | {row['of_raw']:.3f} |")
     if args.json:
-        args.json.write_text(json.dumps({"cpu": cpu_name(), "opencv": cv2.__version__, "frames": len(images),
+        args.json.write_text(json_text({"cpu": cpu_name(), "opencv": cv2.__version__, "frames": len(images),
                                          "size": [h, w], "rows": rows}, indent=1))
 
 

@@ -47,6 +47,7 @@ from full_range_reference import REFERENCES  # noqa: E402
 from precision_variants import end_to_end, variant_timers  # noqa: E402
 from profile_layers import profile  # noqa: E402
 
+from recsm_export.files.json_text import json_text  # noqa: E402
 from recsm import RecSM, RecSMConfig, load_checkpoint  # noqa: E402
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT  # noqa: E402
 from recsm.evaluation.baselines import sgbm_disparity, sgbm_matcher  # noqa: E402
@@ -510,7 +511,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     text = markdown(results)
     (args.out / "benchmarks.md").write_text(text)
-    (args.out / "benchmarks.json").write_text(json.dumps(results, indent=1))
+    (args.out / "benchmarks.json").write_text(json_text(results, indent=1))
     # benchmarks.png is the speed/accuracy chart of the validated sessions: benchmarks/variants_chart.py.
     if args.compare:
         speed_accuracy_plot(speed_accuracy_points(results), args.out / "benchmarks-speed-accuracy.png")

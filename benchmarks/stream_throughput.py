@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from machine import cpu_name  # benchmarks/machine.py (the script's folder is on sys.path)
+from recsm_export.files.json_text import json_text
 from recsm_export.files.disparity_io import write_kitti_png
 from recsm_export.runtime import FrameGeometry, GraphOutputs, Manifest, StreamRunner, load_manifest, photometric_error
 from recsm_export.runtime.providers import SessionSettings, canonical, create_session
@@ -239,7 +240,7 @@ def main() -> None:
     print(f"| RSS after {args.memory_frames} frames, MB | {at_n:.1f} |")
     print(f"| growth, MB (must be < 5) | {at_n - at_50:.2f} |")
     if args.json:
-        args.json.write_text(json.dumps(result, indent=1))
+        args.json.write_text(json_text(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -4,7 +4,6 @@ seed-perturbation figures: what a training run is judged by before it ships."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import List, NoReturn, Optional
 
@@ -16,6 +15,7 @@ from rich.table import Table
 
 from recsm.evaluation.dev_set import Comparison, DevSetConfig, PairedDifference, compare, score_checkpoints
 from recsm.model.checkpoint import CheckpointError, load_checkpoint
+from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -136,7 +136,7 @@ def run(
                   + (f"; texture bank {texture_bank} (bank.json sha256 {inputs['texture_bank']['bank_json_sha256'][:12]}…)" if bank else ""))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        write_file_atomically(out, json.dumps(comparison_json(comparison, inputs), indent=1, allow_nan=False).encode())
+        write_file_atomically(out, json_text(comparison_json(comparison, inputs), indent=1).encode())
         console.print(f"report written to {out}")
 
 

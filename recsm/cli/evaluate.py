@@ -4,7 +4,6 @@ picture per clip."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Optional
 
@@ -17,6 +16,7 @@ from recsm.data.aloe import aloe_clip, find_aloe
 from recsm.data.synthetic import EVAL_SEEDS, generate_clip
 from recsm.evaluation.closed_loop import evaluate_clips, real_clip_report
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint
+from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -181,7 +181,7 @@ def run(
         console.print(render_stability_table(report["stability"]))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        write_file_atomically(out, json.dumps(report, indent=1).encode())
+        write_file_atomically(out, json_text(report, indent=1).encode())
         console.print(f"report written to {out}")
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import check_replaceable, commit, staging_directory
 
 BANK_FORMAT = "recsm-texture-bank/1"
@@ -253,7 +254,7 @@ def _collect(roots: list[Path], staging: Path, out: Path, max_side: int, min_sid
         raise ValueError(f"no usable photograph in {', '.join(map(str, roots))}; install opencv-doc, scikit-image or a wallpaper package")
     manifest = {"format": BANK_FORMAT, "max_side": max_side, "entries": [asdict(e) for e in report.entries],
                 "refused": [{"source": s, "why": why} for s, why in report.refused]}
-    (staging / "bank.json").write_text(json.dumps(manifest, indent=1))
+    (staging / "bank.json").write_text(json_text(manifest, indent=1))
     return report
 
 

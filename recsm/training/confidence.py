@@ -37,6 +37,7 @@ from recsm.model.checkpoint import (SHIPPED_CHECKPOINT, load_checkpoint, load_ma
 from recsm.model.confidence import cue_maps
 from recsm.model.network import RecSM
 from recsm.training.synthetic_source import training_seeds
+from recsm_export.files.json_text import json_text
 from recsm_export.metrics.sparsification import calibration, d1_ratio, sparsification
 
 
@@ -284,6 +285,6 @@ def train_confidence(cfg: ConfidenceTrainConfig, log=print) -> dict:
     report = {"config": dataclasses.asdict(cfg), "held_out": figures, "logit_scaling": scaling, "losses": history[-1:],
               "seconds": time.time() - started, "checkpoint": str(target)}
     tmp = out / ".report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=1))
+    tmp.write_text(json_text(report, indent=1))
     os.replace(tmp, out / "report.json")
     return report

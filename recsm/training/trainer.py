@@ -27,6 +27,7 @@ import torch
 from safetensors import safe_open
 
 from recsm.data.synthetic import VALIDATION_SEEDS, generate_clip
+from recsm_export.files.json_text import json_text
 from recsm.evaluation.closed_loop import run_closed_loop, sequence_metrics
 from recsm.model.checkpoint import (
     CheckpointError,
@@ -314,7 +315,7 @@ def train(cfg: TrainConfig, progress=None, log=print, stop_after: int | None = N
         if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
             record.update(validate_and_keep(run, data, log))
         with open(run.out / "train_log.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+            f.write(json_text(record) + "\n")
         run.history.append({"step": run.step, "loss": float(np.mean(recent[-50:]))})
         if progress is not None:
             progress(run.step, cfg.steps, float(np.mean(recent[-20:])))

@@ -8,11 +8,11 @@ so the standalone runner.py and the toolkit verify bundles with the same code.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 from pathlib import Path
 
+from recsm_export.files.json_text import json_text
 from recsm_export.files import staging as _staging
 from recsm_export.files.staging import NotOursError, recover_leftovers, staging_directory  # noqa: F401  (the export's staging)
 import importlib
@@ -57,7 +57,7 @@ def file_table(staging: Path, names: list[str]) -> dict:
 
 
 def write_json(path: Path, data) -> None:
-    path.write_text(json.dumps(data, indent=1, sort_keys=False, default=str) + "\n")
+    path.write_text(json_text(data, default=str, indent=1) + "\n")
 
 
 def bundle_readme(manifest: Manifest) -> str:

@@ -13,6 +13,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.errors import RunError
 from recsm_export.stream.run_identity import inputs_identity
@@ -117,7 +118,7 @@ class JobManifest:
 
     def save(self) -> None:
         data = {"format": JOB_FORMAT, "settings": self.settings, "sources": [asdict(r) for r in self.sources]}
-        write_file_atomically(self.path, json.dumps(data, indent=1, default=float).encode())
+        write_file_atomically(self.path, json_text(data, indent=1).encode())
 
     def count(self, state: str) -> int:
         return sum(r.state == state for r in self.sources)

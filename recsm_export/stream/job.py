@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.runtime.runner import StreamRunner
 
@@ -231,7 +232,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems,
                        resumed_at=first_frame if options.resume else None, interrupted=stop.signal,
                        metrics=scorer.summary() if scorer is not None else None, live=live, notes=list(source.notes))
-    write_file_atomically(out / "stats.json", json.dumps({
+    write_file_atomically(out / "stats.json", json_text({
         "frames": result.frames, "seconds": seconds, "fps": result.fps, "source": source.kind,
         "frame_size": list(source.frame_size), "runner": result.stats, "problems": problems, "notes": result.notes,
         "metrics": result.metrics,
@@ -240,7 +241,7 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
             "available": runner.has_confidence, "min_confidence": options.min_confidence,
             "kept_density_per_frame": kept_density if options.min_confidence > 0 else None,
             "mean_kept_density": float(np.mean(kept_density)) if kept_density else None},
-    }, indent=1, default=float).encode())
+    }, indent=1).encode())
     if stop.signal is None and not problems:
         (out / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing left to continue
     return result
