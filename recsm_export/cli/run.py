@@ -142,7 +142,7 @@ class RunCommand:
             return RunnerOptions(tuple(comma_list(self.providers)) or None, self.k, self.precision, self.keyframe_every,
                                  self.threads, self.fit)
         except ValueError as error:  # a bad value of an option: typer's usage error (exit 2); the message names the field
-            raise typer.BadParameter(str(error), param_hint=f"--{str(error).split()[0].replace('_', '-')}") from error
+            raise typer.BadParameter(str(error), param_hint=f"--{str(error).split()[0].rstrip(':').replace('_', '-')}") from error
 
 
 def run(command: RunCommand) -> None:

@@ -32,6 +32,7 @@ from typing import Callable
 from recsm_export.files.staging import NotOursError, commit, process_alive, recover_leftovers
 from recsm_export.errors import RunError
 from recsm_export.runtime import BundleError, RunnerOptions, load_manifest, sha256_file
+from recsm_export.runtime.graph_sessions import check_bundle_graphs
 from recsm_export.stream.output_folder import OutputExistsError, is_run_output, refuse_output_over_inputs
 from recsm_export.stream.signals import EXIT_CODES, StopOnSignal
 
@@ -166,6 +167,12 @@ def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] |
         manifest = load_manifest(request.bundle)  # a bad bundle fails here, before any worker starts or any folder changes
     except BundleError as error:
         raise RunError(f"bundle failed verification: {error}") from error
+    try:  # the graphs as the workers will open them: a bundle they would refuse is refused here, in one line
+        check_bundle_graphs(request.bundle, manifest, request.runner.k)
+    except BundleError as error:
+        raise RunError(f"bundle failed verification: {error}") from error
+    except ValueError as error:
+        raise RunError(str(error)) from error
     if request.outputs.needs_confidence and not manifest.has_confidence:
         raise RunError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
                        f"{request.bundle} has none (schema {manifest.schema_version}): export it again")

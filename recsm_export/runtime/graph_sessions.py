@@ -24,6 +24,39 @@ def check_graph_ports(path: Path, name: str, graph: _manifest.Graph, session) ->
             raise _manifest.BundleSchemaError(f"{path}: graph {name!r} declares {side} {declared}, its ONNX file has {actual}")
 
 
+def check_graphs(bundle_dir: Path, manifest: _manifest.Manifest, step_graph: str, step, keyframe) -> None:
+    """The step graph's and the keyframe graph's sessions against the manifest: ports, inputs and output names."""
+    graphs, init = manifest.graphs, manifest.init_graph
+    where = Path(bundle_dir) / _manifest.MANIFEST
+    for name, session in ((step_graph, step), (init, keyframe)):
+        check_graph_ports(where, name, graphs[name], session)
+    step_ports, key_ports = graphs[step_graph], graphs[init]
+    if len(step_ports.inputs) != 3 or len(key_ports.inputs) != 2:
+        raise _manifest.BundleSchemaError(f"{where}: a step graph takes (left, right, previous disparity) and the "
+                                          "keyframe graph (left, right)")
+    # By name, not only by count: a state taken for the disparity (or the reverse) would run without an error.
+    allowed = _manifest.OUTPUT_NAMES[manifest.schema_version]
+    for name, ports in ((step_graph, step_ports), (init, key_ports)):
+        names = tuple(p.name for p in ports.outputs)
+        if names not in allowed:
+            raise _manifest.BundleSchemaError(f"{where}: graph {name!r} outputs {list(names)}; a schema {manifest.schema_version} "
+                                              f"bundle's graphs output {' or '.join(str(list(a)) for a in allowed)}")
+    if tuple(p.name for p in step_ports.outputs) != tuple(p.name for p in key_ports.outputs):
+        raise _manifest.BundleSchemaError(f"{where}: the step and keyframe graphs must output the same names")
+
+
+def check_bundle_graphs(bundle_dir: Path, manifest: _manifest.Manifest, k: int | None = None) -> None:
+    """`check_graphs` on CPU sessions of the graphs a runner of K (default: the largest) opens: what a process that runs
+    no stream itself (the fleet's driver) checks before it writes anything. BundleSchemaError, or ValueError for a K
+    the bundle lacks."""
+    steps = manifest.step_graphs
+    k = manifest.step_k(k)
+    graphs, settings = manifest.graphs, _providers.SessionSettings(threads=1)
+    step, keyframe = (_providers.create_session(Path(bundle_dir) / graphs[name].file, settings)
+                      for name in (steps[k], manifest.init_graph))
+    check_graphs(bundle_dir, manifest, steps[k], step, keyframe)
+
+
 class GraphSessions:
     """The step graph of one K and the keyframe graph, on one provider, with their input and output
     names read from the manifest. Runs return `GraphOutputs` (shown, state, confidence) by output name.
@@ -42,22 +75,8 @@ class GraphSessions:
         self.keyframe_file = files.get(init, graphs[init].file)
         self.step = _providers.create_session(bundle_dir / self.step_file, settings)
         self.keyframe = _providers.create_session(bundle_dir / self.keyframe_file, settings)
-        where = bundle_dir / _manifest.MANIFEST
-        for name, session in ((step_graph, self.step), (init, self.keyframe)):
-            check_graph_ports(where, name, graphs[name], session)
+        check_graphs(bundle_dir, manifest, step_graph, self.step, self.keyframe)
         step_ports, key_ports = graphs[step_graph], graphs[init]
-        if len(step_ports.inputs) != 3 or len(key_ports.inputs) != 2:
-            raise _manifest.BundleSchemaError(f"{where}: a step graph takes (left, right, previous disparity) and the "
-                                              "keyframe graph (left, right)")
-        # By name, not only by count: a state taken for the disparity (or the reverse) would run without an error.
-        allowed = _manifest.OUTPUT_NAMES[manifest.schema_version]
-        for name, ports in ((step_graph, step_ports), (init, key_ports)):
-            names = tuple(p.name for p in ports.outputs)
-            if names not in allowed:
-                raise _manifest.BundleSchemaError(f"{where}: graph {name!r} outputs {list(names)}; a schema {manifest.schema_version} "
-                                                  f"bundle's graphs output {' or '.join(str(list(a)) for a in allowed)}")
-        if tuple(p.name for p in step_ports.outputs) != tuple(p.name for p in key_ports.outputs):
-            raise _manifest.BundleSchemaError(f"{where}: the step and keyframe graphs must output the same names")
         self.step_inputs = [p.name for p in step_ports.inputs]  # left, right, previous disparity
         self.outputs = [p.name for p in step_ports.outputs]  # disp[, state][, confidence]
         self.keyframe_inputs = [p.name for p in key_ports.inputs]

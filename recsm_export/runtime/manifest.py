@@ -152,6 +152,14 @@ class Manifest:
         """K -> graph name."""
         return {g.k: name for name, g in self.graphs.items() if g.k is not None}
 
+    def step_k(self, k: int | None = None) -> int:
+        """The K a runner asked for K runs (None: the largest); ValueError for a K the bundle lacks."""
+        steps = self.step_graphs
+        chosen = max(steps) if k is None else int(k)
+        if chosen not in steps:
+            raise ValueError(f"K={chosen} is not in this bundle (it has K = {', '.join(map(str, sorted(steps)))})")
+        return chosen
+
     @property
     def keyframe_graph(self) -> Graph:
         return self.graphs[self.init_graph]
@@ -250,6 +258,9 @@ class _Reader:
                     for p in listed):
                 self.fail(f"graph {name!r}: '{side}' must list ports with a name and a 4-D shape")
             ports[side] = [Port(p["name"], list(p["shape"]), str(p.get("dtype", "float32")), str(p.get("meaning", ""))) for p in listed]
+        if len({tuple(p.shape) for p in ports["outputs"]}) > 1:  # the runner places every output like the disparity
+            self.fail(f"graph {name!r}: its outputs must all have the frame's size, as 'disp' does "
+                      f"({', '.join(f'{p.name} {p.shape}' for p in ports['outputs'])})")
         report = {key: graph.get(key) for key in ("nodes_before", "nodes_after", "simplified", "simplify_error", "export_seconds", "cpu_layout")}
         return Graph(graph["file"], k, ports["inputs"], ports["outputs"], **report)
 

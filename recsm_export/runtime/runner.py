@@ -62,6 +62,10 @@ BundleMissingFileError, BundleUnsafePathError = _manifest.BundleMissingFileError
 FrameGeometry, KeyframePolicy, RunnerStats = _frame_geometry.FrameGeometry, _keyframe_policy.KeyframePolicy, _stats.RunnerStats
 
 
+NON_FINITE_CONFIDENCE = ("the keyframe graph output a non-finite confidence (a reduced-precision variant?): those pixels are "
+                         "given confidence 0")
+
+
 def _mean(confidence: np.ndarray | None) -> float | None:
     """A frame's mean confidence for the keyframe policy; None where there is none (or it is not finite)."""
     if confidence is None:
@@ -84,9 +88,7 @@ class StreamRunner:
         self.bundle_dir = Path(bundle_dir)
         self.manifest = manifest
         steps = manifest.step_graphs
-        self.k = max(steps) if k is None else int(k)
-        if self.k not in steps:
-            raise ValueError(f"K={self.k} is not in this bundle (it has K = {', '.join(map(str, sorted(steps)))})")
+        self.k = manifest.step_k(k)
         self.policy = _keyframe_policy.KeyframePolicy(keyframe_every, consistency_ratio, consistency_floor)
         # ONNX Runtime's workers spin after each run by default, on the cores where the video reader
         # and writer threads then want to run: the settings stop them when a run returns.
@@ -163,7 +165,7 @@ class StreamRunner:
         with self._exclusive("snapshot"):
             state = self.sessions.state_to_host(self._state)
             counters = {**self.stats.counters(), **self.policy.to_dict(), "k": self.k, "fit": self.geometry.fit,
-                        "precision": self.stats.precision}
+                        "precision": self.stats.precision, "provider": self.provider}
             return {"state": np.zeros((0,), np.float32) if state is None else np.array(state, np.float32),
                     "counters": np.array(json.dumps(counters))}
 
@@ -180,6 +182,10 @@ class StreamRunner:
             if counters.get("precision", "fp32") != self.stats.precision:  # another variant would not continue the same stream
                 raise ValueError(f"the snapshot was taken on the {counters.get('precision', 'fp32')} variant, this runner "
                                  f"runs {self.stats.precision}: pass --precision {counters.get('precision', 'fp32')}")
+            taken_on = counters.get("provider", self.provider)  # another provider computes another stream (an older snapshot: unsaid)
+            if taken_on != self.provider:
+                raise ValueError(f"the snapshot was taken on {taken_on}, this runner runs on {self.provider}: resume on the "
+                                 "provider that took it (--providers)")
             self._state = None if state.size == 0 else self.sessions.to_state(np.ascontiguousarray(state))
             self.policy.load(counters)
             self._seed = None
@@ -204,6 +210,9 @@ class StreamRunner:
         size = counters.get("frame_size", "missing")
         if size is not None and not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
             raise ValueError(f"not a runner snapshot: frame_size {size!r}")
+        if self.has_confidence and "baseline_confidence" not in counters:  # else a scene cut at the next frame goes unseen
+            raise ValueError("the snapshot has no baseline_confidence (taken before the confidence baseline existed): the "
+                             "keyframe policy could not continue the stream")
         for name in ("baseline_error", "baseline_confidence"):
             baseline = counters.get(name)
             if baseline is not None and (not isinstance(baseline, (int, float)) or not np.isfinite(baseline) or baseline < 0):
@@ -236,6 +245,15 @@ class StreamRunner:
         """The outputs' confidence at the frame's own size (the keyframe policy reads its mean), None without one."""
         return None if outputs.confidence is None else self.geometry.confidence_from_graph(outputs.confidence, placement, h, w)
 
+    def _trusted_nowhere_unless_finite(self, confidence: np.ndarray | None) -> np.ndarray | None:
+        """The keyframe's confidence with its non-finite pixels at 0 (nothing to re-seed from: they are not trusted), said
+        once in the stats' warnings, so --min-confidence, the PNG and the keyframe policy never meet a NaN."""
+        if confidence is None or np.all(np.isfinite(confidence)):
+            return confidence
+        if NON_FINITE_CONFIDENCE not in self.stats.warnings:
+            self.stats.warnings.append(NON_FINITE_CONFIDENCE)
+        return np.where(np.isfinite(confidence), confidence, np.float32(0.0)).astype(np.float32)
+
     def _step(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         left_f, right_f = _frames.check_frame(left, "left"), _frames.check_frame(right, "right")
         if left_f.shape != right_f.shape:
@@ -257,7 +275,7 @@ class StreamRunner:
         if reason is None:
             outputs = self.sessions.run_step(left_g, right_g, self._state)
             confidence = self._frame_confidence(outputs, placement, h, w)
-            if not np.all(np.isfinite(outputs.shown)):
+            if not np.all(np.isfinite(outputs.shown)) or (confidence is not None and not np.all(np.isfinite(confidence))):
                 reason = "non-finite output"
             else:
                 error = _photometric.photometric_error(left_g, right_g, outputs.shown)
@@ -270,7 +288,7 @@ class StreamRunner:
                     self._state = outputs.state
         if reason is not None:
             outputs = self.sessions.run_keyframe(left_g, right_g)
-            confidence = self._frame_confidence(outputs, placement, h, w)
+            confidence = self._trusted_nowhere_unless_finite(self._frame_confidence(outputs, placement, h, w))
             self._state = self.sessions.to_state(outputs.state)
             self.stats.keyframes += 1
             self.stats.keyframe_reasons[reason] += 1

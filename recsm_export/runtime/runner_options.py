@@ -5,6 +5,11 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+try:
+    from . import providers as _providers
+except ImportError:  # inside a bundle the runtime's modules sit side by side as recsm_<name>.py
+    import recsm_providers as _providers
+
 FITS = ("pad", "scale")  # frames smaller than the bundle: padded, or scaled up to fill it (frame_geometry.py)
 
 
@@ -28,6 +33,11 @@ class RunnerOptions:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
         if self.providers is not None and not isinstance(self.providers, tuple):
             object.__setattr__(self, "providers", tuple(self.providers))
+        for name in self.providers or ():  # a name the table does not know is a bad value, not a provider absent here
+            try:
+                _providers.spec(name)
+            except ValueError as error:
+                raise ValueError(f"providers: {error}") from None
 
     def open_arguments(self) -> dict:
         """StreamRunner.open's keyword arguments."""

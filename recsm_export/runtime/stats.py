@@ -12,7 +12,9 @@ import numpy as np
 class RunnerStats:
     """What the runner did. `STREAM_COUNTERS` are the fields a snapshot carries, so a restored stream counts on."""
 
-    STREAM_COUNTERS = ("frames", "keyframes", "external_seeds", "keyframe_reasons", "keyframe_frames", "warnings")
+    # last_photometric_error too: a resume that computes no frame (killed after the last one's resume point) reports it
+    STREAM_COUNTERS = ("frames", "keyframes", "external_seeds", "keyframe_reasons", "keyframe_frames", "warnings",
+                       "last_photometric_error")
 
     provider: str = ""
     precision: str = "fp32"
@@ -49,6 +51,8 @@ class RunnerStats:
         self.keyframe_frames.clear()
         self.keyframe_frames.extend(tuple(item) for item in values["keyframe_frames"])
         self.warnings = list(values.get("warnings", []))
+        error = values.get("last_photometric_error")  # older snapshots lack it; a NaN is stored as None by strict writers
+        self.last_photometric_error = float(error) if isinstance(error, (int, float)) and not isinstance(error, bool) else float("nan")
 
 
 def plain_value(value):
