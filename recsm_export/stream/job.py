@@ -13,6 +13,7 @@ import queue
 import signal
 import time
 from collections import deque
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -137,6 +138,11 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                progress: Callable[[int, float], None] | None = None, decoder_log=None) -> RunResult:
     """Stream `source` through `runner` into `options.out`. `decoder_log` (a `decoder_log.DecoderLog`
     listening while this runs) makes the errors FFmpeg printed a problem of the run."""
+    with options.out_bag.lock() if options.out_bag is not None else nullcontext():  # one live run per output bag
+        return _run_stream(runner, source, options, progress, decoder_log)
+
+
+def _run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions, progress, decoder_log) -> RunResult:
     # Bad input fails before any output changes.
     scorer = GroundTruthScorer(ground_truth_files(options.gt_dir, source)) if options.gt_dir else None
     out = Path(options.out)
@@ -148,7 +154,8 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                          f"{runner.bundle_dir} has none (schema {runner.manifest.schema_version}): export it again")
     identity = run_identity(runner.bundle_dir, source, options, runner.keyframe_every)
     if options.resume:
-        first_frame, snapshot = resume_point(out)
+        point = resume_point(out)
+        first_frame, snapshot = point.next_frame, point.snapshot
         check_same_run(out, snapshot.pop("run_identity", None), identity)
         scorer_state = {key: snapshot.pop(key) for key in ("scorer_rows", "scorer_previous") if key in snapshot}
         kept_density = kept_densities(snapshot.pop("kept_density", None), first_frame, options.min_confidence)
@@ -158,6 +165,10 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
             runner.restore(snapshot)
         except ValueError as error:  # a snapshot of another bundle's size, or edited: nothing is written
             raise ResumeFileError(f"--resume: {out / RESUME_FILE}: {error}") from error
+        point.check_intact()
+        if runner.stats.frames != first_frame:  # the runner counts every frame it stepped since the stream began
+            raise ResumeFileError(f"--resume: {out / RESUME_FILE} continues at frame {first_frame}, its runner has stepped "
+                                  f"{runner.stats.frames}; rerun with --overwrite")
     else:
         kept_density = []
         prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
@@ -171,8 +182,11 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
             state.update(scorer.to_state())
         return state
 
+    outputs = build_sinks(options, out, source)
+    if options.resume:
+        _check_frames_on_disk(outputs, first_frame, out)
     reader = FrameReader(source, options, first_frame)
-    writer = FrameWriter(options.queue_size, build_sinks(options, out, source), out)
+    writer = FrameWriter(options.queue_size, outputs, out)
     pending, index = False, None  # whether the last frame stepped has no resume point yet
     stop = StopOnSignal()
     reader.start()
@@ -245,6 +259,16 @@ def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     if stop.signal is None and not problems:
         (out / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing left to continue
     return result
+
+
+def _check_frames_on_disk(outputs: list[sinks.Sink], first_frame: int, out: Path) -> None:
+    """Every file of the frames before the resume point is in the folder: a resume file that claims more (or another
+    folder's) would otherwise leave a result with frames missing and call it finished."""
+    for output in outputs:
+        missing = output.missing_before(first_frame)
+        if missing:
+            raise ResumeFileError(f"--resume: {out / RESUME_FILE} continues at frame {first_frame}, but {missing[0]} and "
+                                  f"{len(missing) - 1} other file(s) of the frames before it are missing; rerun with --overwrite")
 
 
 LATENCY_WINDOW = 10_000  # a live run's latency percentiles are over its last this many stepped frames: memory stays flat

@@ -16,6 +16,7 @@ import time
 import cv2
 import numpy as np
 
+from .coded_size import CodedSizeWatch
 from .source import FrameRecord, StereoSource, StreamError, bgr_to_rgb
 
 
@@ -38,6 +39,11 @@ class LiveCamera(StereoSource):
         self.frame_size = (h, w // 2)
         self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 30.0
         self.frames_read = 0
+        # A stream read from a file (an MPEG-TS recording) is decoded at its first size whatever it holds; its packets
+        # say when the size changes (coded_size.py). The first packet goes with the frame already read.
+        self.size_watch = CodedSizeWatch(device, (w, h)) if not self.raw_jpeg and os.path.isfile(device) else None
+        if self.size_watch is not None:
+            self.size_watch.next_changed()
 
     @staticmethod
     def _open(device: str, timeout_s: float):
@@ -88,13 +94,17 @@ class LiveCamera(StereoSource):
                 if frame is None:
                     self.problems.others.append(f"the camera stopped delivering frames after {index} frame(s)")
                     return
-                if frame.shape[:2] != (self.frame_size[0], 2 * half):
+                declared = self.size_watch.next_changed() if self.size_watch is not None else None
+                width, height = declared or (frame.shape[1], frame.shape[0])
+                if (height, width) != (self.frame_size[0], 2 * half):
                     self.problems.truncated_at = index
-                    self.problems.truncated_detail = (f"frame {index} of the camera is {frame.shape[1]}x{frame.shape[0]}, frame 0 "
+                    self.problems.truncated_detail = (f"frame {index} of the camera is {width}x{height}, frame 0 "
                                                       f"was {2 * half}x{self.frame_size[0]}: the camera changed resolution")
                     return
         finally:
             self.capture.release()
+            if self.size_watch is not None:
+                self.size_watch.close()
 
 
 def _is_fifo(device: str) -> bool:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.files.process_lock import ProcessLock
 from recsm_export.files.staging import process_alive
 from recsm_export.runtime.depth import (
     depth_from_disparity,
@@ -46,6 +47,12 @@ class BagOutput:
     format: BagFormat
     depth_encoding: str | None = None  # one of DEPTH_ENCODINGS; None: no depth topic
     cloud_every: int = 0  # a PointCloud2 every N frames; 0: none
+
+    def lock(self) -> ProcessLock:
+        """Held by the run writing this bag from before its first frame to the rename: a second run onto the same path
+        is refused while the first lives (it would finish first and leave the first run's frames without a bag)."""
+        path = Path(self.path)
+        return ProcessLock(path.with_name(f".{path.name}.lock"), f"another recsm-run writing --out-bag {path}")
 
     def check(self, calibration: StereoCalibration | None) -> None:
         """ValueError naming the problem, before anything is computed."""

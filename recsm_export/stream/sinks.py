@@ -48,6 +48,11 @@ class Sink:
     def close(self) -> None:
         pass
 
+    def missing_before(self, frames: int) -> list[Path]:
+        """The files of frames 0..frames-1 that are not there (a resumed run's check; what is written once, whole, at
+        the end, a video or a bag, is never resumed)."""
+        return []
+
 
 class _PerFrameFiles(Sink):
     def __init__(self, folder: Path, suffix: str):
@@ -56,6 +61,13 @@ class _PerFrameFiles(Sink):
 
     def path(self, index: int) -> Path:
         return self.folder / f"{index:06d}{self.suffix}"
+
+    def written_for(self, frames: int) -> range:
+        """The frames among 0..frames-1 that have a file."""
+        return range(frames)
+
+    def missing_before(self, frames: int) -> list[Path]:
+        return [self.path(i) for i in self.written_for(frames) if not self.path(i).is_file()]
 
 
 class _PngFiles(_PerFrameFiles):
@@ -149,6 +161,9 @@ class PointCloudSink(_PerFrameFiles):
     def __init__(self, out: Path, calibration: StereoCalibration, every: int):
         super().__init__(out / "ply", ".ply")
         self.calibration, self.every = calibration, every
+
+    def written_for(self, frames: int) -> range:
+        return range(0, frames, self.every)
 
     def write(self, frame):
         if frame.index % self.every == 0:  # pixels not kept (NaN) have no point

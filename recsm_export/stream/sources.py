@@ -13,6 +13,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from .coded_size import CodedSizeWatch
 from .source import FrameRecord, StereoSource, StreamError, StreamProblems, bgr_to_rgb
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff"}
@@ -43,18 +44,34 @@ class _Video:
         self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 10.0
 
     def frames(self, problems: StreamProblems) -> Iterator[np.ndarray]:
-        yield self.first
-        index = 1
-        while True:
-            ok, frame = self.capture.read()
-            if not ok or frame is None:
-                if self.declared and index < self.declared:
-                    problems.truncated_at = index if problems.truncated_at is None else min(problems.truncated_at, index)
-                    problems.truncated_detail = f"{self.path.name}: frame {index} of {self.declared} failed to decode"
-                break
-            yield frame
-            index += 1
-        self.capture.release()
+        """Every decoded frame, until one fails to decode or its packet declares another size (OpenCV would hand it
+        back scaled to the first size: coded_size.py); either is recorded in `problems`."""
+        width, height = self.first.shape[1], self.first.shape[0]
+        watch = CodedSizeWatch(self.path, (width, height))
+        frame, index = self.first, 0
+        try:
+            while True:
+                changed = watch.next_changed()
+                if changed is not None:
+                    self._stop_at(problems, index, f"{self.path.name}: frame {index} is {changed[0]}x{changed[1]}, frame 0 "
+                                                   f"was {width}x{height}: the video changed resolution")
+                    break
+                yield frame
+                index += 1
+                ok, frame = self.capture.read()
+                if not ok or frame is None:
+                    if self.declared and index < self.declared:
+                        self._stop_at(problems, index, f"{self.path.name}: frame {index} of {self.declared} failed to decode")
+                    break
+        finally:
+            watch.close()
+            self.capture.release()
+
+    @staticmethod
+    def _stop_at(problems: StreamProblems, index: int, detail: str) -> None:
+        """The first bad frame of either view is where the pair stops."""
+        if problems.truncated_at is None or index < problems.truncated_at:
+            problems.truncated_at, problems.truncated_detail = index, detail
 
 
 class SideBySideVideo(StereoSource):
@@ -100,7 +117,7 @@ class VideoPair(StereoSource):
                 break
             yield FrameRecord(index, bgr_to_rgb(l), bgr_to_rgb(r))
             index += 1
-        if (l is None) != (r is None):
+        if (l is None) != (r is None) and self.problems.truncated_at is None:  # a view that stopped early is said so
             longer = self.left if r is None else self.right
             extra = 1
             while longer.capture.grab():
@@ -111,6 +128,11 @@ class VideoPair(StereoSource):
 
 
 class ImageFolders(StereoSource):
+    """left/ + right/ (or KITTI's image_2/ + image_3/): a left image and the right one of the same name are a pair, never
+    the images at the same position (one missing file would pair every later left with the next frame's right). Images
+    without a partner are skipped and named as a problem. Folders whose names share nothing (left0001.png beside
+    right0001.png) pair by position."""
+
     kind = "image folders"
 
     def __init__(self, root: Path):
@@ -126,24 +148,39 @@ class ImageFolders(StereoSource):
         if not self.left_files or not self.right_files:
             empty = root / (left_name if not self.left_files else right_name)
             raise StreamError(f"{empty}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-        if len(self.left_files) != len(self.right_files):
-            self.problems.length_mismatch = (len(self.left_files), len(self.right_files))
-        first_l, first_r = _read_image(self.left_files[0]), _read_image(self.right_files[0])
+        self.pairs = self._pairs(left_name, right_name)
+        first_l, first_r = _read_image(self.pairs[0][0]), _read_image(self.pairs[0][1])
         if first_l is None or first_r is None:
-            raise StreamError(f"{self.left_files[0] if first_l is None else self.right_files[0]}: not a readable image")
+            raise StreamError(f"{self.pairs[0][0] if first_l is None else self.pairs[0][1]}: not a readable image")
         if first_l.shape != first_r.shape:
-            raise StreamError(f"{self.left_files[0].name}: left is {first_l.shape[1]}x{first_l.shape[0]}, "
+            raise StreamError(f"{self.pairs[0][0].name}: left is {first_l.shape[1]}x{first_l.shape[0]}, "
                               f"right is {first_r.shape[1]}x{first_r.shape[0]}: sizes must match")
         self.frame_size = first_l.shape[:2]
 
+    def _pairs(self, left_name: str, right_name: str) -> list[tuple[Path, Path]]:
+        rights = {p.stem: p for p in self.right_files}
+        lefts = {p.stem for p in self.left_files}
+        if not lefts & set(rights):  # two naming schemes: only their order can pair them
+            if len(self.left_files) != len(self.right_files):
+                self.problems.length_mismatch = (len(self.left_files), len(self.right_files))
+            return list(zip(self.left_files, self.right_files))
+        alone = [(left_name, [p.name for p in self.left_files if p.stem not in rights], right_name),
+                 (right_name, [p.name for p in self.right_files if p.stem not in lefts], left_name)]
+        for side, names, other in alone:
+            if names:
+                listed = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+                self.problems.others.append(f"{side}/ {listed}: no image of the same name in {other}/, skipped "
+                                            f"({len(names)} frame(s) without a partner)")
+        return [(p, rights[p.stem]) for p in self.left_files if p.stem in rights]
+
     def frame_name(self, index: int) -> str:
-        return self.left_files[index].stem
+        return self.pairs[index][0].stem
 
     def known_names(self) -> list[str]:
-        return [p.stem for p in self.left_files[: len(self.right_files)]]
+        return [left.stem for left, _ in self.pairs]
 
     def __iter__(self):
-        for index, (lf, rf) in enumerate(zip(self.left_files, self.right_files)):
+        for index, (lf, rf) in enumerate(self.pairs):
             l, r = _read_image(lf), _read_image(rf)
             if l is None or r is None:
                 self.problems.truncated_at = index

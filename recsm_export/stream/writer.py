@@ -1,14 +1,19 @@
 """The writer thread of recsm-run, and resume: each frame's outputs are written whole, then (every
 resume_every frames) the resume point after them; `resume_point` reads it back for --resume, which
-restarts there and rewrites the frames after it, so a resumed run's files are an uninterrupted run's."""
+restarts there and rewrites the frames after it, so a resumed run's files are an uninterrupted run's.
+
+The resume file carries a sha256 of its arrays (`sealed`): a hand edit of any field (the next frame, the state,
+the counters, the densities, the metrics so far) is refused on load instead of continuing a stream that never was."""
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import queue
 import threading
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +50,7 @@ class FrameWriter(threading.Thread):
                         output.write(frame)
                 if snapshot is not None:  # only once every file of the frames before it is complete
                     buffer = io.BytesIO()
-                    np.savez(buffer, **snapshot)
+                    np.savez(buffer, **sealed(snapshot))
                     write_file_atomically(self.out / RESUME_FILE, buffer.getvalue())
         except BaseException as error:  # reported by the main thread
             self.error = error
@@ -59,8 +64,43 @@ class FrameWriter(threading.Thread):
                     self.error = self.error or error
 
 
-def resume_point(out: Path) -> tuple[int, dict]:
-    """(next frame, runner snapshot) of the interrupted run in `out`; leftovers of its last write removed."""
+DIGEST = "digest"  # the resume file's sha256 of every other array in it
+
+
+def digest_of(arrays: dict) -> str:
+    """sha256 over every array but the digest: its name, dtype, shape and bytes."""
+    digest = hashlib.sha256()
+    for key in sorted(k for k in arrays if k != DIGEST):
+        array = np.ascontiguousarray(arrays[key])
+        digest.update(f"{key}\0{array.dtype.str}\0{array.shape}\0".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def sealed(snapshot: dict) -> dict:
+    """The resume state with its digest beside it."""
+    return {**snapshot, DIGEST: np.array(digest_of(snapshot))}
+
+
+@dataclass
+class ResumePoint:
+    """What the resume file holds: the next frame to compute and the state (runner snapshot, run identity, metrics,
+    densities) after the frame before it. `intact`: its digest matches, checked by `check_intact` once the fields that
+    name their own problem (the state's size, a non-finite state) have had their say."""
+
+    path: Path
+    next_frame: int
+    snapshot: dict
+    intact: bool
+
+    def check_intact(self) -> None:
+        if not self.intact:
+            raise ResumeFileError(f"--resume: {self.path} was edited or damaged (its contents do not match the digest written "
+                                  "with them, or it has none: an older recsm-run's); rerun with --overwrite")
+
+
+def resume_point(out: Path) -> ResumePoint:
+    """The interrupted run's resume point in `out`; leftovers of its last write removed."""
     path = out / RESUME_FILE
     if not out.is_dir() or not is_run_output(out):
         raise OutputExistsError(f"--resume: {out} is not a recsm-run result")
@@ -71,13 +111,14 @@ def resume_point(out: Path) -> tuple[int, dict]:
             snapshot = {key: data[key] for key in data.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:  # truncated, empty, or not an npz at all
         raise ResumeFileError(f"--resume: {path} is damaged ({type(error).__name__}: {error}); rerun with --overwrite") from error
+    intact = str(snapshot.pop(DIGEST, "")) == digest_of(snapshot)
     next_frame = snapshot.pop("next_frame", None)
     if next_frame is None or next_frame.shape != () or next_frame.dtype.kind not in "iu" or int(next_frame) < 1:
         raise ResumeFileError(f"--resume: {path} has no valid next_frame (a frame count of at least 1, got "
                               f"{None if next_frame is None else next_frame.tolist()!r}); rerun with --overwrite")
     for partial in out.rglob(".*.partial*"):  # a write that a kill interrupted; its frame is redone
         partial.unlink()
-    return int(next_frame), snapshot
+    return ResumePoint(path, int(next_frame), snapshot, intact)
 
 
 def check_same_run(out: Path, recorded, identity: dict) -> None:
