@@ -164,3 +164,16 @@ def test_resume_refuses_a_changed_min_confidence_and_carries_it_when_the_same(ti
         np.testing.assert_array_equal(np.load(out / "npy" / f"{i:06d}.npy"), np.load(reference / "npy" / f"{i:06d}.npy"))
     assert (json.loads((out / "stats.json").read_text())["confidence"]["kept_density_per_frame"]
             == json.loads((reference / "stats.json").read_text())["confidence"]["kept_density_per_frame"])
+
+
+def test_a_confidence_of_another_size_than_disp_is_refused_at_open_before_anything_is_written(inputs, tmp_path):
+    """Issue 56.9: a bundle whose graphs declare (and output) a confidence at half the frame's size is one line at open,
+    before the output folder exists, not a numpy broadcast error at the first frame."""
+    from .confidence_bundle import confidence_bundle
+
+    bundle = confidence_bundle(tmp_path / "bundle", pool=True)
+    result = run(bundle, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", "--confidence")
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert result.exit_code == 1 and len(errors) == 1 and "Traceback" not in result.output, result.output
+    assert "its outputs must all have the frame's size" in errors[0] and "confidence [1, 1, 32, 64]" in errors[0]
+    assert not (tmp_path / "out").exists()

@@ -208,3 +208,22 @@ def test_resume_of_a_live_camera_is_refused_in_one_line_before_the_camera_is_ope
     assert time.time() - started < 5
     assert result.exit_code == 1 and "a live camera cannot be continued" in result.output, result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_a_camera_read_through_ffmpeg_that_changes_resolution_names_the_change(tmp_path):
+    """Issue 56.14: an MPEG-TS recording as the camera (OpenCV's FFmpeg reader hands every frame back at the first
+    size): the packets say the size changed, and the run stops there naming it, instead of 'stopped delivering'."""
+    parts = []
+    for i, (frames, size) in enumerate(((5, (256, 64)), (6, (192, 48)))):
+        path = tmp_path / f"part{i}.ts"
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mpg2"), 10, size)
+        for f in range(frames):
+            writer.write(np.full((size[1], size[0], 3), 40 * f % 255, np.uint8))
+        writer.release()
+        parts.append(path.read_bytes())
+    stream = tmp_path / "camera.ts"
+    stream.write_bytes(b"".join(parts))
+    result = run_stream(StreamRunner.open(BUNDLE, threads=1), LiveCamera(str(stream)), RunOptions(out=tmp_path / "out"))
+    assert result.exit_code == 3, result.problems
+    assert any("frame 5 of the camera is 192x48, frame 0 was 256x64: the camera changed resolution" in p for p in result.problems), \
+        result.problems

@@ -357,3 +357,24 @@ def test_the_fleet_carries_the_confidence_options_and_a_rerun_with_others_is_ref
     again = CliRunner().invoke(run_app, [str(bundle), "--videos", str(one_video), "--out", str(job), "--workers", "1",
                                          "--npy", "--confidence", "--min-confidence", "0.25"])
     assert again.exit_code == 1 and "min_confidence" in again.output, again.output
+
+
+def test_a_bundle_whose_graphs_do_not_match_its_manifest_is_refused_before_the_job_folder_exists(one_video, tmp_path):
+    """Issue 56.8: the step graph's file replaced (its checksum updated): the single stream refuses it at open, and so
+    does the fleet, in one line, before Ray starts or job.json exists, so the fixed bundle's rerun is not refused."""
+    import hashlib
+    import shutil
+
+    bundle = tmp_path / "bundle"
+    shutil.copytree(SMALL_BUNDLE, bundle)
+    shutil.copy(bundle / "init.onnx", bundle / "recsm_k1.onnx")  # two inputs where the manifest declares three
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    data = (bundle / "recsm_k1.onnx").read_bytes()
+    manifest["files"]["recsm_k1.onnx"] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    job = tmp_path / "job"
+    result = CliRunner().invoke(run_app, [str(bundle), "--videos", str(one_video), "--out", str(job)])
+    assert result.exit_code == 1, result.output
+    assert len(result.output.strip().splitlines()) == 1 and "bundle failed verification" in result.output, result.output
+    assert "graph 'recsm_k1' declares inputs" in result.output
+    assert not job.exists()

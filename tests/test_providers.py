@@ -225,3 +225,30 @@ def test_a_variant_this_cpu_cannot_compute_is_passed_over_for_the_next_listed_se
     assert "bf16) not here: this CPU has no bf16 arithmetic" in choice.note
     with pytest.raises(ValueError, match="no bf16 arithmetic"):
         session_choice.choose_session(bundle, precision="bf16")
+
+
+@needs_openvino
+def test_resume_on_another_provider_is_refused_like_another_precision(tmp_path):
+    """Issue 56.5: a stream stopped on OpenVINO and resumed on the CPU provider (by --providers, or by a fallback)
+    would be neither run; the resume file names the provider and another is refused before anything is written."""
+    from typer.testing import CliRunner
+
+    from recsm.data.clip_writer import write_side_by_side_video
+    from recsm.data.synthetic import generate_clip
+    from recsm_export.cli.run import app
+
+    from .test_run_cli import SMALL_BUNDLE, _interrupted_run
+
+    bundle = tmp_path / "bundle"
+    shutil.copytree(SMALL_BUNDLE, bundle)
+    manifest = json.loads((bundle / "manifest.json").read_text())
+    manifest["sessions"] = [{"provider": OPENVINO, "precision": "fp32"}, {"provider": "CPUExecutionProvider", "precision": "fp32"}]
+    (bundle / "manifest.json").write_text(json.dumps(manifest))
+    video, out = write_side_by_side_video(generate_clip(920_200, 64, 128, 4), tmp_path / "clip.mkv"), tmp_path / "out"
+    _interrupted_run(bundle, video, out, 2, providers=["openvino"])
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    run = lambda *extra: CliRunner().invoke(app, [str(bundle), "--video", str(video), "--out", str(out), "--threads", "1", "--resume", *extra])
+    result = run("--providers", "cpu")
+    assert result.exit_code == 1 and f"taken on {OPENVINO}, this runner runs on CPUExecutionProvider" in result.output, result.output
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert run("--providers", "openvino").exit_code == 0

@@ -469,3 +469,26 @@ def test_kill_9_while_writing_an_output_bag_leaves_nothing_at_its_path_and_a_rer
     assert result.exit_code == 0, result.output
     assert len(read_topic(target, "/recsm/disparity")) == 60
     assert not list(tmp_path.glob(".results.bag.*.partial"))  # the killed run's leftover is gone
+
+
+def test_a_second_run_onto_an_out_bag_a_live_run_holds_is_refused_before_its_first_frame(bags, tmp_path):
+    """Issue 56.13 (45.x rerun): while a live run writes shared.bag (its lock file holds its process id), a second run
+    with the same --out-bag is refused in one line, nothing of its own written; a dead run's lock is taken over."""
+    import subprocess
+
+    target = tmp_path / "shared.bag"
+    lock = tmp_path / ".shared.bag.lock"
+    owner = subprocess.Popen(["sleep", "60"])  # the first run, still writing
+    try:
+        lock.write_text(str(owner.pid))
+        result = run(BUNDLE, "--bag", bags[1], "--out", tmp_path / "second", "--threads", "1", "--out-bag", target)
+        errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+        assert result.exit_code == 1 and len(errors) == 1 and "Traceback" not in result.output, result.output
+        assert "held by another recsm-run writing --out-bag" in errors[0] and f"process {owner.pid}" in errors[0]
+        assert not (tmp_path / "second").exists() and not target.exists() and lock.read_text() == str(owner.pid)
+    finally:
+        owner.kill()
+        owner.wait()
+    result = run(BUNDLE, "--bag", bags[1], "--out", tmp_path / "after", "--threads", "1", "--out-bag", target)
+    assert result.exit_code == 0, result.output
+    assert len(read_topic(target, "/recsm/disparity")) == FRAMES and not lock.exists()

@@ -436,7 +436,7 @@ def _interrupted_run(bundle, video, out, after: int, **options):
         if frames == after:
             os.kill(os.getpid(), signal.SIGINT)
 
-    runner = StreamRunner.open(bundle, threads=1, **{k: options.pop(k) for k in ("k", "keyframe_every") if k in options})
+    runner = StreamRunner.open(bundle, threads=1, **{k: options.pop(k) for k in ("k", "keyframe_every", "providers") if k in options})
     result = run_stream(runner, open_source(video), RunOptions(out=out, **options), progress=interrupt)
     assert result.interrupted == signal.SIGINT and result.frames == after
 
@@ -550,3 +550,127 @@ def test_a_files_reader_yields_the_cores_to_inference_and_a_cameras_keeps_up(liv
     reader.join(10)
     own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
     assert seen == [own if live else 19]
+
+
+SMALL_BUNDLE = Path(__file__).parent / "data" / "small-bundle"
+
+
+def test_image_folders_pair_left_and_right_by_name_and_say_which_had_no_partner(inputs, clip, tmp_path):
+    """Issue 56.1: right/ without 000001.png: frames 2 and 3 are stepped beside their own right view, never the
+    next one, and the left image without a partner is named (exit 3)."""
+    folders = tmp_path / "folders"
+    shutil.copytree(inputs / "folders", folders)
+    (folders / "right" / "000001.png").unlink()
+    out = tmp_path / "out"
+    result = run(SMALL_BUNDLE, "--video", folders, "--out", out, "--npy", "--threads", "1", "--gt", folders / "disp")
+    assert result.exit_code == 3, result.output
+    assert "left/ 000001.png: no image of the same name in right/" in " ".join(result.output.split()), result.output
+    runner = StreamRunner.open(SMALL_BUNDLE, threads=1)
+    for written, frame in enumerate((0, 2, 3)):
+        np.testing.assert_allclose(np.load(out / "npy" / f"{written:06d}.npy"), runner.step(clip.left[frame], clip.right[frame]),
+                                   atol=1e-4)
+    stats = json.loads((out / "stats.json").read_text())
+    assert [row["name"] for row in stats["metrics"]["per_frame"]] == ["000000", "000002", "000003"]  # its own truth
+
+
+def _resume_fields(out):
+    with np.load(out / ".recsm-resume.npz") as data:
+        return {key: data[key] for key in data.files}
+
+
+def _edited(fields, key, change):
+    return {**fields, key: change(fields[key])}
+
+
+def _counters(change):
+    return lambda value: np.array(json.dumps(change(json.loads(str(value)))))
+
+
+@pytest.mark.parametrize("edit", [
+    lambda f: _edited(f, "next_frame", lambda v: np.int64(10_000)),                                   # past the end
+    lambda f: _edited(f, "next_frame", lambda v: np.int64(1)),                                        # one back
+    lambda f: _edited(f, "next_frame", lambda v: np.int64(3)),                                        # one ahead
+    lambda f: _edited(f, "state", np.zeros_like),                                                     # the state zeroed
+    lambda f: _edited(f, "counters", _counters(lambda c: {**c, "frames": c["frames"] + 5})),
+    lambda f: _edited(f, "counters", _counters(lambda c: {**c, "since_keyframe": c["since_keyframe"] + 1000})),
+    lambda f: _edited(f, "counters", _counters(lambda c: {**c, "baseline_confidence": 0.0})),
+    lambda f: _edited(f, "kept_density", lambda v: np.array(json.dumps([1.0] * len(json.loads(str(v)))))),
+    lambda f: _edited(f, "scorer_rows", lambda v: np.array(json.dumps(json.loads(str(v))[:-1]))),
+], ids=["next-frame-past-the-end", "next-frame-back", "next-frame-ahead", "state-zeroed", "frames-counted-5-more",
+        "since-keyframe", "baseline-confidence", "kept-densities", "scorer-rows-short"])
+def test_a_hand_edited_resume_file_is_refused_in_one_line_and_nothing_changes(inputs, tmp_path, edit):
+    """Issue 56.2 and 56.3: the resume file's digest covers every field, so an edit of any is refused."""
+    from .confidence_bundle import confidence_bundle
+
+    bundle = confidence_bundle(tmp_path / "bundle")
+    video, gt, out = inputs / "sbs.mkv", inputs / "folders" / "disp", tmp_path / "out"
+    options = dict(gt_dir=gt, write_confidence=True, min_confidence=0.55)
+    _interrupted_run(bundle, video, out, 2, **options)
+    np.savez(out / ".recsm-resume.npz", **edit(_resume_fields(out)))
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    result = run(bundle, "--video", video, "--out", out, "--gt", gt, "--confidence", "--min-confidence", "0.55", "--threads", "1",
+                 "--resume")
+    assert result.exit_code == 1, result.output
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: --resume:") and "Traceback" not in result.output, result.output
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_a_resume_point_that_disagrees_with_the_files_on_disk_is_refused(inputs, tmp_path):
+    """Issue 56.2: a resume file whose digest is whole but whose frame count is not the folder's (copied from a run
+    that got further, or resealed after an edit) is refused, naming what disagrees."""
+    from recsm_export.stream.writer import sealed
+
+    video = inputs / "sbs.mkv"
+    further, behind = tmp_path / "further", tmp_path / "behind"
+    _interrupted_run(SMALL_BUNDLE, video, further, 3)
+    _interrupted_run(SMALL_BUNDLE, video, behind, 1)
+    shutil.copy(further / ".recsm-resume.npz", behind / ".recsm-resume.npz")
+    result = run(SMALL_BUNDLE, "--video", video, "--out", behind, "--threads", "1", "--resume")
+    assert result.exit_code == 1 and "000001.png and 1 other file(s) of the frames before it are missing" in result.output, result.output
+    fields = _resume_fields(further)
+    fields.pop("digest")
+    np.savez(further / ".recsm-resume.npz", **sealed({**fields, "next_frame": np.int64(10_000)}))
+    result = run(SMALL_BUNDLE, "--video", video, "--out", further, "--threads", "1", "--resume")
+    assert result.exit_code == 1 and "continues at frame 10000, its runner has stepped 3" in result.output, result.output
+
+
+def _two_part_video(path, first, then, frames=(5, 6)):
+    """An MPEG-TS recording whose resolution changes: `first` (w, h) for frames[0] frames, then `then`."""
+    parts = [_video(path.with_name(f"{path.stem}-{i}.ts"), n, size=size, fourcc="mpg2")
+             for i, (n, size) in enumerate(zip(frames, (first, then)))]
+    path.write_bytes(b"".join(part.read_bytes() for part in parts))
+    return path
+
+
+def test_a_right_video_that_changes_resolution_stops_at_the_first_changed_frame(tmp_path):
+    """Issue 56.4: OpenCV hands the 96x48 frames back at 128x64; the packets' own headers say the size changed, so
+    the run stops there (exit 3) with every frame before it written."""
+    left = _video(tmp_path / "left.mkv", 11)
+    right = _two_part_video(tmp_path / "right.ts", (128, 64), (96, 48))
+    out = tmp_path / "out"
+    result = run(SMALL_BUNDLE, "--video", left, "--right", right, "--out", out, "--threads", "1")
+    assert result.exit_code == 3, result.output
+    assert "right.ts: frame 5 is 96x48, frame 0 was 128x64: the video changed resolution" in " ".join(result.output.split())
+    assert sorted(p.name for p in (out / "disp").iterdir()) == [f"{i:06d}.png" for i in range(5)]
+    assert json.loads((out / "stats.json").read_text())["frames"] == 5
+
+
+def test_a_resume_after_the_last_frames_resume_point_reports_what_the_whole_run_does(inputs, tmp_path):
+    """Issue 56.11: killed after the last frame's resume point, the resume computes no frame; its stats.json still
+    gives the runner's last photometric error, as the uninterrupted run's does."""
+    video, whole, out = inputs / "sbs.mkv", tmp_path / "whole", tmp_path / "out"
+    assert run(SMALL_BUNDLE, "--video", video, "--out", whole, "--threads", "1").exit_code == 0
+    _interrupted_run(SMALL_BUNDLE, video, out, 4)  # the clip's last frame
+    result = run(SMALL_BUNDLE, "--video", video, "--out", out, "--threads", "1", "--resume")
+    assert result.exit_code == 0, result.output
+    expected = json.loads((whole / "stats.json").read_text())["runner"]["last_photometric_error"]
+    resumed = json.loads((out / "stats.json").read_text())["runner"]["last_photometric_error"]
+    assert expected is not None and resumed == pytest.approx(expected)
+
+
+def test_an_unknown_provider_is_a_usage_error(inputs, tmp_path):
+    """Issue 56.12: a bad value of --providers is typer's usage error (exit 2), before anything is read or written."""
+    result = run(SMALL_BUNDLE, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", "--providers", "bogus")
+    assert result.exit_code == 2 and "--providers" in result.output and "bogus" in result.output, result.output
+    assert not (tmp_path / "out").exists()

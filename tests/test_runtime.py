@@ -408,3 +408,46 @@ def test_a_snapshot_that_is_not_one_is_refused_and_the_runner_stays_usable(tiny_
     runner.restore(good)
     runner.step(clip.left[1], clip.right[1])
     assert runner.stats.frames == 2
+
+
+def test_a_non_finite_confidence_is_a_non_finite_output(clip, tmp_path):
+    """Issue 56.6: a step whose confidence holds NaN is re-seeded through the keyframe graph, as one whose disparity
+    does; a keyframe's own NaN pixels are given confidence 0 (never trusted) and said once in the warnings."""
+    from .confidence_bundle import confidence_bundle
+
+    runner = StreamRunner.open(confidence_bundle(tmp_path / "bundle"), threads=1)
+    runner.step(clip.left[0], clip.right[0])
+    real_step, real_keyframe = runner.sessions.run_step, runner.sessions.run_keyframe
+
+    def with_nan(outputs):
+        confidence = outputs.confidence.copy()
+        confidence[..., :8, :8] = np.nan
+        return dataclasses.replace(outputs, confidence=confidence)
+
+    runner.sessions.run_step = lambda *args: with_nan(real_step(*args))
+    runner.step(clip.left[1], clip.right[1])
+    assert runner.stats.keyframe_frames[-1] == (1, "non-finite output") and np.all(np.isfinite(runner.confidence))
+    runner.sessions.run_keyframe = lambda *args: with_nan(real_keyframe(*args))
+    runner.step(clip.left[2], clip.right[2])
+    assert np.all(runner.confidence[:8, :8] == 0) and np.all(np.isfinite(runner.confidence))
+    assert sum("non-finite confidence" in w for w in runner.stats.warnings) == 1
+
+
+def test_a_snapshot_without_the_confidence_baseline_is_refused_on_a_bundle_with_a_confidence(clip, tmp_path):
+    """Issue 56.7: a snapshot from before the confidence baseline existed would leave the policy's confidence rule off
+    at the next frame (a scene cut there unseen): restore refuses it and leaves the runner as it was."""
+    from .confidence_bundle import confidence_bundle
+
+    runner = StreamRunner.open(confidence_bundle(tmp_path / "bundle"), threads=1)
+    for i in range(2):
+        runner.step(clip.left[i], clip.right[i])
+    snapshot = runner.snapshot()
+    counters = json.loads(str(snapshot["counters"]))
+    assert counters["baseline_confidence"] is not None
+    older = {**snapshot, "counters": np.array(json.dumps({k: v for k, v in counters.items() if k != "baseline_confidence"}))}
+    twin = StreamRunner.open(runner.bundle_dir, threads=1)
+    with pytest.raises(ValueError, match="no baseline_confidence"):
+        twin.restore(older)
+    assert twin.stats.frames == 0 and twin.policy.pending_reason == "first frame"
+    twin.restore(snapshot)
+    assert twin.policy.baseline_confidence == pytest.approx(runner.policy.baseline_confidence)

@@ -306,7 +306,7 @@ def report_stream(result, cannot_resume: str | None = None) -> None:
 
 def many_streams(command: RunCommand) -> int:
     """--videos: every source on Ray workers, one stream per worker at a time. Returns the exit code."""
-    from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+    from recsm_export.fleet.driver import ManyStreamsRequest, check_bundle, run_many
     from recsm_export.fleet.ray_workers import check_ray_address
     from recsm_export.fleet.source_list import read_sources
 
@@ -331,6 +331,7 @@ def many_streams(command: RunCommand) -> int:
                                      outputs=command.output_options(), max_frames=command.max_frames)
     except ValueError as error:
         raise RunError(str(error)) from error
+    check_bundle(request)  # here too (run_many checks it for any caller), so that its one line comes before the progress bar
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
                TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn())
     try:

@@ -162,20 +162,24 @@ def verify_done(manifest: JobManifest, log) -> list[str]:
     return skipped
 
 
-def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] | None = None, log=print) -> ManyStreamsResult:
+def check_bundle(request: ManyStreamsRequest) -> None:
+    """RunError in one line for a bundle the workers would refuse (its checksums, its graphs' ports against the
+    manifest, the K asked for) or one without the confidence the outputs need: before any worker starts or any folder
+    changes, so a job that cannot start leaves nothing a rerun with the bundle fixed would refuse."""
     try:
-        manifest = load_manifest(request.bundle)  # a bad bundle fails here, before any worker starts or any folder changes
-    except BundleError as error:
-        raise RunError(f"bundle failed verification: {error}") from error
-    try:  # the graphs as the workers will open them: a bundle they would refuse is refused here, in one line
+        manifest = load_manifest(request.bundle)
         check_bundle_graphs(request.bundle, manifest, request.runner.k)
     except BundleError as error:
         raise RunError(f"bundle failed verification: {error}") from error
-    except ValueError as error:
+    except ValueError as error:  # a K the bundle lacks
         raise RunError(str(error)) from error
     if request.outputs.needs_confidence and not manifest.has_confidence:
         raise RunError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
                        f"{request.bundle} has none (schema {manifest.schema_version}): export it again")
+
+
+def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] | None = None, log=print) -> ManyStreamsResult:
+    check_bundle(request)
     try:  # before the job folder or job.json exists: a job that cannot start leaves nothing a rerun would refuse
         require_extra("ray", "many streams (--videos)")
     except MissingExtraError as error:
