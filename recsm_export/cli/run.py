@@ -149,7 +149,7 @@ class RunCommand:
             return RunnerOptions(tuple(comma_list(self.providers)) or None, self.k, self.precision, self.keyframe_every,
                                  self.threads, self.fit, self.left_right)
         except ValueError as error:  # a bad value of an option: typer's usage error (exit 2); the message names the field
-            raise typer.BadParameter(str(error), param_hint=f"--{str(error).split()[0].replace('_', '-')}") from error
+            raise typer.BadParameter(str(error), param_hint=f"--{str(error).split()[0].rstrip(':').replace('_', '-')}") from error
 
 
 def run(command: RunCommand) -> None:
@@ -315,7 +315,7 @@ def report_stream(result, cannot_resume: str | None = None) -> None:
 
 def many_streams(command: RunCommand) -> int:
     """--videos: every source on Ray workers, one stream per worker at a time. Returns the exit code."""
-    from recsm_export.fleet.driver import ManyStreamsRequest, run_many
+    from recsm_export.fleet.driver import ManyStreamsRequest, check_bundle, run_many
     from recsm_export.fleet.ray_workers import check_ray_address
     from recsm_export.fleet.source_list import read_sources
 
@@ -340,6 +340,7 @@ def many_streams(command: RunCommand) -> int:
                                      outputs=command.output_options(), max_frames=command.max_frames)
     except ValueError as error:
         raise RunError(str(error)) from error
+    check_bundle(request)  # here too (run_many checks it for any caller), so that its one line comes before the progress bar
     columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
                TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn())
     try:
