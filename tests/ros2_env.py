@@ -41,7 +41,7 @@ def python_with(modules: str) -> tuple[str | None, str]:
         if result.returncode == 0:
             return candidate, ""
         tried.append(f"{candidate}: {(result.stderr.strip().splitlines() or ['?'])[-1]}")
-    return None, ("no python with ROS 2 here (" + "; ".join(tried) + "); make one: python3 -m venv .venv-ros2 && "
+    return None, (f"no python here runs {modules!r} (" + "; ".join(tried) + "); make one: python3 -m venv .venv-ros2 && "
                   ".venv-ros2/bin/pip install -e '.[ros2,foxglove]' (the README's test command does)")
 
 

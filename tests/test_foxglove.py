@@ -98,9 +98,6 @@ def test_a_foxglove_client_decodes_the_left_image_the_confidence_and_the_point_c
     assert checked >= 5
 
 
-@pytest.mark.xfail(strict=True, reason="open: with a client that subscribes and stops reading, the run fell from ~186 to ~1.3 "
-                   "fps after a few dozen frames (150 frames at 64x128 with point clouds); the SDK's log() alone did not block "
-                   "in a probe with images only: where it waits (GIL held while a full client queue drains?) is not found yet")
 def test_a_client_that_never_reads_does_not_slow_the_run(tmp_path):
     frames, _ = frames_folder(tmp_path, 150)
     alone = recsm_run(SMALL_BUNDLE, frames, tmp_path / "alone", "--no-png")

@@ -30,6 +30,7 @@ from .sinks import FrameResult, Sink, colorize
 
 DEFAULT_PORT = 8765  # Foxglove's own default
 BACKLOG = 8  # messages kept per client before its oldest are dropped
+STOP_WAIT_S = 1.0  # how long the run's end waits for the server to stop
 CHANNELS = {"left": "/recsm/left", "disparity": "/recsm/disparity", "confidence": "/recsm/confidence", "points": "/recsm/points"}
 
 
@@ -75,8 +76,8 @@ class FoxgloveSink(Sink):
         return any(channel.has_sinks() for channel in self.channels.values())
 
     def write(self, frame: FrameResult) -> None:
-        if not self.viewers():
-            return
+        # Never a call into the SDK here: while a stalled client's queue is full the SDK's calls wait, and this is the
+        # pipeline's thread. Whether anyone watches is the sink's own thread's question.
         with self._wake:
             if self._slot is not None:
                 self.dropped += 1
@@ -92,6 +93,8 @@ class FoxgloveSink(Sink):
                     return
                 frame, self._slot = self._slot, None
             try:
+                if not self.viewers():
+                    continue
                 self._send(frame)
                 self.sent += 1
             except Exception as error:  # a viewer's trouble is never the run's: the first one is kept for the report
@@ -145,6 +148,13 @@ class FoxgloveSink(Sink):
             self._closing = True
             self._wake.notify()
         self._thread.join(2.0)
+        # The SDK's close and stop wait for every client's queue to drain, for ever with a viewer that stopped reading:
+        # they run on a thread of their own, given a moment, and never hold the run's end.
+        stopper = threading.Thread(target=self._stop_server, name="foxglove-stop", daemon=True)
+        stopper.start()
+        stopper.join(STOP_WAIT_S)
+
+    def _stop_server(self) -> None:
         for channel in self.channels.values():
             channel.close()
         self.server.stop()
