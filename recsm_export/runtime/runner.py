@@ -207,11 +207,10 @@ class StreamRunner:
     def restore(self, snapshot: dict) -> None:
         """Continue from a `snapshot` of a runner of the same bundle and K. A snapshot that is not one (a missing or
         malformed field, a state of another size or not finite) raises ValueError and leaves the runner as it was."""
-        if self._mirror is not None:
-            if not hasattr(snapshot, "keys") or "mirror_state" not in snapshot.keys():
-                raise ValueError("the snapshot was taken without left_right: this runner's mirrored pass has no state to continue from")
-            self._mirror.restore({name[len("mirror_"):]: snapshot[name] for name in ("mirror_state", "mirror_counters")})
-        elif hasattr(snapshot, "keys") and "mirror_state" in snapshot.keys():
+        mirrored = hasattr(snapshot, "keys") and "mirror_state" in snapshot.keys()
+        if self._mirror is not None and not mirrored:
+            raise ValueError("the snapshot was taken without left_right: this runner's mirrored pass has no state to continue from")
+        if self._mirror is None and mirrored:
             raise ValueError("the snapshot was taken with left_right: open the runner with left_right=True to continue it")
         with self._exclusive("restore"):
             counters, state = self._checked_snapshot(snapshot)
@@ -227,6 +226,8 @@ class StreamRunner:
             if taken_on != self.provider:
                 raise ValueError(f"the snapshot was taken on {taken_on}, this runner runs on {self.provider}: resume on the "
                                  "provider that took it (--providers)")
+            if self._mirror is not None:  # checked and taken whole, or refused with this runner as it was
+                self._mirror.restore({name[len("mirror_"):]: snapshot[name] for name in ("mirror_state", "mirror_counters")})
             self._state = None if state.size == 0 else self.sessions.to_state(np.ascontiguousarray(state))
             self.policy.load(counters)
             self._seed = None
