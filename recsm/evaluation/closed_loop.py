@@ -27,9 +27,9 @@ def run_closed_loop(model: RecSM, clip: StereoClip, k: int | None = None, seed: 
 
 @torch.no_grad()
 def run_closed_loop_with_confidence(model: RecSM, clip: StereoClip, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(predictions, confidences) [N,H,W] of run_closed_loop; the model must have a confidence head."""
+    """(predictions, confidences) [N,H,W] of run_closed_loop; the model must output a confidence."""
     if not model.has_confidence:
-        raise ValueError("this checkpoint has no confidence head (recsm-train-confidence trains one)")
+        raise ValueError("this checkpoint outputs no confidence (recsm-train-confidence trains a head; confidence_map='analytic' needs none)")
     predictions, confidences = _closed_loop(model, clip, k, None)
     return predictions, np.stack(confidences)
 

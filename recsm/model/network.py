@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
 from .analytic_confidence import analytic_confidence
+from .config import BRANCH_NAMES, BRANCH_STRIDES, IMAGE_MEAN, IMAGE_STD, RecSMConfig
 from .confidence import ConfidenceHead, ConfidenceInputs, at_dom_scale
 from .correlation import CorrelationBand, row_correlation
 from .dom import DOM
