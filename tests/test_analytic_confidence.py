@@ -164,3 +164,12 @@ def test_the_study_ranks_the_analytic_map_most_confident_where_its_score_is_lowe
     table = PixelTable(wrong, zeros, e, zeros, e / e.mean(), zeros, zeros, np.zeros(e.size, np.int8))
     assert analytic_ause(table, "fixed", (10.0, 1.0)) < 1e-3
     assert analytic_ause(table, "frame", (10.0, 1.0)) < 1e-3
+
+
+def test_the_maps_warp_gives_the_networks_warp_values():
+    from recsm.model.analytic_confidence import warp_image_horizontal
+    from recsm.model.warp import warp_horizontal
+
+    torch.manual_seed(2)
+    image, disparity = torch.rand(1, 3, 8, 30) * 255, torch.rand(1, 1, 8, 30) * 40 - 5  # matches off both borders too
+    assert torch.equal(warp_image_horizontal(image, disparity), warp_horizontal(image, disparity))

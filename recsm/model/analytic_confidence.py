@@ -11,7 +11,7 @@ where the upsampler and the recursion lag). The learned head (confidence.py) ran
 real ones worse than this map (docs/experiments.md, confidence-families), so this map is both the shipped
 confidence and the floor any learned design must beat on every held-out family of generated clips.
 
-Everything runs at full resolution on the graph's own inputs: a warp (two gathers), two separable box filters
+Everything runs at full resolution on the graph's own inputs: a warp (two GatherElements), two separable box filters
 (AveragePool, border pixels averaged over the window's inside) and a few elementwise operations. The scales are
 either fixed (measured on generated calibration clips) or the frame's own means (`normalise="frame"`); the
 logit's scale and offset are Platt scaling, fitted on generated clips, so the probability means what it says.
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from .warp import warp_horizontal
+from .warp import match_positions
 
 SCORE_FLOOR = 0.05  # keeps log() finite where the view confirms a flat disparity exactly
 
@@ -65,9 +65,26 @@ def box_filter(x: torch.Tensor, window: int) -> torch.Tensor:
     return F.avg_pool2d(x, (window, 1), stride=1, padding=(half, 0), count_include_pad=False)
 
 
+def warp_image_horizontal(image: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """warp.warp_horizontal's values (linear along the row, outside reads 0) for a few-channel image, by GatherElements
+    along the width: at full resolution on 3 channels it runs in about 0.6x the time of the network's row gather, which
+    is laid out for feature maps of many channels (and needs two transposes of the image here)."""
+    b, c, h, w = image.shape
+    position = match_positions(disparity)
+    left_column = torch.floor(position)
+    weight = position - left_column
+
+    def sample(column: torch.Tensor) -> torch.Tensor:
+        inside = ((column >= 0) & (column <= w - 1)).to(image.dtype)
+        index = column.clamp(0, w - 1).to(torch.int64).expand(b, c, h, w)
+        return torch.gather(image, 3, index) * inside
+
+    return sample(left_column) * (1 - weight) + sample(left_column + 1) * weight
+
+
 def analytic_terms(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(e, g) [B, 1, H, W]: left/right RGB 0..255, disparity [B, 1, H, W] px of the left view."""
-    photometric = (left - warp_horizontal(right, disparity)).abs().mean(dim=1, keepdim=True)
+    photometric = (left - warp_image_horizontal(right, disparity)).abs().mean(dim=1, keepdim=True)
     padded = F.pad(disparity, (0, 1, 0, 1), mode="replicate")
     gradient = (padded[:, :, :-1, 1:] - disparity).abs() + (padded[:, :, 1:, :-1] - disparity).abs()
     return box_filter(photometric, window), box_filter(gradient, window)
