@@ -451,3 +451,11 @@ def test_a_snapshot_without_the_confidence_baseline_is_refused_on_a_bundle_with_
     assert twin.stats.frames == 0 and twin.policy.pending_reason == "first frame"
     twin.restore(snapshot)
     assert twin.policy.baseline_confidence == pytest.approx(runner.policy.baseline_confidence)
+
+
+def test_the_confidence_drop_is_the_one_derived_for_the_bundles_confidence():
+    from recsm_export.runtime.keyframe_policy import CONFIDENCE_DROP, confidence_drop_for
+
+    assert confidence_drop_for({"config": {"confidence_map": "analytic", "analytic": {"lost_track_drop": 1.008}}}) == 1.008
+    assert confidence_drop_for({"config": {"confidence_map": "head", "analytic": {"lost_track_drop": 1.008}}}) == CONFIDENCE_DROP
+    assert confidence_drop_for({"config": {}}) == confidence_drop_for({}) == CONFIDENCE_DROP  # bundles from before the field

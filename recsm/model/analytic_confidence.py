@@ -40,6 +40,9 @@ class AnalyticConfidenceConfig:
     # The opt-in left-right mode's logistic weights (recsm_export/runtime/left_right.py), fitted beside the map; the
     # graphs never use them: the runtime reads them from the manifest. None: not fitted.
     left_right: tuple[float, float, float] | None = None
+    # The keyframe policy's confidence drop for this map (runtime/keyframe_policy.py), derived on generated dev clips
+    # by the lost-track-signal rule (docs/experiments.md, confidence-drop); the runtime reads it from the manifest.
+    lost_track_drop: float = 1.008
 
     def __post_init__(self) -> None:
         if not isinstance(self.window, int) or self.window < 1 or self.window % 2 == 0:
@@ -50,6 +53,8 @@ class AnalyticConfidenceConfig:
             raise ValueError("analytic confidence scales must be > 0")
         if not self.logit_scale < 0:
             raise ValueError(f"analytic confidence logit_scale must be < 0 (a larger score is less confident), got {self.logit_scale}")
+        if not self.lost_track_drop >= 1:
+            raise ValueError(f"analytic confidence lost_track_drop must be >= 1 (a fall of the mean confidence), got {self.lost_track_drop}")
         if self.left_right is not None:
             object.__setattr__(self, "left_right", tuple(float(v) for v in self.left_right))  # JSON gives a list
             if len(self.left_right) != 3:

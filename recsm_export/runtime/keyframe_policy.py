@@ -8,11 +8,13 @@ a disparity that belongs to another scene; the warped image then stops matching 
 several-fold.
 
 Where the graphs output a confidence (schema 3), a frame whose mean confidence falls below its running mean since
-the keyframe divided by `confidence_drop` (default 1.065) is lost track too. On generated dev clips the step's
-photometric error hardly moves at a scene cut (median 1.00x its baseline: the step finds a disparity that warps
-about as well), while the mean confidence falls (median 1.33x): today's error rule found 5 of 24 cuts, the
-confidence 23 at the same 4 false triggers in 336 uncut frames, and a re-seed at a cut lowers D1 over the next 8
-frames from 41 to 27 % (docs/experiments.md, lost-track-signal).
+the keyframe divided by `confidence_drop` is lost track too. The drop is derived for each kind of confidence on
+generated dev clips, by one rule (docs/experiments.md, lost-track-signal and confidence-drop): 24 clips cut from one
+dev clip to another, 24 uncut, the threshold with as many false triggers on the uncut frames as the error rule. For
+the learned head 1.065 (its error rule found 5 of 24 cuts, the confidence 23 at the same 4 false triggers in 336
+uncut frames, and a re-seed at a cut lowered D1 over the next 8 frames from 41 to 27 %); for the analytic map 1.008
+(the error rule 4 cuts at 17 false triggers, the confidence drop 17 cuts at 17; AUC 0.83 against 0.50). A bundle's
+model config records the analytic map's (`analytic.lost_track_drop`); others take the head's.
 """
 
 from __future__ import annotations
@@ -20,9 +22,17 @@ from __future__ import annotations
 import numpy as np
 
 
-# Running mean / mean on uncut dev frames: 1.066 at their 99th percentile, 1.064 where the drop has as many false
-# triggers as the error rule (lost-track-signal).
+# The learned head's: running mean / mean on uncut dev frames, 1.066 at their 99th percentile, 1.064 where the drop
+# has as many false triggers as the error rule (lost-track-signal).
 CONFIDENCE_DROP = 1.065
+
+
+def confidence_drop_for(model: dict) -> float:
+    """The drop derived for a bundle's confidence (its manifest's model table): the analytic map's records its own,
+    the learned head's (and a bundle's from before the analytic map) is CONFIDENCE_DROP."""
+    config = model.get("config", {}) if isinstance(model, dict) else {}
+    drop = config.get("analytic", {}).get("lost_track_drop") if config.get("confidence_map") == "analytic" else None
+    return float(drop) if isinstance(drop, (int, float)) and drop >= 1 else CONFIDENCE_DROP
 
 
 class KeyframePolicy:

@@ -92,7 +92,8 @@ class StreamRunner:
         self.manifest = manifest
         steps = manifest.step_graphs
         self.k = manifest.step_k(k)
-        self.policy = _keyframe_policy.KeyframePolicy(keyframe_every, consistency_ratio, consistency_floor)
+        self.policy = _keyframe_policy.KeyframePolicy(keyframe_every, consistency_ratio, consistency_floor,
+                                                      _keyframe_policy.confidence_drop_for(manifest.model))
         # ONNX Runtime's workers spin after each run by default, on the cores where the video reader
         # and writer threads then want to run: the settings stop them when a run returns.
         choice = _session_choice.choose_session(manifest, providers, threads, precision)
@@ -121,7 +122,7 @@ class StreamRunner:
                              "export it again with this toolkit to use left_right")
         mirror = object.__new__(StreamRunner)
         mirror.__dict__.update(self.__dict__)
-        mirror.policy = _keyframe_policy.KeyframePolicy(self.policy.every, self.policy.ratio, self.policy.floor)
+        mirror.policy = _keyframe_policy.KeyframePolicy(self.policy.every, self.policy.ratio, self.policy.floor, self.policy.confidence_drop)
         mirror.stats = _stats.RunnerStats(provider=self.provider, precision=self.stats.precision, fallback=self.stats.fallback, k=self.k,
                                           fit=self.geometry.fit)
         mirror._busy, mirror._mirror = threading.Lock(), None
