@@ -32,13 +32,15 @@ from recsm_export.runtime.providers import SessionSettings, create_session
 
 
 
-def median_ms(run, repeats: int) -> float:
+def timed_ms(run, repeats: int) -> tuple[float, float]:
+    """(median, best) of `repeats` runs, ms: other load on the machine only ever adds time, so the best run is what
+    the graph costs when it has the cores."""
     times = []
     for _ in range(repeats):
         started = time.perf_counter()
         run()
         times.append((time.perf_counter() - started) * 1000)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def main() -> None:
@@ -77,10 +79,10 @@ def main() -> None:
         for round_index in range(args.rounds):
             names = list(sessions)
             order = names[round_index % len(names):] + names[:round_index % len(names)]
-            figures = {name: median_ms(lambda s=sessions[name]: s.run(None, feeds), args.repeats) for name in order}
-            rows.append(figures)
-    ratios = {name: [r[name] / r["without"] for r in rows] for name in sessions}
-    ms = {name: statistics.median(r[name] for r in rows) for name in sessions}
+            rows.append({name: timed_ms(lambda s=sessions[name]: s.run(None, feeds), args.repeats) for name in order})
+    ratios = {name: [r[name][0] / r["without"][0] for r in rows] for name in sessions}
+    ms = {name: statistics.median(r[name][0] for r in rows) for name in sessions}
+    best = {name: min(r[name][1] for r in rows) for name in sessions}
     labels = {"without": "without a confidence", "head": "the learned head (c3)", "analytic": "the analytic map (full resolution)"}
     torch_threads = torch.get_num_threads()
     table = "\n".join([
@@ -89,13 +91,14 @@ def main() -> None:
         f"{cpu_name()}, ONNX Runtime CPU provider, fp32, {args.threads} threads; {args.rounds} interleaved rounds of "
         f"{args.repeats} runs each (median per round), the ratio taken within each round. `python benchmarks/confidence_cost.py`.",
         "",
-        "| graph | median ms | ratio to without (median, min-max over rounds) |",
-        "|---|---:|---:|",
-        *(f"| {labels[name]} | {ms[name]:.1f} | {statistics.median(ratios[name]):.3f} ({min(ratios[name]):.3f}-{max(ratios[name]):.3f}) |"
-          for name in sessions),
+        "| graph | median ms | ratio to without (median, min-max over rounds) | best ms | best / best without |",
+        "|---|---:|---:|---:|---:|",
+        *(f"| {labels[name]} | {ms[name]:.1f} | {statistics.median(ratios[name]):.3f} ({min(ratios[name]):.3f}-{max(ratios[name]):.3f}) | "
+          f"{best[name]:.1f} | {best[name] / best['without']:.3f} |" for name in sessions),
         "",
-        "Added: " + ", ".join(f"{labels[name]} {100 * (statistics.median(ratios[name]) - 1):+.1f} %" for name in sessions if name != "without")
-        + f" of the step (torch threads here: {torch_threads}).",
+        "Added (median of the rounds' ratios; best / best): " + ", ".join(
+            f"{labels[name]} {100 * (statistics.median(ratios[name]) - 1):+.1f} % / {100 * (best[name] / best['without'] - 1):+.1f} %"
+            for name in sessions if name != "without") + f" of the step (torch threads here: {torch_threads}).",
         "",
     ])
     print(table)
