@@ -99,8 +99,8 @@ def test_a_foxglove_client_decodes_the_left_image_the_confidence_and_the_point_c
 
 
 def test_a_client_that_never_reads_does_not_slow_the_run(tmp_path):
-    frames, _ = frames_folder(tmp_path, 150)
-    alone = recsm_run(SMALL_BUNDLE, frames, tmp_path / "alone", "--no-png")
+    frames, _ = frames_folder(tmp_path, 400)  # long enough that the server's start and its bounded stop are not the figure
+    alone = recsm_run(SMALL_BUNDLE, frames, tmp_path / "alone", "--no-png", "--calib", str(tmp_path / "calib.json"))
     port = free_port()
     stalled = client(port, tmp_path / "stalled.json", 120, "--stall")
     watched = recsm_run(SMALL_BUNDLE, frames, tmp_path / "watched", "--no-png", "--calib", str(tmp_path / "calib.json"),
@@ -108,5 +108,5 @@ def test_a_client_that_never_reads_does_not_slow_the_run(tmp_path):
     stalled.kill()
     stalled.wait()
     print(f"fps alone {alone['fps']:.1f}, with a stalled Foxglove client {watched['fps']:.1f}")
-    assert watched["frames"] == alone["frames"] == 150
+    assert watched["frames"] == alone["frames"] == 400
     assert watched["fps"] > 0.7 * alone["fps"]  # within a shared machine's noise; a blocked pipeline would be far below

@@ -16,7 +16,6 @@ at a depth edge, moving, textureless) and how photometrically visible each kind 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +33,7 @@ from recsm.model.analytic_confidence import SCORE_FLOOR, AnalyticConfidenceConfi
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT, load_checkpoint
 from recsm.model.network import RecSM
 from recsm.training.synthetic_source import training_seeds
+from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.runtime.manifest import sha256_file
 from recsm_export.runtime.left_right import FLOOR as LEFT_RIGHT_FLOOR
@@ -308,7 +308,7 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     report["learned_beats_analytic_on_every_family"] = beats
     report["choice"] = min(winners, key=lambda n: np.mean(list(learned[n].values()))) if winners else "analytic"
     out.mkdir(parents=True, exist_ok=True)
-    write_file_atomically(out / "report.json", json.dumps(report, indent=1).encode())
+    write_file_atomically(out / "report.json", json_text(report, indent=1).encode())
     write_file_atomically(out / "report.md", render_report(report).encode())
     log(f"choice: {report['choice']} (report in {out})")
     return report

@@ -30,7 +30,7 @@ from .sinks import FrameResult, Sink, colorize
 
 DEFAULT_PORT = 8765  # Foxglove's own default
 BACKLOG = 8  # messages kept per client before its oldest are dropped
-STOP_WAIT_S = 1.0  # how long the run's end waits for the server to stop
+STOP_WAIT_S = 0.25  # how long the run's end waits for the last frame to go out and the server to stop
 CHANNELS = {"left": "/recsm/left", "disparity": "/recsm/disparity", "confidence": "/recsm/confidence", "points": "/recsm/points"}
 
 
@@ -147,14 +147,14 @@ class FoxgloveSink(Sink):
         with self._wake:
             self._closing = True
             self._wake.notify()
-        self._thread.join(2.0)
-        # The SDK's close and stop wait for every client's queue to drain, for ever with a viewer that stopped reading:
-        # they run on a thread of their own, given a moment, and never hold the run's end.
+        # The last frame's sending and the SDK's close and stop wait on every client's queue, for ever with a viewer that
+        # stopped reading: they run on a thread of their own, given a moment, and never hold the run's end.
         stopper = threading.Thread(target=self._stop_server, name="foxglove-stop", daemon=True)
         stopper.start()
         stopper.join(STOP_WAIT_S)
 
     def _stop_server(self) -> None:
+        self._thread.join()
         for channel in self.channels.values():
             channel.close()
         self.server.stop()
