@@ -9,8 +9,9 @@ otherwise, publishing each frame in Foxglove's own schemas, so Foxglove shows th
   left camera's frame, where the rig is known.
 
 A viewer never slows the stream: `write` hands the frame to this sink's own thread and returns (a frame the thread
-has not taken when the next one comes is replaced: dropped to the viewer, counted), nothing is encoded while no
-viewer subscribes, and the server keeps a short backlog per client, dropping a slow client's oldest messages.
+has not taken when the next one comes is replaced: dropped to the viewer, counted), the thread sends at most
+MAX_RATE_HZ frames a second, nothing is encoded while no viewer subscribes, and the server keeps a short backlog per
+client, dropping a slow client's oldest messages.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from .sinks import FrameResult, Sink, colorize
 
 DEFAULT_PORT = 8765  # Foxglove's own default
 BACKLOG = 8  # messages kept per client before its oldest are dropped
+MAX_RATE_HZ = 30.0  # a live view needs no more; the encoding it saves is the pipeline's CPU
 STOP_WAIT_S = 0.25  # how long the run's end waits for the last frame to go out and the server to stop
 CHANNELS = {"left": "/recsm/left", "disparity": "/recsm/disparity", "confidence": "/recsm/confidence", "points": "/recsm/points"}
 
@@ -85,7 +87,11 @@ class FoxgloveSink(Sink):
             self._wake.notify()
 
     def _serve(self) -> None:
+        next_send = 0.0
         while True:
+            wait = next_send - time.monotonic()
+            if wait > 0 and not self._closing:  # a viewer is shown at most MAX_RATE_HZ: the frames between are dropped to it
+                time.sleep(wait)
             with self._wake:
                 while self._slot is None and not self._closing:
                     self._wake.wait()
@@ -97,6 +103,7 @@ class FoxgloveSink(Sink):
                     continue
                 self._send(frame)
                 self.sent += 1
+                next_send = time.monotonic() + 1.0 / MAX_RATE_HZ
             except Exception as error:  # a viewer's trouble is never the run's: the first one is kept for the report
                 self.error = self.error or error
 
