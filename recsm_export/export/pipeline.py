@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import math
 import platform
 import time
 from dataclasses import asdict, dataclass, field
@@ -24,6 +25,8 @@ from recsm_export.runtime.manifest import FileEntry, Graph, InputConvention, Man
 from recsm_export.runtime.providers import CPU, ProviderStatus, create_session, resolve, runtime_name
 
 from . import bundle as bundle_io
+from .budget.candidates import check_sizes, parse_size
+from .budget.choice import BudgetChoice, choose_by_budget
 from .cpu_layout import LayoutResult, align_for_blocked_layout
 from .graphs import KEYFRAME_SPEC, GraphSpec, step_spec
 from .precision.accuracy_gate import AccuracyFigures, gate_clips, measure
@@ -84,6 +87,17 @@ class ExportOptions:
     preset: str = _option("lite", "preset for --random-init")
     profile_runs: int = _option(10, "timed runs per graph and provider", min=1)
     threads: int = _option(0, "intra-op threads for ONNX Runtime and torch (0: their defaults)", min=0)
+    # Choosing the bundle by frame budget (budget/choice.py): --height x --width are then the frames' size.
+    budget_ms: float | None = _option(None, "frame budget in ms: time the candidate sizes (--budget-sizes) x K (--k) here on "
+                                            "--height x --width frames scaled into them, and write the one most accurate on "
+                                            "generated dev clips whose step fits; refused, writing nothing, when none fits")
+    budget_sizes: list[str] | None = _option(None, "graph sizes --budget-ms chooses among, e.g. 384x1248,256x832 (default: "
+                                                   "--height x --width scaled by 1, 5/6, 2/3, 1/2, aspect kept)")
+    budget_clips: int = _option(4, "generated dev clips --budget-ms scores the candidates on, at --height x --width", min=1)
+    budget_frames: int = _option(6, "frames per dev clip of --budget-ms (D1 over frames 1..N-1)", min=2)
+    budget_rounds: int = _option(3, "interleaved timing rounds of --budget-ms", min=1)
+    texture_bank: Path | None = _option(None, "texture bank (DIR/bank.json) for --budget-ms's flying dev clips seen through a "
+                                              "camera rig (default: road dev clips, no bank needed)")
 
 
 @dataclass
@@ -149,6 +163,23 @@ def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
         raise ValueError(f"--gate-frames must be >= 2 (a keyframe and a step), got {options.gate_frames}")
     if options.int8_calibration not in CALIBRATION_SOURCES:
         raise ValueError(f"int8_calibration must be one of {', '.join(CALIBRATION_SOURCES)}, got {options.int8_calibration!r}")
+    if options.budget_ms is not None:
+        check_budget_options(options, m)
+
+
+def check_budget_options(options: ExportOptions, multiple: int) -> None:
+    if not (math.isfinite(options.budget_ms) and options.budget_ms > 0):
+        raise ValueError(f"--budget-ms must be a positive number of ms, got {options.budget_ms}")
+    if options.dynamic:
+        raise ValueError("--budget-ms chooses a static graph size: it excludes --dynamic")
+    if options.budget_sizes is not None:
+        if not options.budget_sizes:
+            raise ValueError("--budget-sizes needs at least one HEIGHTxWIDTH")
+        check_sizes([parse_size(s) for s in options.budget_sizes], options.height, options.width, multiple)
+    if options.budget_clips < 1 or options.budget_frames < 2 or options.budget_rounds < 1:
+        raise ValueError("--budget-clips and --budget-rounds must be >= 1, --budget-frames >= 2")
+    if options.texture_bank is not None and not (Path(options.texture_bank) / "bank.json").is_file():
+        raise FileNotFoundError(f"--texture-bank {options.texture_bank}: no bank.json there")
 
 
 def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options: ExportOptions) -> dict[str, str]:
@@ -201,6 +232,13 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
     except (CheckpointError, FileNotFoundError, ValueError) as error:
         raise ExportInputError(str(error)) from error
     cfg = model.cfg
+    budget = None
+    if options.budget_ms is not None:  # the candidates measured here; the bundle is the chosen one, exported in full
+        bundle_io.recover_leftovers(Path(options.out), log)
+        bundle_io.check_destination(Path(options.out))  # before minutes of measuring
+        budget = choose_by_budget(model, options, [p.name for p in providers if p.available], log)
+        options = dataclasses.replace(options, height=budget.chosen.candidate.height, width=budget.chosen.candidate.width,
+                                      k=[budget.chosen.candidate.k])
     specs = [spec.for_model(model) for spec in [step_spec(k) for k in sorted(set(options.k))] + [KEYFRAME_SPEC]]
     step_specs = [s for s in specs if not s.is_keyframe]
     bundle_io.recover_leftovers(Path(options.out), log)
@@ -228,7 +266,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         bundle_io.write_json(staging / "profile.json", profile.to_dict() if profile else {"skipped": True})
         names = [s.file for s in specs] + sorted(kept_files - {s.file for s in specs}) + ["validation.json", "profile.json"] + bundle_io.write_runner(staging)
         files = bundle_io.file_table(staging, names)
-        manifest = build_manifest(options, cfg, provenance, built, validations, profile, sessions, variants, files)
+        manifest = build_manifest(options, cfg, provenance, built, validations, profile, sessions, variants, files, budget)
         (staging / "README.md").write_text(bundle_io.bundle_readme(manifest))
         files.update(bundle_io.file_table(staging, ["README.md"]))
         manifest = dataclasses.replace(manifest, files={name: FileEntry(**entry) for name, entry in files.items()})
@@ -366,7 +404,7 @@ def _version(package: str) -> str:
 
 def build_manifest(options: ExportOptions, cfg: RecSMConfig, provenance: dict, built: list[BuiltGraph],
                    validations: list[GraphValidation], profile: ProfileReport | None, sessions: list[Session], variants: dict,
-                   files: dict) -> Manifest:
+                   files: dict, budget: BudgetChoice | None = None) -> Manifest:
     graphs = {}
     for graph in built:
         spec, simplified = graph.spec, graph.simplified
@@ -424,4 +462,5 @@ def build_manifest(options: ExportOptions, cfg: RecSMConfig, provenance: dict, b
         },
         sessions=sessions,
         variants=variants,
+        budget=budget.to_dict() if budget is not None else {},
     )

@@ -146,6 +146,9 @@ class Manifest:
     provenance: dict = field(default_factory=dict)
     sessions: list[Session] = field(default_factory=list)  # [] in bundles from before precision variants
     variants: dict = field(default_factory=dict)
+    # A bundle chosen by `recsm-export --budget-ms`: the budget, every candidate's measured step and dev-clip D1, the
+    # choice ({} otherwise). recsm-run warns when its live rate falls below the chosen one's measured rate.
+    budget: dict = field(default_factory=dict)
 
     @property
     def step_graphs(self) -> dict[int, str]:
@@ -159,6 +162,14 @@ class Manifest:
         if chosen not in steps:
             raise ValueError(f"K={chosen} is not in this bundle (it has K = {', '.join(map(str, sorted(steps)))})")
         return chosen
+
+    def budget_step_ms(self, provider: str | None = None) -> float | None:
+        """The step time `--budget-ms` measured for this bundle on `provider` (its fastest provider's where it was not
+        timed on that one), ms; None for a bundle not chosen by a budget."""
+        if not self.budget:
+            return None
+        chosen = self.budget["chosen"]
+        return float(chosen.get("step_ms_per_provider", {}).get(provider, chosen["step_ms"]))
 
     @property
     def keyframe_graph(self) -> Graph:
@@ -177,7 +188,7 @@ class Manifest:
     def to_dict(self) -> dict:
         data = asdict(self)
         order = ("schema_version", "opset", "graphs", "init_graph", "input", "model", "validation", "profile",
-                 "provenance", "sessions", "variants", "files")
+                 "provenance", "sessions", "variants", "budget", "files")
         return {key: data[key] for key in order}
 
     @classmethod
@@ -220,6 +231,7 @@ class _Reader:
         opset = data.get("opset")
         if not isinstance(opset, int) or isinstance(opset, bool):
             self.fail(f"'opset' must be an integer, got {opset!r}")
+        self.budget(data.get("budget"))
         sessions = data.get("sessions", [])
         if not isinstance(sessions, list):
             self.fail("'sessions' must list tables with a provider and a precision")
@@ -228,11 +240,21 @@ class _Reader:
             files=entries, model=self.optional_table(data, "model"), validation=self.optional_table(data, "validation"),
             profile=data.get("profile") if isinstance(data.get("profile"), dict) else None,
             provenance=self.optional_table(data, "provenance"), sessions=[self.session(s, typed, entries) for s in sessions],
-            variants=self.optional_table(data, "variants"))
+            variants=self.optional_table(data, "variants"), budget=self.optional_table(data, "budget"))
 
     def optional_table(self, data: dict, key: str) -> dict:
         value = data.get(key)
         return self.table(value, f"'{key}'") if value is not None else {}
+
+    def budget(self, budget) -> None:
+        """Absent or {} (no budget chose the bundle), or a table whose chosen step time is a positive number of ms."""
+        if budget is None or budget == {}:
+            return
+        chosen = budget.get("chosen") if isinstance(budget, dict) else None
+        ms = chosen.get("step_ms") if isinstance(chosen, dict) else None
+        per_provider = chosen.get("step_ms_per_provider", {}) if isinstance(chosen, dict) else None
+        if not _positive(ms) or not isinstance(per_provider, dict) or not all(_positive(v) for v in per_provider.values()):
+            self.fail("'budget' must give the chosen bundle's measured step: chosen.step_ms (and step_ms_per_provider) in ms > 0")
 
     def file_entry(self, name, entry) -> FileEntry:
         if not isinstance(name, str) or not isinstance(entry, dict):
@@ -286,6 +308,10 @@ class _Reader:
         return Session(entry["provider"], entry["precision"], hint, dict(mapped), bool(entry.get("validated", True)), accuracy,
                        median if isinstance(median, (int, float)) and not isinstance(median, bool) else None,
                        runtime if isinstance(runtime, str) else "")
+
+
+def _positive(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0 and value < float("inf")
 
 
 def sha256_file(path: Path) -> str:

@@ -31,6 +31,7 @@ from . import sinks
 from .ground_truth import GroundTruthScorer, ground_truth_files
 from .output_folder import RESUME_FILE, ResumeFileError, prepare_output
 from .output_options import OutputOptions
+from .rate_watch import RateWatch
 from .reader import END, FrameReader
 from .foxglove_sink import FoxgloveOptions, FoxgloveSink
 from .ros_bag_writer import BagOutput, BagSink
@@ -108,6 +109,7 @@ class RunResult:
     interrupted: int | None = None  # the signal that stopped the run after its frame in flight
     live: dict | None = None  # a live source: frames read, stepped, dropped; latency (live_summary)
     notes: list[str] = field(default_factory=list)  # what the source said that is not a problem (a bag without a rig)
+    rate_warning: str | None = None  # the live rate fell below the one the bundle's budget measured (rate_watch.py), said once
 
     @property
     def exit_code(self) -> int:
@@ -211,6 +213,7 @@ def _run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     writer.start()
     started = time.perf_counter()
     count, latencies = 0, deque(maxlen=LATENCY_WINDOW)
+    rate = RateWatch.for_bundle(runner.manifest, runner.provider)
     try:
         with stop:
             while stop.signal is None:
@@ -227,6 +230,8 @@ def _run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
                     latencies.append(time.perf_counter() - record.captured)
                 if writer.error is not None:
                     raise writer.error
+                if rate is not None and rate.frame(time.perf_counter()) and options.log is not None:
+                    options.log(f"warning: {rate.warning}")
                 shown, kept = disparity, None
                 if options.min_confidence > 0:
                     kept = confidence >= options.min_confidence
@@ -263,13 +268,16 @@ def _run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
     live = live_summary(source, count, reader.dropped, latencies) if source.live else None
     result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems,
                        resumed_at=first_frame if options.resume else None, interrupted=stop.signal,
-                       metrics=scorer.summary() if scorer is not None else None, live=live, notes=list(source.notes))
+                       metrics=scorer.summary() if scorer is not None else None, live=live, notes=list(source.notes),
+                       rate_warning=rate.warning if rate is not None else None)
     write_file_atomically(out / "stats.json", json_text({
         "frames": result.frames, "seconds": seconds, "fps": result.fps, "source": source.kind,
         "frame_size": list(source.frame_size), "runner": result.stats, "problems": problems, "notes": result.notes,
         "metrics": result.metrics,
         "resumed_at": result.resumed_at, "interrupted": signal.Signals(stop.signal).name if stop.signal else None,
-        "live": live, "confidence": {
+        "live": live,
+        "rate": None if rate is None else {"measured_step_ms": rate.measured_ms, "budget_ms": rate.budget_ms, "warning": rate.warning},
+        "confidence": {
             "available": runner.has_confidence, "min_confidence": options.min_confidence,
             "kept_density_per_frame": kept_density if options.min_confidence > 0 else None,
             "mean_kept_density": float(np.mean(kept_density)) if kept_density else None},
