@@ -87,19 +87,18 @@ def candidate_list(options, multiple: int) -> list[Candidate]:
     return candidates(sizes, options.k)
 
 
-def load_dev_clips(options) -> tuple[list, dict]:
-    """The dev clips at the frames' size, and what they are (for the record)."""
+def load_dev_clips(height: int, width: int, count: int, frames: int, texture_bank=None) -> tuple[list, dict]:
+    """`count` dev clips of `frames` frames at the frames' size (flying ones seen through a camera rig with a texture
+    bank, road ones without), and what they are (for the record)."""
     from recsm.data.texture_bank import TextureBank
     from recsm.evaluation.dev_set import DevSetConfig, dev_clips
 
-    bank = TextureBank.load(options.texture_bank) if options.texture_bank else None
-    flying = options.budget_clips if bank is not None else 0
-    cfg = DevSetConfig(flying_clips=flying, road_clips=options.budget_clips - flying, frames=options.budget_frames,
-                       height=options.height, width=options.width, stability_clips=0)
+    bank = TextureBank.load(texture_bank) if texture_bank else None
+    flying = count if bank is not None else 0
+    cfg = DevSetConfig(flying_clips=flying, road_clips=count - flying, frames=frames, height=height, width=width, stability_clips=0)
     clips = [clip for _, clip in dev_clips(cfg, bank)]
     return clips, {"kind": "flying, seen through a camera rig" if flying else "road", "clips": len(clips),
-                   "frames": options.budget_frames, "size": [options.height, options.width],
-                   "scored_frames": f"1..{options.budget_frames - 1} (frame 0 is the keyframe graph's)",
+                   "frames": frames, "size": [height, width], "scored_frames": f"1..{frames - 1} (frame 0 is the keyframe graph's)",
                    "seeds": [int(c.seed) for c in clips]}
 
 
@@ -132,7 +131,7 @@ def choose_by_budget(model, options, providers: list[str], log=print) -> BudgetC
     listed = candidate_list(options, multiple)
     log(f"budget {options.budget_ms:g} ms: {len(listed)} candidates ({', '.join(c.name for c in listed)}) on "
         f"{', '.join(short_name(p) for p in providers)}, frames {frame_size[0]}x{frame_size[1]}")
-    clips, described = load_dev_clips(options)
+    clips, described = load_dev_clips(options.height, options.width, options.budget_clips, options.budget_frames, options.texture_bank)
     with tempfile.TemporaryDirectory(prefix="recsm-budget-") as tmp:
         graphs = build_graphs(model, listed, Path(tmp), options.opset, log)
         left, right = clips[0].left[min(1, len(clips[0]) - 1)], clips[0].right[min(1, len(clips[0]) - 1)]
@@ -152,3 +151,13 @@ def choose_by_budget(model, options, providers: list[str], log=print) -> BudgetC
               "providers": providers, "what": "StreamRunner.step's work on a step frame: both views scaled into the graph, "
                                               "the step graph, the photometric check, disparity and confidence scaled back"}
     return BudgetChoice(options.budget_ms, frame_size, figures, chosen, described, timing)
+
+
+def budget_steps(figures: list[CandidateFigures]) -> list[CandidateFigures]:
+    """What `choose` picks as the budget grows, every candidate scored: the candidates more accurate than every faster
+    one, fastest first. The i-th is the choice for a budget from its step time up to the next one's."""
+    steps = []
+    for figure in sorted(figures, key=lambda f: f.fastest[1]):
+        if figure.dev_d1 is not None and (not steps or figure.dev_d1 < steps[-1].dev_d1):
+            steps.append(figure)
+    return steps
