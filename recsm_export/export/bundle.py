@@ -60,6 +60,27 @@ def write_json(path: Path, data) -> None:
     path.write_text(json_text(data, default=str, indent=1) + "\n")
 
 
+def budget_section(budget: dict) -> str:
+    """How `--budget-ms` chose this bundle: the candidates' measured steps and dev-clip D1, the choice."""
+    def row(c) -> str:
+        d1 = "-" if c["dev_d1_percent"] is None else f"{c['dev_d1_percent']:.2f}"
+        return f"| {c['height']}x{c['width']} | {c['k']} | {c['step_ms']:.1f} ({c['provider'].replace('ExecutionProvider', '')}) | {d1} |"
+    chosen, (h, w) = budget["chosen"], budget["frame_size"]
+    rows = "\n".join(row(c) for c in budget["candidates"])
+    return f"""
+## Chosen by a frame budget
+
+`recsm-export --budget-ms {budget['budget_ms']:g}` for {h}x{w} frames chose {chosen['height']}x{chosen['width']} K={chosen['k']}:
+a step of {chosen['step_ms']:.1f} ms on the export machine (frames scaled into the graph and the disparity back, as the
+runner does), the lowest D1 on the {budget['dev_clips']['clips']} generated dev clips among the candidates within the
+budget. recsm-run warns once when its live rate falls below the rate this step gives.
+
+| graph | K | step ms (provider) | dev D1 % |
+|---|---:|---:|---:|
+{rows}
+"""
+
+
 def bundle_readme(manifest: Manifest) -> str:
     def what(graph) -> str:
         outputs = ", ".join(p.name for p in graph.outputs)
@@ -87,6 +108,7 @@ def bundle_readme(manifest: Manifest) -> str:
                        "rule\n(error <= 3 px or <= 5 %): keep the pixels above a threshold, mark the others invalid "
                        "(`runner.confidence`).") if manifest.has_confidence else ""
     refused_text = "".join(f"\n- refused: {c['provider']} ({c['precision']}): {c['refused_because']}" for c in refused)
+    budget_text = budget_section(manifest.budget) if manifest.budget else ""
     return f"""# RecSM bundle
 
 Recursive video stereo matching (RecSM), exported by recsm-deploy {manifest.provenance['versions'].get('recsm-deploy')}.
@@ -98,7 +120,7 @@ Weights: {trained}. Opset {manifest.opset}. Input size: {size}.
 
 Inputs: RGB (not BGR), float32 in 0..255, NCHW, rectified; normalisation happens inside the graphs.
 Output: left-view disparity in pixels.{state_text}{confidence_text}
-
+{budget_text}
 ## Run it (numpy + onnxruntime only)
 
 ```python
