@@ -31,6 +31,7 @@ the title).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -179,6 +180,32 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def chart(results: dict, path: Path) -> None:
+    """Step ms against Aloe D1 %: each bundle on its fastest runtime (the one the runner picks), and StereoSGBM."""
+    fastest = {}
+    for row in results["rows"]:
+        key = (row["height"], row["width"], row["k"])
+        if key not in fastest or row["step_ms"] < fastest[key]["step_ms"]:
+            fastest[key] = row
+    used = sorted({short_name(r["provider"]) for r in fastest.values()})
+    points = [(f"{h}x{w} K={k}", r["step_ms"], 100 * r["aloe_d1"]) for (h, w, k), r in fastest.items()]
+    points.append(("StereoSGBM", results["sgbm"]["step_ms"], 100 * results["sgbm"]["aloe_d1"]))
+    h, w = results["frame_size"]
+    speed_accuracy_chart(points, path, f"step on {h}x{w} frames (runner's fit; fp32 on {', '.join(used)}, each bundle's fastest) "
+                                       f"against Aloe D1, dense;\nStereoSGBM at {h}x{w} in the same rounds. {results['threads']} "
+                                       f"threads, {results['cpu']}")
+
+
+def write_outputs(results: dict, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    text = markdown(results)
+    write_file_atomically(out / "frontier.md", text.encode())
+    write_file_atomically(out / "frontier.json", json_text(results, indent=1).encode())
+    if results["aloe_frames"]:
+        chart(results, out / "frontier.png")
+    print(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
@@ -195,7 +222,11 @@ def main() -> None:
     parser.add_argument("--dev-frames", type=int, default=8)
     parser.add_argument("--aloe", type=Path, default=None, help="folder with aloeL.jpg, aloeR.jpg, aloeGT.png")
     parser.add_argument("--still-frames", type=int, default=12)
+    parser.add_argument("--redraw", action="store_true", help="measure nothing: write OUT/frontier.md and .png again from OUT/frontier.json")
     args = parser.parse_args()
+    if args.redraw:
+        write_outputs(json.loads((args.out / "frontier.json").read_text()), args.out)
+        return
     started = time.perf_counter()
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)  # StereoSGBM on the same cores as the graphs
@@ -251,18 +282,7 @@ def main() -> None:
                "versions": {"onnxruntime": ort.__version__, "opencv": cv2.__version__, "torch": torch.__version__},
                "rows": rows, "sgbm": sgbm, "budget_steps": [row_of(f) for f in budget_steps(figures)], "at_sgbm_budget": at_sgbm}
     results["seconds"] = time.perf_counter() - started
-    args.out.mkdir(parents=True, exist_ok=True)
-    text = markdown(results)
-    write_file_atomically(args.out / "frontier.md", text.encode())
-    write_file_atomically(args.out / "frontier.json", json_text(results, indent=1).encode())
-    if aloe is not None:
-        fastest = [row_of(f) for f in figures]  # each bundle on the runtime the runner picks (the fastest here)
-        points = [(f"{r['height']}x{r['width']} K={r['k']} {short_name(r['provider'])}", r["step_ms"], 100 * r["aloe_d1"]) for r in fastest]
-        points.append(("StereoSGBM", sgbm["step_ms"], 100 * sgbm["aloe_d1"]))
-        speed_accuracy_chart(points, args.out / "frontier.png",
-                             f"step on {args.height}x{args.width} frames (runner's fit, each bundle on its fastest runtime, fp32) "
-                             f"against Aloe D1 (dense),\nStereoSGBM in the same rounds; {args.threads} threads, {cpu_name()}")
-    print(text)
+    write_outputs(results, args.out)
 
 
 if __name__ == "__main__":

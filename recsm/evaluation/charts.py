@@ -41,7 +41,8 @@ def speed_accuracy_chart(points: list[tuple[str, float, float | None]], path: st
     axes.set_xlabel("ms per frame (left is faster)")
     axes.set_ylabel("Aloe D1 % (lower is better)")
     axes.set_xlim(left=0)
-    axes.set_ylim(bottom=0)
+    scored = [d1 for _, _, d1 in points if d1 is not None]
+    axes.set_ylim(bottom=0, top=1.15 * max(scored) if scored else None)  # room above the highest point for its label
     axes.grid(True, color="0.9")
     axes.set_title(title, fontsize=9)
     return _save(figure, path)
