@@ -45,17 +45,19 @@ def test_the_choice_is_the_most_accurate_within_the_budget_and_a_budget_none_mee
 
 
 @pytest.mark.slow
-def test_a_budget_no_candidate_meets_is_refused_in_one_line_writing_nothing(tmp_path):
+@pytest.mark.parametrize("budget", [["--budget-ms", "0.001"], ["--budget-sgbm", "0.0001"]])
+def test_a_budget_no_candidate_meets_is_refused_in_one_line_writing_nothing(tmp_path, budget):
     out = tmp_path / "bundle"
-    result = export("--k", "1", "--budget-sizes", "32x64", "--budget-ms", "0.001", "--out", out)
+    result = export("--k", "1", "--budget-sizes", "32x64", *budget, "--out", out)
     assert result.exit_code == 1, result.output
     errors = [line for line in result.output.splitlines() if line.startswith("error:")]
-    assert len(errors) == 1 and "--budget-ms 0.001" in errors[0] and "nothing written" in errors[0]
+    assert len(errors) == 1 and " ".join(budget) in errors[0] and "nothing written" in errors[0]
     assert list(tmp_path.iterdir()) == []  # no bundle, no staging folder left
 
 
 def test_bad_budget_options_are_one_line_errors_before_any_work(tmp_path):
     for args, message in ((["--budget-ms", "-3"], "positive"), (["--budget-ms", "50", "--dynamic"], "--dynamic"),
+                          (["--budget-ms", "50", "--budget-sgbm", "1"], "exclude each other"), (["--budget-sgbm", "0"], "positive"),
                           (["--budget-ms", "50", "--budget-sizes", "128x256"], "larger than the frames"),
                           (["--budget-ms", "50", "--budget-sizes", "30x60"], "multiples")):
         result = export(*args, "--out", tmp_path / "b")

@@ -67,10 +67,12 @@ def budget_section(budget: dict) -> str:
         return f"| {c['height']}x{c['width']} | {c['k']} | {c['step_ms']:.1f} ({c['provider'].replace('ExecutionProvider', '')}) | {d1} |"
     chosen, (h, w) = budget["chosen"], budget["frame_size"]
     rows = "\n".join(row(c) for c in budget["candidates"])
+    against = budget.get("relative_to_sgbm")
+    relative = f" ({against['factor']:g} x StereoSGBM's {against['sgbm_ms']:.1f} ms in the same rounds)" if against else ""
     return f"""
 ## Chosen by a frame budget
 
-`recsm-export --budget-ms {budget['budget_ms']:g}` for {h}x{w} frames chose {chosen['height']}x{chosen['width']} K={chosen['k']}:
+`recsm-export --budget-ms {budget['budget_ms']:g}`{relative} for {h}x{w} frames chose {chosen['height']}x{chosen['width']} K={chosen['k']}:
 a step of {chosen['step_ms']:.1f} ms on the export machine (frames scaled into the graph and the disparity back, as the
 runner does), the lowest D1 on the {budget['dev_clips']['clips']} generated dev clips among the candidates within the
 budget. recsm-run warns once when its live rate falls below the rate this step gives.

@@ -91,6 +91,9 @@ class ExportOptions:
     budget_ms: float | None = _option(None, "frame budget in ms: time the candidate sizes (--budget-sizes) x K (--k) here on "
                                             "--height x --width frames scaled into them, and write the one most accurate on "
                                             "generated dev clips whose step fits; refused, writing nothing, when none fits")
+    budget_sgbm: float | None = _option(None, "the budget as a multiple of StereoSGBM's time on the same --height x --width frames, "
+                                              "timed in the same rounds as the candidates (1: SGBM's speed); instead of "
+                                              "--budget-ms, it holds while the machine's speed drifts")
     budget_sizes: list[str] | None = _option(None, "graph sizes --budget-ms chooses among, e.g. 384x1248,256x832 (default: "
                                                    "--height x --width scaled by 1, 5/6, 2/3, 1/2, aspect kept)")
     budget_clips: int = _option(4, "generated dev clips --budget-ms scores the candidates on, at --height x --width", min=1)
@@ -163,13 +166,17 @@ def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
         raise ValueError(f"--gate-frames must be >= 2 (a keyframe and a step), got {options.gate_frames}")
     if options.int8_calibration not in CALIBRATION_SOURCES:
         raise ValueError(f"int8_calibration must be one of {', '.join(CALIBRATION_SOURCES)}, got {options.int8_calibration!r}")
-    if options.budget_ms is not None:
+    if options.budget_ms is not None or options.budget_sgbm is not None:
         check_budget_options(options, m)
 
 
 def check_budget_options(options: ExportOptions, multiple: int) -> None:
-    if not (math.isfinite(options.budget_ms) and options.budget_ms > 0):
-        raise ValueError(f"--budget-ms must be a positive number of ms, got {options.budget_ms}")
+    if options.budget_ms is not None and options.budget_sgbm is not None:
+        raise ValueError("--budget-ms and --budget-sgbm exclude each other: give the budget once")
+    budget = options.budget_ms if options.budget_ms is not None else options.budget_sgbm
+    if not (math.isfinite(budget) and budget > 0):
+        flag = "--budget-ms" if options.budget_ms is not None else "--budget-sgbm"
+        raise ValueError(f"{flag} must be a positive number, got {budget}")
     if options.dynamic:
         raise ValueError("--budget-ms chooses a static graph size: it excludes --dynamic")
     if options.budget_sizes is not None:
@@ -233,7 +240,7 @@ def export_bundle(options: ExportOptions, log=print) -> ExportReport:
         raise ExportInputError(str(error)) from error
     cfg = model.cfg
     budget = None
-    if options.budget_ms is not None:  # the candidates measured here; the bundle is the chosen one, exported in full
+    if options.budget_ms is not None or options.budget_sgbm is not None:  # the candidates measured here; the bundle is the chosen one, exported in full
         bundle_io.recover_leftovers(Path(options.out), log)
         bundle_io.check_destination(Path(options.out))  # before minutes of measuring
         budget = choose_by_budget(model, options, [p.name for p in providers if p.available], log)

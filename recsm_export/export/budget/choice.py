@@ -59,23 +59,25 @@ class BudgetChoice:
     chosen: CandidateFigures
     dev_clips: dict = field(default_factory=dict)
     timing: dict = field(default_factory=dict)
+    relative_to_sgbm: dict | None = None  # --budget-sgbm: the factor and StereoSGBM's ms in the same rounds
 
     def to_dict(self) -> dict:
         """The manifest's `budget` table: the request, every candidate's figures, the choice."""
-        return {"budget_ms": self.budget_ms, "frame_size": list(self.frame_size),
+        return {"budget_ms": round(self.budget_ms, 2), "relative_to_sgbm": self.relative_to_sgbm, "frame_size": list(self.frame_size),
                 "chosen": self.chosen.to_dict(self.budget_ms),
                 "candidates": [f.to_dict(self.budget_ms) for f in self.figures],
                 "dev_clips": self.dev_clips, "timing": self.timing,
                 "rule": "the lowest dev-clip D1 among the candidates whose step (runner's fit, fastest provider) is within the budget"}
 
 
-def choose(figures: list[CandidateFigures], budget_ms: float, frame_size: tuple[int, int]) -> CandidateFigures:
-    """The most accurate candidate within the budget (the faster of equals); BudgetNotMetError when none is within."""
+def choose(figures: list[CandidateFigures], budget_ms: float, frame_size: tuple[int, int], asked: str = "") -> CandidateFigures:
+    """The most accurate candidate within the budget (the faster of equals); BudgetNotMetError when none is within.
+    `asked`: how the user gave the budget, for the refusal (default --budget-ms)."""
     within = [f for f in figures if f.fastest[1] <= budget_ms]
     if not within:
         best = min(figures, key=lambda f: f.fastest[1])
         provider, ms = best.fastest
-        raise BudgetNotMetError(f"--budget-ms {budget_ms:g}: no candidate's step fits it on this machine (the fastest, "
+        raise BudgetNotMetError(f"{asked or f'--budget-ms {budget_ms:g}'}: no candidate's step fits it on this machine (the fastest, "
                                 f"{best.candidate.name}, takes {ms:.1f} ms on {short_name(provider)} with {frame_size[0]}x"
                                 f"{frame_size[1]} frames scaled into it); nothing written")
     scored = [f for f in within if f.dev_d1 is not None and math.isfinite(f.dev_d1)] or within
@@ -129,28 +131,44 @@ def choose_by_budget(model, options, providers: list[str], log=print) -> BudgetC
     multiple = model.cfg.size_multiple
     frame_size = (options.height, options.width)
     listed = candidate_list(options, multiple)
-    log(f"budget {options.budget_ms:g} ms: {len(listed)} candidates ({', '.join(c.name for c in listed)}) on "
+    relative = options.budget_sgbm is not None
+    log(f"budget {f'{options.budget_sgbm:g} x StereoSGBM' if relative else f'{options.budget_ms:g} ms'}: {len(listed)} candidates ({', '.join(c.name for c in listed)}) on "
         f"{', '.join(short_name(p) for p in providers)}, frames {frame_size[0]}x{frame_size[1]}")
     clips, described = load_dev_clips(options.height, options.width, options.budget_clips, options.budget_frames, options.texture_bank)
     with tempfile.TemporaryDirectory(prefix="recsm-budget-") as tmp:
         graphs = build_graphs(model, listed, Path(tmp), options.opset, log)
         left, right = clips[0].left[min(1, len(clips[0]) - 1)], clips[0].right[min(1, len(clips[0]) - 1)]
-        times, _ = time_candidates(graphs, providers, left, right, multiple, options.threads, options.budget_rounds, log=log)
+        extra = {"sgbm": sgbm_timer(left, right)} if relative else {}
+        times, others = time_candidates(graphs, providers, left, right, multiple, options.threads, options.budget_rounds, extra=extra, log=log)
         figures = [CandidateFigures(g.candidate, {p: median(times[(p, g.candidate)]) for p in providers}) for g in graphs]
         for figure in figures:
             provider, ms = figure.fastest
             log(f"  {figure.candidate.name}: {ms:.1f} ms ({short_name(provider)})")
-        choose(figures, options.budget_ms, frame_size)  # refuses before the minutes of scoring when none fits
+        budget_ms, asked, against = options.budget_ms, "", None
+        if relative:
+            sgbm_ms = median(others["sgbm"])
+            budget_ms, against = options.budget_sgbm * sgbm_ms, {"factor": options.budget_sgbm, "sgbm_ms": round(sgbm_ms, 2)}
+            asked = f"--budget-sgbm {options.budget_sgbm:g} ({budget_ms:.1f} ms: StereoSGBM took {sgbm_ms:.1f} ms in the same rounds)"
+            log(f"  StereoSGBM: {sgbm_ms:.1f} ms; budget {budget_ms:.1f} ms")
+        choose(figures, budget_ms, frame_size, asked)  # refuses before the minutes of scoring when none fits
         for g, figure in zip(graphs, figures):
-            if figure.fastest[1] <= options.budget_ms:
+            if figure.fastest[1] <= budget_ms:
                 figure.dev_d1 = dev_d1(g, clips, multiple, options.threads)
                 log(f"  {figure.candidate.name}: dev D1 {100 * figure.dev_d1:.2f} %")
-    chosen = choose(figures, options.budget_ms, frame_size)
+    chosen = choose(figures, budget_ms, frame_size, asked)
     log(f"chosen: {chosen.candidate.name}, {chosen.fastest[1]:.1f} ms, dev D1 {100 * chosen.dev_d1:.2f} %")
     timing = {"rounds": options.budget_rounds, "runs_per_block": RUNS_PER_BLOCK, "threads": options.threads,
               "providers": providers, "what": "StreamRunner.step's work on a step frame: both views scaled into the graph, "
                                               "the step graph, the photometric check, disparity and confidence scaled back"}
-    return BudgetChoice(options.budget_ms, frame_size, figures, chosen, described, timing)
+    return BudgetChoice(budget_ms, frame_size, figures, chosen, described, timing, against)
+
+
+def sgbm_timer(left, right):
+    """StereoSGBM with the Aloe protocol's settings (128 disparities where the width allows) on the frames' full size."""
+    from recsm.evaluation.baselines import sgbm_disparity, sgbm_for_width
+
+    matcher = sgbm_for_width(left.shape[1])
+    return lambda: sgbm_disparity(matcher, left, right)
 
 
 def budget_steps(figures: list[CandidateFigures]) -> list[CandidateFigures]:
