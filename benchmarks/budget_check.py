@@ -49,17 +49,24 @@ def main() -> None:
     step, sgbm = median(times["runner"]), median(times["sgbm"])
     ratio = ratio_per_round(times["sgbm"], times["runner"])
     chosen = budget["chosen"]
+    against = budget.get("relative_to_sgbm")
+    if against:  # --budget-sgbm F: the step must be within F x SGBM's time in the same rounds
+        asked = f"`--budget-sgbm {against['factor']:g}` ({budget['budget_ms']:.1f} ms at export: SGBM then {against['sgbm_ms']:.1f} ms)"
+        held = ratio["median"] * against["factor"] >= 1.0
+    else:
+        asked, held = f"`--budget-ms {budget['budget_ms']:g}`", step <= budget["budget_ms"]
     text = "\n".join([
         f"# A budget bundle on this machine: {chosen['height']}x{chosen['width']} K={chosen['k']} for {h}x{w} frames", "",
         f"{cpu_name()}, {args.threads} threads; {args.rounds} interleaved rounds of {args.runs} runs, StereoSGBM (128 "
         f"disparities, the Aloe protocol's settings) at {h}x{w} on the same frames; `python benchmarks/budget_check.py {args.bundle}`.", "",
         "| measure | ms |", "|---|---:|",
-        f"| budget (`--budget-ms`) | {budget['budget_ms']:g} |",
+        f"| budget: {asked} | {budget['budget_ms']:.1f} |",
         f"| step the export measured ({short_name(chosen['provider'])}) | {chosen['step_ms']:.1f} |",
         f"| StreamRunner.step here ({short_name(runner.provider)}, {runner.stats.precision}) | {step:.1f} |",
         f"| StereoSGBM here | {sgbm:.1f} |", "",
         f"StereoSGBM / step within rounds: {ratio['median']:.2f} ({ratio['min']:.2f}-{ratio['max']:.2f}); the step is "
-        f"{'within' if step <= budget['budget_ms'] else 'OVER'} the budget here.", ""])
+        f"{'within' if held else 'OVER'} the budget here"
+        f"{' (F x SGBM in the same rounds)' if against else ''}.", ""])
     args.out.mkdir(parents=True, exist_ok=True)
     write_file_atomically(args.out / "budget-check.md", text.encode())
     print(text)
