@@ -18,7 +18,7 @@ within each round.
 Accuracy at full size, closed loop through the ONNX Runtime CPU sessions (fp32 on OpenVINO is the same graph):
 - generated dev clips at 384x1248 (recsm/evaluation/dev_set.py; flying clips through a camera rig with a texture
   bank), D1 over frames 1..N-1: what `--budget-ms` chooses by;
-- the Aloe protocol (/work/shared/data/aloe/README.md: 30 frames of 384x512, which the runner scales into graphs
+- the Aloe protocol (../shared/data/aloe/README.md: 30 frames of 384x512, which the runner scales into graphs
   smaller than them), dense D1 over all frames (SGBM's holes count as errors), and D1 at SGBM's density: our most
   confident pixels, as many as SGBM keeps, against SGBM's own D1 on the pixels it keeps. Reported, never chosen by;
 - still-scene flicker: one dev frame seen again and again through sensor noise (sigma 2 gray levels), p99 of
