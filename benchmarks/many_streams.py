@@ -30,7 +30,7 @@ from recsm_export.fleet.driver import ManyStreamsRequest, run_many
 from recsm_export.fleet.source_list import read_sources
 from recsm_export.runtime.runner import StreamRunner
 from recsm_export.stream.job import RunOptions, run_stream
-from recsm_export.stream.sources import open_source
+from recsm_export.stream.source_spec import open_source
 
 
 def single_streams(bundle: Path, specs, out: Path, threads: int) -> tuple[float, int, float]:
@@ -39,7 +39,7 @@ def single_streams(bundle: Path, specs, out: Path, threads: int) -> tuple[float,
     startup = time.perf_counter() - started
     for spec in specs:
         runner.new_stream()
-        frames += run_stream(runner, open_source(spec.video, spec.right), RunOptions(out=out / spec.name)).frames
+        frames += run_stream(runner, open_source(spec), RunOptions(out=out / spec.name)).frames
     return time.perf_counter() - started, frames, startup
 
 

@@ -16,7 +16,7 @@ from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
 from recsm_export.runtime.providers import SessionSettings, create_session, short_name, status
 from recsm_export.runtime.runner import StreamRunner, load_manifest
 from recsm_export.stream.job import RunOptions, run_stream
-from recsm_export.stream.sources import open_source
+from recsm_export.stream.source_spec import SourceSpec, open_source
 
 
 def variant_key(entry: dict) -> str:
@@ -50,7 +50,7 @@ def end_to_end(bundle: Path, video: Path, gt: Path | None, threads: int, session
     for entry in sessions:
         runner = StreamRunner.open(bundle, providers=[entry["provider"]], precision=entry["precision"], threads=threads)
         with tempfile.TemporaryDirectory() as tmp:
-            result = run_stream(runner, open_source(video), RunOptions(out=Path(tmp) / "run", gt_dir=gt))
+            result = run_stream(runner, open_source(SourceSpec(video=str(video))), RunOptions(out=Path(tmp) / "run", gt_dir=gt))
         row = {"key": entry["key"], "fps": result.fps, "frames": result.frames}
         if result.metrics:
             row["d1_percent"] = 100 * result.metrics["mean"]["d1"]

@@ -226,14 +226,13 @@ def ratio_cell(ratio: dict) -> str:
 
 
 def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, pairs: int) -> dict:
-    from stream_throughput import check_length, memory_growth, model_disparities, paired_throughput
+    from stream_throughput import check_length, memory_growth, model_disparities, paired_throughput, read_all
 
     from recsm_export.runtime.runner import load_manifest
-    from recsm_export.stream.sources import open_source
 
     manifest = load_manifest(bundle)
     k = max(manifest.step_graphs)
-    frames = [(record.left, record.right) for record in open_source(video)]
+    frames = [(record.left, record.right) for record in read_all(video)]
     check_length(video, len(frames))
     disparities = model_disparities(bundle, frames, k, threads)
     cores = threads or os.cpu_count() or 1
@@ -387,11 +386,9 @@ def main() -> None:
                         help="another checkpoint (e.g. another preset) whose K=3 step is timed in the same rounds and scored on Aloe")
     args = parser.parse_args()
     if args.stream_bundle:  # before the hour of other benchmarks, not after
-        from stream_throughput import check_length
+        from stream_throughput import check_length, read_all
 
-        from recsm_export.stream.sources import open_source
-
-        check_length(args.video, sum(1 for _ in open_source(args.video)))
+        check_length(args.video, sum(1 for _ in read_all(args.video)))
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)  # StereoSGBM on the same cores as the graphs
     if args.checkpoint.is_file():

@@ -31,7 +31,13 @@ from recsm_export.runtime import FrameGeometry, GraphOutputs, Manifest, StreamRu
 from recsm_export.runtime.providers import SessionSettings, canonical, create_session
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.output_options import OutputOptions
-from recsm_export.stream.sources import open_source
+from recsm_export.stream.source_spec import SourceSpec, open_source
+
+
+def read_all(video):
+    """Every record of the video, its source opened for the reading and closed after."""
+    with open_source(SourceSpec(video=str(video))) as source:
+        yield from source
 
 
 def rss_mb() -> float:
@@ -75,7 +81,7 @@ def end_to_end(bundle: Path, video: Path, k: int, threads: int, provider: str = 
     runner = StreamRunner.open(bundle, k=k, providers=[provider], threads=threads)
     done = []
     with tempfile.TemporaryDirectory() as tmp:
-        result = run_stream(runner, open_source(video), RunOptions(out=Path(tmp) / "out", **options),
+        result = run_stream(runner, open_source(SourceSpec(video=str(video))), RunOptions(out=Path(tmp) / "out", **options),
                             progress=lambda frames, fps: done.append(time.perf_counter()))
     if result.problems:
         raise SystemExit(f"{video}: {'; '.join(result.problems)}")
@@ -112,7 +118,7 @@ def io_cpu_ms(video: Path, disparities: list, levels: set[int]) -> dict:
     """CPU milliseconds per frame, all threads counted, of decoding `video` and of writing the model's disparities
     for its frames as KITTI PNGs at each zlib level (recsm-run's reader and writer work)."""
     started = time.process_time()
-    decoded = sum(1 for _ in open_source(video))  # every record decoded (and converted to RGB), as the reader does
+    decoded = sum(1 for _ in read_all(video))  # every record decoded (and converted to RGB), as the reader does
     decode_ms = 1e3 * (time.process_time() - started) / decoded
     write_ms = {}
     for level in sorted(levels):
@@ -207,7 +213,7 @@ def main() -> None:
     args = parser.parse_args()
     manifest = load_manifest(args.bundle)
     k = args.k or max(manifest.step_graphs)
-    frames = [(record.left, record.right) for record in open_source(args.video)]
+    frames = [(record.left, record.right) for record in read_all(args.video)]
     cores = args.threads or os.cpu_count() or 1
     check_length(args.video, len(frames))
     disparities = model_disparities(args.bundle, frames, k, args.threads, args.provider)  # what the PNG writer encodes

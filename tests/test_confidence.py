@@ -143,7 +143,7 @@ def test_resume_refuses_a_changed_min_confidence_and_carries_it_when_the_same(ti
     import signal
 
     from recsm_export.stream.job import RunOptions, run_stream
-    from recsm_export.stream.sources import open_source
+    from recsm_export.stream.source_spec import SourceSpec, open_source
 
     video = inputs / "sbs.mkv"
     reference, out = tmp_path / "reference", tmp_path / "out"
@@ -154,7 +154,7 @@ def test_resume_refuses_a_changed_min_confidence_and_carries_it_when_the_same(ti
             os.kill(os.getpid(), signal.SIGINT)
 
     runner = StreamRunner.open(tiny_bundle.bundle, threads=1)
-    result = run_stream(runner, open_source(video), RunOptions(out=out, write_npy=True, min_confidence=0.5), progress=interrupt)
+    result = run_stream(runner, open_source(SourceSpec(video=str(video))), RunOptions(out=out, write_npy=True, min_confidence=0.5), progress=interrupt)
     assert result.interrupted == signal.SIGINT
     refused = run(tiny_bundle.bundle, "--video", video, "--out", out, "--threads", "1", "--npy", "--min-confidence", "0.25", "--resume")
     assert refused.exit_code == 1 and "min_confidence differ(s)" in refused.output, refused.output

@@ -137,7 +137,8 @@ def test_a_camera_that_cannot_be_opened_is_a_one_line_error():
     from recsm_export.stream.source import StreamError
 
     with pytest.raises(StreamError, match="--camera http://127.0.0.1:9/none: no frame from it"):
-        LiveCamera("http://127.0.0.1:9/none", open_timeout_s=2)
+        with LiveCamera("http://127.0.0.1:9/none", open_timeout_s=2):
+            pass
 
 
 def test_a_camera_that_changes_resolution_stops_the_run_with_exit_3(tmp_path):
@@ -182,7 +183,8 @@ def test_a_fifo_nobody_writes_to_is_refused_within_the_timeout_and_ctrl_c_ends_t
     os.mkfifo(fifo)
     started = time.time()
     with pytest.raises(Exception, match="no frame from it"):
-        LiveCamera(str(fifo), open_timeout_s=1)
+        with LiveCamera(str(fifo), open_timeout_s=1):
+            pass
     assert time.time() - started < 10
     # And the refused open leaves OpenCV usable in this process: an open still blocked in FFmpeg would hold its video
     # I/O lock, and the next VideoWriter would wait for ever (it did, in the next test file of the same worker).

@@ -26,7 +26,7 @@ from recsm_export.fleet.job_manifest import JOB_FILE
 from recsm_export.fleet.source_list import SourceListError, read_sources
 from recsm_export.runtime.runner import StreamRunner
 from recsm_export.stream.job import RunOptions, run_stream
-from recsm_export.stream.sources import open_source
+from recsm_export.stream.source_spec import open_source
 
 from .processes import cli_process
 
@@ -80,7 +80,7 @@ def sources(tmp_path_factory):
 
 def _single_stream(bundle, spec, out):
     runner = StreamRunner.open(bundle, threads=1)
-    source = open_source(spec.video, spec.right)
+    source = open_source(spec)
     return run_stream(runner, source, RunOptions(out=out, gt_dir=spec.gt))
 
 

@@ -289,7 +289,7 @@ def test_an_interrupted_bag_run_resumes_to_the_same_files(bags, tmp_path):
 
     source = RosBag(bags[2])
     stopped = run_stream(StreamRunner.open(BUNDLE, threads=1), source,
-                         RunOptions(out=out, write_npy=True, calibration=source.calibration), progress=interrupt_after_three)
+                         RunOptions(out=out, write_npy=True), progress=interrupt_after_three)  # the bag's rig: the run takes it
     assert stopped.interrupted == signal.SIGINT and stopped.frames < FRAMES
     result = run(BUNDLE, "--bag", bags[2], "--out", out, "--npy", "--threads", "1", "--resume")
     assert result.exit_code == 0 and "resumed at frame" in result.output, result.output

@@ -430,14 +430,14 @@ def _interrupted_run(bundle, video, out, after: int, **options):
     import signal
 
     from recsm_export.stream.job import RunOptions, run_stream
-    from recsm_export.stream.sources import open_source
+    from recsm_export.stream.source_spec import SourceSpec, open_source
 
     def interrupt(frames, fps):
         if frames == after:
             os.kill(os.getpid(), signal.SIGINT)
 
     runner = StreamRunner.open(bundle, threads=1, **{k: options.pop(k) for k in ("k", "keyframe_every", "providers") if k in options})
-    result = run_stream(runner, open_source(video), RunOptions(out=out, **options), progress=interrupt)
+    result = run_stream(runner, open_source(SourceSpec(video=str(video))), RunOptions(out=out, **options), progress=interrupt)
     assert result.interrupted == signal.SIGINT and result.frames == after
 
 
@@ -534,7 +534,7 @@ def test_a_files_reader_yields_the_cores_to_inference_and_a_cameras_keeps_up(liv
     from types import SimpleNamespace
 
     from recsm_export.stream.reader import FrameReader
-    from recsm_export.stream.source import FrameRecord, StereoSource
+    from recsm_export.stream.source import EVERY_FRAME, NEWEST_FRAME, FrameRecord, StereoSource
 
     seen = []
 
@@ -544,7 +544,7 @@ def test_a_files_reader_yields_the_cores_to_inference_and_a_cameras_keeps_up(liv
             yield FrameRecord(0, np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4, 3), np.uint8))
 
     source = Recording()
-    source.live = live
+    source.delivery = NEWEST_FRAME if live else EVERY_FRAME
     reader = FrameReader(source, SimpleNamespace(max_frames=None, calibration=None, queue_size=2), 0)
     reader.start()
     reader.join(10)
@@ -619,7 +619,7 @@ def test_a_hand_edited_resume_file_is_refused_in_one_line_and_nothing_changes(in
 def test_a_resume_point_that_disagrees_with_the_files_on_disk_is_refused(inputs, tmp_path):
     """Issue 56.2: a resume file whose digest is whole but whose frame count is not the folder's (copied from a run
     that got further, or resealed after an edit) is refused, naming what disagrees."""
-    from recsm_export.stream.writer import sealed
+    from recsm_export.stream.resume import sealed
 
     video = inputs / "sbs.mkv"
     further, behind = tmp_path / "further", tmp_path / "behind"
@@ -674,3 +674,20 @@ def test_an_unknown_provider_is_a_usage_error(inputs, tmp_path):
     result = run(SMALL_BUNDLE, "--video", inputs / "sbs.mkv", "--out", tmp_path / "out", "--providers", "bogus")
     assert result.exit_code == 2 and "--providers" in result.output and "bogus" in result.output, result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_resume_with_a_preview_is_refused_before_anything_is_decoded_or_a_session_made(inputs, tmp_path, monkeypatch):
+    """Issue 54.3: what the command alone says cannot be continued is refused first: no frame decoded, no session."""
+    import cv2
+
+    import recsm_export.runtime.runner as runner_module
+
+    def never(*args, **kwargs):
+        raise AssertionError("decoded or opened before the refusal")
+
+    monkeypatch.setattr(cv2, "VideoCapture", never)
+    monkeypatch.setattr(runner_module.StreamRunner, "open", classmethod(never))
+    out = tmp_path / "out"
+    result = run(SMALL_BUNDLE, "--video", inputs / "sbs.mkv", "--out", out, "--resume", "--preview")
+    assert result.exit_code == 1 and "cannot be continued" in result.output and "--preview" in result.output, result.output
+    assert not out.exists()

@@ -27,15 +27,14 @@ from recsm_export.cli.config_options import config_command
 from recsm_export.camera.calibration import load_calibration
 from recsm_export.errors import RunError
 from recsm_export.extras import MissingExtraError, require_extra
-from recsm_export.runtime import BundleError, RunnerOptions, StreamRunner
+from recsm_export.runtime import RunnerOptions
 from recsm_export.stream.decoder_log import DecoderLog
-from recsm_export.stream.job import RunOptions, run_stream
-from recsm_export.stream.live_camera import LiveCamera
+from recsm_export.stream.job import RunOptions, run_one
 from recsm_export.stream.output_options import OutputOptions
-from recsm_export.stream.ros_bag import RosBag, bag_topics, stereo_topics
-from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, FORMATS as BAG_FORMATS, BagOutput
+from recsm_export.stream.ros_bag import bag_format as input_bag_format, bag_topics, stereo_topics
+from recsm_export.stream.ros_bag_writer import DEPTH_ENCODINGS, DEPTH_WITH_RIG, FORMATS as BAG_FORMATS, BagOutput
 from recsm_export.stream.foxglove_sink import DEFAULT_PORT as FOXGLOVE_PORT, FoxgloveOptions
-from recsm_export.stream.sources import is_ros_bag, open_source
+from recsm_export.stream.source_spec import SourceSpec
 
 from .arguments import comma_list, optional_value
 
@@ -174,16 +173,6 @@ def run(command: RunCommand) -> None:
 config_command(app, RunCommand, run)
 
 
-def open_runner(command: RunCommand) -> StreamRunner:
-    """The bundle's runner, or a RunError saying why it cannot be opened here."""
-    try:
-        return StreamRunner.open(command.bundle, **command.runner_options().open_arguments())
-    except BundleError as error:
-        raise RunError(f"bundle failed verification: {error}") from error
-    except (ValueError, RuntimeError) as error:
-        raise RunError(str(error)) from error
-
-
 def list_bag_topics(command: RunCommand) -> int:
     """--list-topics: the bag's topics, and the stereo pair recsm-run would take."""
     if command.bag is None:
@@ -198,91 +187,72 @@ def list_bag_topics(command: RunCommand) -> int:
     return 0
 
 
-def open_stream_source(command: RunCommand):
-    """The one stream's source: a live camera (--camera), a bag (--bag), or a video / video pair / image folders
-    (--video, where a .bag file or a ROS 2 bag folder is a bag too)."""
-    inputs = [flag for flag, value in (("--video", command.video), ("--bag", command.bag), ("--camera", command.camera))
-              if value is not None]
-    if len(inputs) != 1:
-        raise RunError("name the input once: --video PATH, --bag PATH or --camera DEVICE (one stream), or --videos "
-                       f"LIST_OR_DIR (many){'; got ' + ', '.join(inputs) if inputs else ''}")
-    if command.right is not None and command.video is None:
-        raise RunError("--right is the right view of --video: give --video LEFT --right RIGHT")
-    if command.camera is not None:
-        if command.out is None:
-            raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
-        if command.resume:  # before the device is opened
-            raise RunError("a live camera cannot be continued: --resume is for files and bags (rerun to start again)")
-        source = LiveCamera(command.camera)
-    elif command.bag is not None or (command.right is None and is_ros_bag(command.video)):
-        source = RosBag(command.bag or command.video, command.left_topic, command.right_topic, command.stamp_tolerance_ms)
-    else:
-        source = open_source(command.video, command.right)
-    bag_only = [flag for flag, value in (("--left-topic", command.left_topic), ("--right-topic", command.right_topic),
-                                         ("--out-bag", command.out_bag)) if value is not None]
-    if bag_only and not isinstance(source, RosBag):
-        raise RunError(f"{', '.join(bag_only)} belong to a bag input (--bag PATH)")
-    return source
+class FramesBar:
+    """The one stream's progress bar, shown from its first frame on: what fails before (the bundle, the source, the
+    resume point) is one line alone."""
+
+    COLUMNS = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
+               TimeElapsedColumn())
+
+    def __init__(self, total: int | None):
+        self.total, self.bar, self.task = total, None, None
+
+    def __call__(self, frames: int, fps: float) -> None:
+        if self.bar is None:
+            self.bar = Progress(*self.COLUMNS, console=console)
+            self.bar.start()
+            self.task = self.bar.add_task("run", total=self.total, fps=0.0)
+        self.bar.update(self.task, completed=frames, fps=fps)
+
+    def __enter__(self) -> "FramesBar":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.stop()
 
 
-def bag_output(command: RunCommand, source, calibration) -> BagOutput | None:
+def bag_output(command: RunCommand, spec: SourceSpec) -> BagOutput | None:
     if command.out_bag is None:
         return None
-    bag_format = BAG_FORMATS[command.out_bag_format] if command.out_bag_format else source.format
-    depth = command.bag_depth or ("32FC1" if calibration is not None else None)
-    return BagOutput(command.out_bag, bag_format, depth, command.cloud_every)
+    if not spec.is_bag:
+        raise RunError("--out-bag belong to a bag input (--bag PATH)")
+    bag_format = BAG_FORMATS[command.out_bag_format] if command.out_bag_format else input_bag_format(Path(spec.bag or spec.video))
+    return BagOutput(command.out_bag, bag_format, command.bag_depth or DEPTH_WITH_RIG, command.cloud_every)
 
 
 def one_stream(command: RunCommand) -> int:
-    """--video or --bag: one stream in this process. Returns the exit code."""
-    source = open_stream_source(command)
+    """--video, --bag or --camera: one stream in this process. Returns the exit code."""
+    spec = SourceSpec(video=command.video and str(command.video), right=command.right and str(command.right),
+                      camera=command.camera, bag=command.bag and str(command.bag), left_topic=command.left_topic,
+                      right_topic=command.right_topic, stamp_tolerance_ms=command.stamp_tolerance_ms)
+    if command.camera is not None and command.out is None:
+        raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
     if command.gt is not None and not command.gt.is_dir():
         raise RunError(f"{command.gt}: --gt must be a folder of KITTI disparity PNGs")
-    calibration = source.calibration  # a bag's CameraInfo; --calib overrides it
-    if command.calib is not None:
-        calibration = load_calibration(command.calib)
-    if calibration is not None:
-        calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
-    runner = open_runner(command)
     inputs = (command.video, command.right, command.bag, command.bundle, command.gt, command.calib)
     try:
         options = RunOptions(out=command.out or default_out(command.video or command.bag), **vars(command.output_options()),
                              overwrite=command.overwrite, max_frames=command.max_frames, gt_dir=command.gt, resume_every=command.resume_every,
-                             calibration=calibration, write_depth=command.depth, write_depth_npy=command.depth_npy,
+                             calibration=load_calibration(command.calib) if command.calib is not None else None,
+                             write_depth=command.depth, write_depth_npy=command.depth_npy,
                              ply_every=command.ply_every, depth_preview=command.depth_preview,
                              protected=tuple(p for p in inputs if p is not None), resume=command.resume,
-                             out_bag=bag_output(command, source, calibration),
+                             out_bag=bag_output(command, spec),
                              foxglove=None if command.foxglove is None else FoxgloveOptions(command.foxglove, command.foxglove_host),
                              log=lambda message: console.print(escape(message)))
     except ValueError as error:
         raise RunError(str(error)) from error
-    columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
-               TimeElapsedColumn())
     try:
-        with Progress(*columns, console=console) as bar:
-            task = bar.add_task("run", total=command.max_frames, fps=0.0)
-            with DecoderLog() as decoder_log:
-                result = run_stream(runner, source, options, progress=lambda n, fps: bar.update(task, completed=n, fps=fps),
-                                    decoder_log=decoder_log)
+        with FramesBar(command.max_frames) as bar, DecoderLog() as decoder_log:
+            result = run_one(command.bundle, spec, options, command.runner_options(), progress=bar, decoder_log=decoder_log)
     except ValueError as error:  # a frame or a ground-truth file the run could not take
         raise RunError(str(error)) from error
-    report_stream(result, resume_refusal(command))
+    report_stream(result)
     return result.exit_code
 
 
-def resume_refusal(command: RunCommand) -> str | None:
-    """Why this run could not be continued by --resume (None when it can): what to say after a stop."""
-    if command.camera is not None:
-        return "a live camera cannot be continued; rerun to start again"
-    unresumable = [flag for flag, given in (("--preview", command.preview), ("--depth-preview", command.depth_preview),
-                                            ("--out-bag", command.out_bag)) if given]
-    if unresumable:
-        return (f"a run with {', '.join(unresumable)} cannot be continued (a video or a bag is written once, whole); rerun "
-                "with --overwrite to start again")
-    return None
-
-
-def report_stream(result, cannot_resume: str | None = None) -> None:
+def report_stream(result) -> None:
     for warning in result.stats.get("warnings", []):
         console.print(f"[yellow]warning:[/yellow] {escape(warning)}")
     for note in result.notes:
@@ -310,7 +280,7 @@ def report_stream(result, cannot_resume: str | None = None) -> None:
         console.print(f"resumed at frame {result.resumed_at}")
     if result.interrupted:
         console.print(f"[yellow]stopped[/yellow] by {signal.Signals(result.interrupted).name} after {result.frames} frames; "
-                      f"{cannot_resume or 'rerun with --resume to continue'}")
+                      f"{result.cannot_resume + '; rerun with --overwrite to start again' if result.cannot_resume else 'rerun with --resume to continue'}")
 
 
 def many_streams(command: RunCommand) -> int:

@@ -69,11 +69,9 @@ class ManyStreamsRequest:
     def settings(self) -> dict:
         """What the outputs depend on: a rerun must ask for the same to resume."""
         manifest = Path(self.bundle) / "manifest.json"
-        runner = self.runner
         return {"bundle": str(Path(self.bundle).absolute()),
-                "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None, "k": runner.k,
-                "providers": list(runner.providers) if runner.providers else None, "precision": runner.precision,
-                "keyframe_every": runner.keyframe_every, "fit": runner.fit, **self.outputs.identity(), "max_frames": self.max_frames}
+                "bundle_manifest_sha256": sha256_file(manifest) if manifest.is_file() else None,
+                **self.runner.identity(), **self.outputs.identity(), "max_frames": self.max_frames}
 
 
 @dataclass

@@ -60,14 +60,14 @@ class RayWorkers:
             raise RuntimeError(f"the local Ray came up on {self.address}, not on 127.0.0.1; start it yourself "
                                "(ray start --head --node-ip-address 127.0.0.1) and pass --ray-address")
         self.actor_class = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(StreamWorker)
-        self.runner_options = dataclasses.replace(request.runner, threads=threads).open_arguments()
-        self.output_options = {**vars(request.outputs), "max_frames": request.max_frames}
+        self.runner_options = dataclasses.replace(request.runner, threads=threads)
+        self.output_options, self.max_frames = request.outputs, request.max_frames
         self.bundle = str(Path(request.bundle).absolute())
 
     def start(self, stop, timeout_s: float = 300.0):
         """(actor, pid) of a ready worker (its sessions are created before it takes a stream), or
         (None, None) when `stop` was signalled while waiting. RuntimeError if it cannot start."""
-        actor = self.actor_class.remote(self.bundle, self.runner_options, self.output_options)
+        actor = self.actor_class.remote(self.bundle, self.runner_options, self.output_options, self.max_frames)
         ready_ref, deadline = actor.pid.remote(), time.monotonic() + timeout_s
         while stop.signal is None:
             ready, _ = self.ray.wait([ready_ref], timeout=0.5)

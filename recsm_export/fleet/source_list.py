@@ -11,10 +11,10 @@ Every source gets the output folder name of its stem; a name already taken gets 
 from __future__ import annotations
 
 import shlex
-from dataclasses import dataclass
 from pathlib import Path
 
 from recsm_export.errors import RunError
+from recsm_export.stream.source_spec import SourceSpec
 from recsm_export.stream.sources import FOLDER_LAYOUTS, is_ros_bag
 
 VIDEO_SUFFIXES = {".mp4", ".mkv", ".avi", ".mov", ".m4v", ".webm"}
@@ -23,20 +23,6 @@ RESERVED_NAMES = ("job.json", ".recsm-job.lock")  # what the job folder holds be
 
 class SourceListError(RunError, ValueError):
     """A --videos argument that does not name a usable list of sources; the message says why."""
-
-
-@dataclass(frozen=True)
-class SourceSpec:
-    name: str  # its output folder inside the job's --out
-    video: str
-    right: str | None = None
-    gt: str | None = None
-
-    def to_dict(self) -> dict:
-        return {"name": self.name, "video": self.video, "right": self.right, "gt": self.gt}
-
-    def inputs(self) -> tuple[Path, ...]:
-        return tuple(Path(p) for p in (self.video, self.right, self.gt) if p)
 
 
 def _is_stream_folder(path: Path) -> bool:

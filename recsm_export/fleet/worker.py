@@ -13,17 +13,20 @@ import os
 from pathlib import Path
 
 from recsm_export.runtime.runner import StreamRunner
+from recsm_export.runtime.runner_options import RunnerOptions
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import RunOptions, run_stream
-from recsm_export.stream.sources import StreamError, open_source
+from recsm_export.stream.output_options import OutputOptions
+from recsm_export.stream.source import StreamError
+from recsm_export.stream.source_spec import open_source
 
 from .source_list import SourceSpec
 
 
 class StreamWorker:
-    def __init__(self, bundle: str, runner_options: dict, output_options: dict):
-        self.runner = StreamRunner.open(bundle, **runner_options)
-        self.output_options = output_options
+    def __init__(self, bundle: str, runner_options: RunnerOptions, output_options: OutputOptions, max_frames: int | None):
+        self.runner = StreamRunner.open(bundle, runner_options)
+        self.output_options, self.max_frames = output_options, max_frames
         self.frames_done = 0
 
     def pid(self) -> int:
@@ -37,11 +40,10 @@ class StreamWorker:
         """Run one source into `staging`; {"ok": True, frames, problems, metrics} or {"ok": False, reason}."""
         self.frames_done = 0
         try:
-            stream = open_source(Path(source.video), Path(source.right) if source.right else None)
+            stream = open_source(source)
             self.runner.new_stream()
             options = RunOptions(out=Path(staging), gt_dir=Path(source.gt) if source.gt else None, protected=source.inputs(),
-                                 calibration=stream.calibration,  # a bag's CameraInfo: raw images rectified
-                                 **self.output_options)
+                                 max_frames=self.max_frames, **vars(self.output_options))
 
             def on_frame(frames: int, fps: float) -> None:
                 self.frames_done = frames

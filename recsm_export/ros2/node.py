@@ -9,6 +9,7 @@ after the frame in flight is published whole, then the node is destroyed and rcl
 from __future__ import annotations
 
 import threading
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Callable
 
@@ -51,7 +52,7 @@ class Once:
 
 def open_runner(options: NodeOptions) -> StreamRunner:
     try:
-        return StreamRunner.open(options.bundle, **options.runner_options().open_arguments())
+        return StreamRunner.open(options.bundle, options.runner_options())
     except BundleError as error:
         raise RunError(f"bundle failed verification: {error}") from error
     except (ValueError, RuntimeError, OSError) as error:
@@ -81,6 +82,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
     node = rclpy.create_node(NODE_NAME)
     log = node.get_logger()
     sinks, executor, spinner = [], None, None
+    stack = ExitStack()  # the subscriptions, closed before the node goes
     try:
         try:
             parameters = NodeParameters(node, options)
@@ -98,7 +100,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
         if options.min_confidence > 0 and not runner.has_confidence:
             say(f"min_confidence {options.min_confidence:g} needs a bundle with a confidence output; {options.bundle} has "
                 "none: every pixel is kept")
-        source = Ros2StereoSource(node, options, subscription_qos(options), say)
+        source = stack.enter_context(Ros2StereoSource(node, options, subscription_qos(options), say))  # subscribed
         sinks.append(Ros2Publishers(node, QoSProfile(depth=5), runner.has_confidence, options.points))
         if foxglove is not None:
             from recsm_export.extras import MissingExtraError
@@ -137,6 +139,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
             executor.shutdown(timeout_sec=1.0)
         if spinner is not None:
             spinner.join(1.0)
+        stack.close()
         node.destroy_node()
         rclpy.try_shutdown()
 

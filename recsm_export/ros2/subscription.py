@@ -20,7 +20,7 @@ import time
 from recsm_export.camera.calibration import CalibrationError
 from recsm_export.camera.camera_info import CameraInfo, calibration_from_camera_info
 from recsm_export.stream.ros_images import ImageDecodeError, compressed_to_rgb, image_to_rgb
-from recsm_export.stream.source import FrameRecord, FrameStamp, StereoSource
+from recsm_export.stream.source import NEWEST_FRAME, FrameRecord, FrameStamp, StereoSource
 from recsm_export.stream.stamp_pairing import LEFT, RIGHT, StampPairer
 
 from .options import NodeOptions
@@ -37,15 +37,16 @@ def stamp_ns(header) -> int:
 
 
 class Ros2StereoSource(StereoSource):
+    """Subscribed in `__enter__` (`open`); `close` (its `__exit__`) ends the iteration."""
+
     kind = "ROS 2 topics"
-    live = True
+    delivery = NEWEST_FRAME
     stamps = True
 
     def __init__(self, node, options: NodeOptions, qos, say):
         """node: the rclpy node; qos: the subscriptions' QoSProfile; say(text): the node's log, once per text."""
         super().__init__()
-        from sensor_msgs.msg import CameraInfo as CameraInfoMessage, CompressedImage, Image
-
+        self.node, self.qos = node, qos
         self.say = say
         self.compressed = options.image_transport == "compressed"
         self.pairer = StampPairer(int(round(options.slop * 1e9)), options.queue_size)
@@ -60,12 +61,18 @@ class Ros2StereoSource(StereoSource):
         self._closed = False
         self._infos: list[CameraInfo | None] = [None, None]
         self._rig_key, self._rig = None, None
-        message_type = CompressedImage if self.compressed else Image
         self.topics = [image_topic(side, options.image_transport) for side in SIDES]
+        self.info_topics = [f"{side}/camera_info" for side in SIDES]
+        self.subscriptions = []
+
+    def open(self) -> None:
+        from sensor_msgs.msg import CameraInfo as CameraInfoMessage, CompressedImage, Image
+
+        node, qos = self.node, self.qos
+        message_type = CompressedImage if self.compressed else Image
         self.subscriptions = [
             node.create_subscription(message_type, self.topics[side], lambda m, s=side: self._image(s, m), qos)
             for side in (LEFT, RIGHT)]
-        self.info_topics = [f"{side}/camera_info" for side in SIDES]
         self.subscriptions += [
             node.create_subscription(CameraInfoMessage, self.info_topics[side], lambda m, s=side: self._info(s, m), qos)
             for side in (LEFT, RIGHT)]

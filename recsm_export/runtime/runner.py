@@ -25,6 +25,7 @@ Made of: `GraphSessions` (graph_sessions.py, the sessions and their ports), `cho
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
@@ -41,6 +42,7 @@ try:
     from . import left_right as _left_right
     from . import manifest as _manifest
     from . import photometric as _photometric
+    from . import runner_options as _runner_options
     from . import session_choice as _session_choice
     from . import stats as _stats
 except ImportError:  # inside a bundle: runner.py sits beside its copies of the other modules
@@ -51,6 +53,7 @@ except ImportError:  # inside a bundle: runner.py sits beside its copies of the 
     import recsm_left_right as _left_right
     import recsm_manifest as _manifest
     import recsm_photometric as _photometric
+    import recsm_runner_options as _runner_options
     import recsm_session_choice as _session_choice
     import recsm_stats as _stats
 
@@ -90,6 +93,9 @@ class StreamRunner:
                  precision: str | None = None, left_right: bool = False):
         self.bundle_dir = Path(bundle_dir)
         self.manifest = manifest
+        self.options = _runner_options.RunnerOptions(  # what it was asked (a default stays None: the choice is in stats)
+            tuple(providers) if providers else None, k, precision, keyframe_every, threads, fit, left_right,
+            consistency_ratio, consistency_floor)
         steps = manifest.step_graphs
         self.k = manifest.step_k(k)
         self.policy = _keyframe_policy.KeyframePolicy(keyframe_every, consistency_ratio, consistency_floor)
@@ -133,9 +139,13 @@ class StreamRunner:
         return self._mirror is not None
 
     @classmethod
-    def open(cls, bundle_dir, providers=None, k: int | None = None, **options) -> "StreamRunner":
-        """Verify the bundle and create the sessions (best available provider; largest K unless asked)."""
-        return cls(bundle_dir, load_manifest(bundle_dir), providers=providers, k=k, **options)
+    def open(cls, bundle_dir, options: "_runner_options.RunnerOptions | None" = None, **overrides) -> "StreamRunner":
+        """Verify the bundle and create the sessions as `options` (a RunnerOptions, with any field replaced by
+        `overrides`: `StreamRunner.open(bundle, threads=1)`) say: the fastest usable provider and the largest K unless asked."""
+        options = dataclasses.replace(options or _runner_options.RunnerOptions(), **overrides)
+        fields = dataclasses.asdict(options)
+        fields["providers"] = list(options.providers) if options.providers else None
+        return cls(bundle_dir, load_manifest(bundle_dir), **fields)
 
     @property
     def keyframe_every(self) -> int | None:

@@ -1,14 +1,16 @@
-"""recsm-run's work on one stream: the job that wires a source, the runner, the outputs and resume.
+"""recsm-run's work on one stream, read as prepare -> loop -> finish.
 
-Decoding and rectifying (`reader.FrameReader`) and writing the outputs (`writer.FrameWriter`, `sinks.py`) overlap
-inference on the main thread, so the pipeline runs at the model's speed; ground truth is scored as frames come
-(`ground_truth.py`). Results go to a fresh output folder; frames are written as they come, each file whole, so a
-problem mid-stream loses nothing already written and leaves no truncated file.
+`run_one` is the walk from what the user named to the result: the resume request checked (resume.py) and the resume
+point read before any source is opened or session made, the runner opened, then `run_stream`. `run_stream` prepares
+(the source opened, the rig, ground truth, the output folder fresh or the run restored, the outputs), loops (the
+reader decodes and rectifies on its thread, the runner steps on this one, the writer writes on its own, so the
+pipeline runs at the model's speed) and finishes (problems, stats.json). Frames are written as they come, each file
+whole, so a problem mid-stream loses nothing already written and leaves no truncated file.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import queue
 import signal
 import time
@@ -25,19 +27,21 @@ from recsm_export.errors import RunError
 from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
+from recsm_export.runtime.manifest import BundleError
 from recsm_export.runtime.runner import StreamRunner
+from recsm_export.runtime.runner_options import RunnerOptions
 
-from . import sinks
+from . import resume, sinks
+from .foxglove_sink import FoxgloveOptions, FoxgloveSink
 from .ground_truth import GroundTruthScorer, ground_truth_files
-from .output_folder import RESUME_FILE, ResumeFileError, prepare_output
+from .output_folder import prepare_output
 from .output_options import OutputOptions
 from .reader import END, FrameReader
-from .foxglove_sink import FoxgloveOptions, FoxgloveSink
 from .ros_bag_writer import BagOutput, BagSink
-from .run_identity import encode, run_identity
 from .signals import EXIT_CODES, StopOnSignal
 from .source import StereoSource
-from .writer import FrameWriter, check_same_run, kept_densities, resume_point
+from .source_spec import SourceSpec, open_source
+from .writer import FrameWriter
 
 
 @dataclass(kw_only=True)
@@ -49,7 +53,8 @@ class RunOptions(OutputOptions):
     max_frames: int | None = None
     gt_dir: Path | None = None
     queue_size: int = 8
-    # A calibrated rig (recsm_export/camera/calibration.py): raw frames are rectified first, and depth can be written.
+    # A calibrated rig (recsm_export/camera/calibration.py, --calib): raw frames are rectified first, and depth can
+    # be written. None: the source's own (a bag's CameraInfo), if it has one.
     calibration: StereoCalibration | None = None
     write_depth: bool = False  # depth/NNNNNN.png: 16-bit millimetres, 0 = invalid
     write_depth_npy: bool = False  # depth_npy/NNNNNN.npy: float32 metres, 0 = invalid
@@ -67,32 +72,26 @@ class RunOptions(OutputOptions):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        wants_depth = self.write_depth or self.write_depth_npy or self.ply_every or self.depth_preview
-        if wants_depth and self.calibration is None:
-            raise ValueError("depth, point clouds and the depth preview need the rig's calibration (--calib FILE)")
         if self.resume_every < 1:
             raise ValueError(f"resume_every must be >= 1, got {self.resume_every}")
         if self.ply_every < 0:
             raise ValueError(f"ply_every must be >= 0, got {self.ply_every}")
         if self.max_frames is not None and self.max_frames < 1:
             raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
-        if self.resume and (self.preview or self.depth_preview):
-            raise ValueError("a video cannot be continued: --resume works with the per-frame outputs only (no --preview, --depth-preview)")
-        if self.resume and self.out_bag is not None:
-            raise ValueError("a bag cannot be continued: --resume works with the per-frame outputs only (no --out-bag)")
         if self.out_bag is not None:
             bag, folder = Path(self.out_bag.path).resolve(), Path(self.out).resolve()
             if bag == folder or folder in bag.parents or bag in folder.parents:
                 raise ValueError(f"--out-bag {self.out_bag.path} and --out {self.out} collide (the same path, or one inside the "
                                  "other): give the bag a path outside the output folder")
-            self.out_bag.check(self.calibration)
-        if self.resume and self.overwrite:
-            raise ValueError("--resume continues the results in --out, --overwrite replaces them: choose one")
         if self.foxglove is not None:
             try:  # before the output folder is touched
                 require_extra("foxglove", "--foxglove")
             except MissingExtraError as error:
                 raise ValueError(str(error)) from None
+
+    @property
+    def wants_depth(self) -> bool:
+        return bool(self.write_depth or self.write_depth_npy or self.ply_every or self.depth_preview)
 
 
 @dataclass
@@ -108,6 +107,7 @@ class RunResult:
     interrupted: int | None = None  # the signal that stopped the run after its frame in flight
     live: dict | None = None  # a live source: frames read, stepped, dropped; latency (live_summary)
     notes: list[str] = field(default_factory=list)  # what the source said that is not a problem (a bag without a rig)
+    cannot_resume: str | None = None  # why --resume could not continue this run (resume.why_not_resumable)
 
     @property
     def exit_code(self) -> int:
@@ -152,141 +152,171 @@ def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[si
     return chosen
 
 
-def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
-               progress: Callable[[int, float], None] | None = None, decoder_log=None) -> RunResult:
-    """Stream `source` through `runner` into `options.out`. `decoder_log` (a `decoder_log.DecoderLog`
-    listening while this runs) makes the errors FFmpeg printed a problem of the run."""
-    with options.out_bag.lock() if options.out_bag is not None else nullcontext():  # one live run per output bag
-        return _run_stream(runner, source, options, progress, decoder_log)
-
-
-def _run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions, progress, decoder_log) -> RunResult:
-    # Bad input fails before any output changes.
-    scorer = GroundTruthScorer(ground_truth_files(options.gt_dir, source)) if options.gt_dir else None
-    out = Path(options.out)
-    first_frame = 0
-    if options.resume and source.live:
-        raise ValueError("a live camera cannot be continued: --resume is for files and bags (rerun to start again)")
-    if options.needs_confidence and not runner.has_confidence:
-        raise ValueError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
-                         f"{runner.bundle_dir} has none (schema {runner.manifest.schema_version}): export it again")
-    identity = run_identity(runner.bundle_dir, source, options, runner.keyframe_every)
-    if options.resume:
-        point = resume_point(out)
-        first_frame, snapshot = point.next_frame, point.snapshot
-        check_same_run(out, snapshot.pop("run_identity", None), identity)
-        scorer_state = {key: snapshot.pop(key) for key in ("scorer_rows", "scorer_previous") if key in snapshot}
-        kept_density = kept_densities(snapshot.pop("kept_density", None), first_frame, options.min_confidence)
-        if scorer is not None:
-            scorer.load_state(scorer_state)
-        try:
-            runner.restore(snapshot)
-        except ValueError as error:  # a snapshot of another bundle's size, or edited: nothing is written
-            raise ResumeFileError(f"--resume: {out / RESUME_FILE}: {error}") from error
-        point.check_intact()
-        if runner.stats.frames != first_frame:  # the runner counts every frame it stepped since the stream began
-            raise ResumeFileError(f"--resume: {out / RESUME_FILE} continues at frame {first_frame}, its runner has stepped "
-                                  f"{runner.stats.frames}; rerun with --overwrite")
-    else:
-        kept_density = []
-        prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
-    recorded_identity = np.array(encode(identity))  # written with every frame's resume point
-    def resume_state(index: int) -> dict:
-        """What --resume continues from after frame `index`: the runner's snapshot (its state to the host), the run's
-        identity, the metrics and densities so far."""
-        state = {**runner.snapshot(), "next_frame": np.int64(index + 1), "run_identity": recorded_identity,
-                 "kept_density": np.array(json.dumps(kept_density))}
-        if scorer is not None:
-            state.update(scorer.to_state())
-        return state
-
-    outputs = build_sinks(options, out, source)
-    if options.resume:
-        _check_frames_on_disk(outputs, first_frame, out)
-    reader = FrameReader(source, options, first_frame)
-    writer = FrameWriter(options.queue_size, outputs, out)
-    pending, index = False, None  # whether the last frame stepped has no resume point yet
-    stop = StopOnSignal()
-    reader.start()
-    writer.start()
-    started = time.perf_counter()
-    count, latencies = 0, deque(maxlen=LATENCY_WINDOW)
+def open_runner(bundle: Path, options: RunnerOptions) -> StreamRunner:
+    """The bundle's runner, or a RunError saying why it cannot be opened here."""
     try:
-        with stop:
-            while stop.signal is None:
-                try:  # never waiting long: a stop request ends the run within a second whatever the source does
-                    record = reader.frames.get(timeout=0.2)
-                except queue.Empty:
-                    continue
-                if record is END:
-                    break
-                index = record.index
-                disparity = runner.step(record.left, record.right)
-                confidence = runner.confidence
-                if record.captured is not None:
-                    latencies.append(time.perf_counter() - record.captured)
-                if writer.error is not None:
-                    raise writer.error
-                shown, kept = disparity, None
-                if options.min_confidence > 0:
-                    kept = confidence >= options.min_confidence
-                    shown = np.where(kept, disparity, np.float32(np.nan))
-                    kept_density.append(float(kept.mean()))
-                if scorer is not None:
-                    scorer.score(index, source.frame_name(index), disparity, confidence, kept)
-                due = count == 0 or (index + 1) % options.resume_every == 0
-                frame = sinks.FrameResult(index, record.left, shown, confidence, record.stamp)
-                writer.jobs.put((frame, resume_state(index) if due else None))
-                pending = not due
-                count += 1
-                if progress:
-                    progress(first_frame + count, count / max(time.perf_counter() - started, 1e-9))
-                if source.live and options.max_frames is not None and count >= options.max_frames:
-                    break
-            if pending:  # the end, a signal or --max-frames: the resume point after the last frame stepped
-                writer.jobs.put((None, resume_state(index)))
-    finally:
-        reader.stopping.set()
-        writer.jobs.put(END)
-        writer.join()
-        reader.join(0.3 if source.live else None)  # a stalled camera's read may hold it: a daemon thread, left
-    seconds = time.perf_counter() - started
-    for error in (writer.error, reader.error):
-        if error is not None:
-            raise error
-    problems = _describe_problems(source, first_frame + count)
-    if decoder_log is not None:
-        decoder_log.sync()
-        if decoder_log.count:
-            problems.append(f"the video decoder reported {decoder_log.count} error(s), so some frames may be damaged "
-                            f"(first: {decoder_log.errors[0]})")
-    live = live_summary(source, count, reader.dropped, latencies) if source.live else None
-    result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(), problems,
-                       resumed_at=first_frame if options.resume else None, interrupted=stop.signal,
-                       metrics=scorer.summary() if scorer is not None else None, live=live, notes=list(source.notes))
-    write_file_atomically(out / "stats.json", json_text({
-        "frames": result.frames, "seconds": seconds, "fps": result.fps, "source": source.kind,
-        "frame_size": list(source.frame_size), "runner": result.stats, "problems": problems, "notes": result.notes,
-        "metrics": result.metrics,
-        "resumed_at": result.resumed_at, "interrupted": signal.Signals(stop.signal).name if stop.signal else None,
-        "live": live, "confidence": {
-            "available": runner.has_confidence, "min_confidence": options.min_confidence,
-            "kept_density_per_frame": kept_density if options.min_confidence > 0 else None,
-            "mean_kept_density": float(np.mean(kept_density)) if kept_density else None},
-    }, indent=1).encode())
-    if stop.signal is None and not problems:
-        (out / RESUME_FILE).unlink(missing_ok=True)  # finished: nothing left to continue
-    return result
+        return StreamRunner.open(bundle, options)
+    except BundleError as error:
+        raise RunError(f"bundle failed verification: {error}") from error
+    except (ValueError, RuntimeError) as error:
+        raise RunError(str(error)) from error
 
 
-def _check_frames_on_disk(outputs: list[sinks.Sink], first_frame: int, out: Path) -> None:
-    """Every file of the frames before the resume point is in the folder: a resume file that claims more (or another
-    folder's) would otherwise leave a result with frames missing and call it finished."""
-    for output in outputs:
-        missing = output.missing_before(first_frame)
-        if missing:
-            raise ResumeFileError(f"--resume: {out / RESUME_FILE} continues at frame {first_frame}, but {missing[0]} and "
-                                  f"{len(missing) - 1} other file(s) of the frames before it are missing; rerun with --overwrite")
+def run_one(bundle: Path, spec: SourceSpec, options: RunOptions, runner_options: RunnerOptions,
+            progress: Callable[[int, float], None] | None = None, decoder_log=None) -> RunResult:
+    """One stream from what the user named: every refusal of --resume and the resume point read first (nothing
+    decoded, no session made), then the runner, then `run_stream`."""
+    source = open_source(spec)
+    start = _resume_point(bundle, source, options, runner_options)
+    return run_stream(open_runner(bundle, runner_options), source, options, progress, decoder_log, start)
+
+
+def _resume_point(bundle: Path, source: StereoSource, options: RunOptions, runner_options: RunnerOptions):
+    resume.check_request(options, source.delivery)
+    if not options.resume:
+        return None
+    return resume.load(options.out, resume.run_identity(bundle, source, options, runner_options), options.min_confidence)
+
+
+def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
+               progress: Callable[[int, float], None] | None = None, decoder_log=None,
+               start: resume.ResumePoint | None = None) -> RunResult:
+    """Stream `source` (opened here) through `runner` into `options.out`. `decoder_log` (a `decoder_log.DecoderLog`
+    listening while this runs) makes the errors FFmpeg printed a problem of the run; `start`: the resume point
+    `run_one` read already."""
+    if start is None:
+        start = _resume_point(runner.bundle_dir, source, options, runner.options)
+    with options.out_bag.lock() if options.out_bag is not None else nullcontext(), source:  # one live run per output bag
+        run = _Run.prepare(runner, source, options, start)
+        run.loop(progress)
+        return run.finish(decoder_log)
+
+
+@dataclass
+class _Run:
+    runner: StreamRunner
+    source: StereoSource
+    options: RunOptions  # its calibration the rig the run uses
+    scorer: GroundTruthScorer | None
+    state: resume.ResumeState
+    outputs: list
+    first_frame: int = 0
+    count: int = 0
+    interrupted: int | None = None
+    seconds: float = 0.0
+    dropped: int = 0
+    latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
+
+    @classmethod
+    def prepare(cls, runner, source, options: RunOptions, start) -> "_Run":
+        """Bad input fails here, before any output changes."""
+        calibration = options.calibration or source.calibration  # --calib, or a bag's CameraInfo
+        if options.wants_depth and calibration is None:
+            raise ValueError("depth, point clouds and the depth preview need the rig's calibration (--calib FILE)")
+        if calibration is not None:
+            calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
+        identity = resume.run_identity(runner.bundle_dir, source, options, runner.options)  # --calib's rig, not the source's
+        out_bag = options.out_bag.for_rig(calibration) if options.out_bag is not None else None
+        if out_bag is not None:
+            out_bag.check(calibration)
+        options = dataclasses.replace(options, calibration=calibration, out_bag=out_bag)
+        scorer = GroundTruthScorer(ground_truth_files(options.gt_dir, source)) if options.gt_dir else None
+        if options.needs_confidence and not runner.has_confidence:
+            raise ValueError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
+                             f"{runner.bundle_dir} has none (schema {runner.manifest.schema_version}): export it again")
+        out = Path(options.out)
+        if start is None:
+            prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
+            outputs = build_sinks(options, out, source)
+        else:
+            outputs = build_sinks(options, out, source)
+            start.continue_run(runner, scorer, outputs)
+        state = resume.ResumeState(identity, runner, scorer, start.kept_density if start else [])
+        return cls(runner, source, options, scorer, state, outputs, start.next_frame if start else 0)
+
+    def loop(self, progress) -> None:
+        """Step every frame the reader hands over, the writer writing it; a signal stops it after the frame in flight."""
+        runner, options, state = self.runner, self.options, self.state
+        newest_only = self.source.delivery.newest_only
+        reader = FrameReader(self.source, options, self.first_frame)
+        writer = FrameWriter(options.queue_size, self.outputs, options.out)
+        pending, index = False, None  # whether the last frame stepped has no resume point yet
+        stop = StopOnSignal()
+        reader.start()
+        writer.start()
+        started = time.perf_counter()
+        try:
+            with stop:
+                while stop.signal is None:
+                    try:  # never waiting long: a stop request ends the run within a second whatever the source does
+                        record = reader.frames.get(timeout=0.2)
+                    except queue.Empty:
+                        continue
+                    if record is END:
+                        break
+                    index = record.index
+                    disparity = runner.step(record.left, record.right)
+                    confidence = runner.confidence
+                    if record.captured is not None:
+                        self.latencies.append(time.perf_counter() - record.captured)
+                    if writer.error is not None:
+                        raise writer.error
+                    shown, kept = disparity, None
+                    if options.min_confidence > 0:
+                        kept = confidence >= options.min_confidence
+                        shown = np.where(kept, disparity, np.float32(np.nan))
+                        state.kept_density.append(float(kept.mean()))
+                    if self.scorer is not None:
+                        self.scorer.score(index, self.source.frame_name(index), disparity, confidence, kept)
+                    due = self.count == 0 or (index + 1) % options.resume_every == 0
+                    frame = sinks.FrameResult(index, record.left, shown, confidence, record.stamp)
+                    writer.jobs.put((frame, state.after(index) if due else None))
+                    pending = not due
+                    self.count += 1
+                    if progress:
+                        progress(self.first_frame + self.count, self.count / max(time.perf_counter() - started, 1e-9))
+                    if newest_only and options.max_frames is not None and self.count >= options.max_frames:
+                        break
+                if pending:  # the end, a signal or --max-frames: the resume point after the last frame stepped
+                    writer.jobs.put((None, state.after(index)))
+        finally:
+            reader.stopping.set()
+            writer.jobs.put(END)
+            writer.join()
+            reader.join(0.3 if newest_only else None)  # a stalled camera's read may hold it: a daemon thread, left
+        self.seconds, self.interrupted, self.dropped = time.perf_counter() - started, stop.signal, reader.dropped
+        for error in (writer.error, reader.error):
+            if error is not None:
+                raise error
+
+    def finish(self, decoder_log) -> RunResult:
+        """The run's problems and result, stats.json; the resume point removed once the run ended whole."""
+        runner, source, options, seconds = self.runner, self.source, self.options, self.seconds
+        out, count, first_frame, kept_density = Path(options.out), self.count, self.first_frame, self.state.kept_density
+        problems = _describe_problems(source, first_frame + count)
+        if decoder_log is not None:
+            decoder_log.sync()
+            if decoder_log.count:
+                problems.append(f"the video decoder reported {decoder_log.count} error(s), so some frames may be damaged "
+                                f"(first: {decoder_log.errors[0]})")
+        live = live_summary(source, count, self.dropped, self.latencies) if source.delivery.newest_only else None
+        result = RunResult(out, first_frame + count, seconds, count / seconds if seconds else 0.0, runner.stats.to_dict(),
+                           problems, resumed_at=first_frame if options.resume else None, interrupted=self.interrupted,
+                           metrics=self.scorer.summary() if self.scorer is not None else None, live=live,
+                           notes=list(source.notes), cannot_resume=resume.why_not_resumable(options, source.delivery))
+        write_file_atomically(out / "stats.json", json_text({
+            "frames": result.frames, "seconds": seconds, "fps": result.fps, "source": source.kind,
+            "frame_size": list(source.frame_size), "runner": result.stats, "problems": problems, "notes": result.notes,
+            "metrics": result.metrics,
+            "resumed_at": result.resumed_at, "interrupted": signal.Signals(self.interrupted).name if self.interrupted else None,
+            "live": live, "confidence": {
+                "available": runner.has_confidence, "min_confidence": options.min_confidence,
+                "kept_density_per_frame": kept_density if options.min_confidence > 0 else None,
+                "mean_kept_density": float(np.mean(kept_density)) if kept_density else None},
+        }, indent=1).encode())
+        if self.interrupted is None and not problems:
+            resume.finished(out)
+        return result
 
 
 LATENCY_WINDOW = 10_000  # a live run's latency percentiles are over its last this many stepped frames: memory stays flat

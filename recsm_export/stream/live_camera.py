@@ -17,16 +17,21 @@ import cv2
 import numpy as np
 
 from .coded_size import CodedSizeWatch
-from .source import FrameRecord, StereoSource, StreamError, bgr_to_rgb
+from .source import NEWEST_FRAME, FrameRecord, StereoSource, StreamError, bgr_to_rgb
 
 
 class LiveCamera(StereoSource):
     kind = "live camera"
-    live = True  # the reader keeps only the newest frame
+    delivery = NEWEST_FRAME  # the reader keeps only the newest frame
 
     def __init__(self, device: str, open_timeout_s: float = 10.0):
         super().__init__()
-        self.device = device
+        self.device, self.open_timeout_s = device, open_timeout_s
+        self.frames_read = 0
+        self.size_watch = None
+
+    def open(self) -> None:
+        device, open_timeout_s = self.device, self.open_timeout_s
         self.capture, first, self.raw_jpeg = self._open(device, open_timeout_s)
         if first is None:
             raise StreamError(f"--camera {device}: no frame from it (not a camera index or device, or a stream OpenCV "
@@ -38,12 +43,16 @@ class LiveCamera(StereoSource):
             raise StreamError(f"--camera {device}: side-by-side width {w} is odd, so it cannot be split into equal left/right halves")
         self.frame_size = (h, w // 2)
         self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 30.0
-        self.frames_read = 0
         # A stream read from a file (an MPEG-TS recording) is decoded at its first size whatever it holds; its packets
         # say when the size changes (coded_size.py). The first packet goes with the frame already read.
         self.size_watch = CodedSizeWatch(device, (w, h)) if not self.raw_jpeg and os.path.isfile(device) else None
         if self.size_watch is not None:
             self.size_watch.next_changed()
+
+    def close(self) -> None:
+        self.capture.release()
+        if self.size_watch is not None:
+            self.size_watch.close()
 
     @staticmethod
     def _open(device: str, timeout_s: float):

@@ -18,22 +18,25 @@ END = object()  # what the reader puts after the last frame
 class FrameReader(threading.Thread):
     """Decodes (and rectifies) frames from `first_frame` on into a bounded queue; ends it with END.
 
-    From a live source the queue holds one frame, the newest: a frame the runner has not taken when the next
-    one arrives is dropped (counted), so the runner never works through a backlog."""
+    As the source's `Delivery` says: every frame queued in order, or (the newest frame) a queue of one, where a frame
+    the runner has not taken when the next one arrives is dropped (counted), so the runner never works through a
+    backlog."""
 
     def __init__(self, source: StereoSource, options, first_frame: int):
         """options: the run's RunOptions (max_frames, calibration, queue_size)."""
         super().__init__(daemon=True)
         self.source, self.first_frame = source, first_frame
-        self.max_frames = None if source.live else options.max_frames  # live: the main loop counts stepped frames
+        newest_only = source.delivery.newest_only
+        self.max_frames = None if newest_only else options.max_frames  # the newest frame: the main loop counts stepped ones
         self.rectify = Rectifier(options.calibration) if options.calibration is not None else None
-        self.frames: queue.Queue = queue.Queue(maxsize=1 if source.live else options.queue_size)
+        self.frames: queue.Queue = queue.Queue(maxsize=1 if newest_only else options.queue_size)
+        self._put = self._replace_newest if newest_only else self._hand_over
         self.error: BaseException | None = None
         self.stopping = threading.Event()
         self.dropped = 0
 
     def run(self) -> None:
-        if not self.source.live:  # a camera's reader must keep up with the camera, so its newest frame is fresh
+        if not self.source.delivery.newest_only:  # the newest frame must be fresh: that reader keeps up at its own priority
             side_threads.lower_this_threads_priority()
         frames = iter(self.source)
         try:
@@ -46,9 +49,7 @@ class FrameReader(threading.Thread):
                     continue
                 if self.rectify is not None:  # here, so that remapping overlaps inference
                     record = dataclasses.replace(record, **dict(zip(("left", "right"), self.rectify(record.left, record.right))))
-                if self.source.live:
-                    self._replace_newest(record)
-                elif not self._hand_over(record):
+                if not self._put(record):
                     return
         except BaseException as error:  # reported by the main thread
             self.error = error
@@ -57,7 +58,7 @@ class FrameReader(threading.Thread):
                 frames.close()
             self._hand_over(END)
 
-    def _replace_newest(self, item) -> None:
+    def _replace_newest(self, item) -> bool:
         """This thread is the queue's only producer, so after taking out an untaken frame the put cannot block."""
         try:
             self.frames.get_nowait()
@@ -65,6 +66,7 @@ class FrameReader(threading.Thread):
         except queue.Empty:
             pass
         self.frames.put_nowait(item)
+        return True
 
     def _hand_over(self, item) -> bool:
         while not self.stopping.is_set():  # never blocks for ever on a consumer that has stopped

@@ -133,8 +133,13 @@ class RosBag(StereoSource):
         self.inputs = (self.path,)
         self.kind = "ROS 1 bag" if self.format.ros == 1 else f"ROS 2 bag ({self.format.storage})"
         self.tolerance_ns = int(tolerance_ms * 1e6)
+        self.left_topic, self.right_topic = left_topic, right_topic
+
+    def open(self) -> None:
+        """The stereo topics chosen, the rig read from their CameraInfo, the first pair decoded (the bag is opened for
+        each reading and closed after it: nothing stays open between them)."""
         topics = bag_topics(self.path)
-        self.left_topic, self.right_topic = self._choose_topics(topics, left_topic, right_topic)
+        self.left_topic, self.right_topic = self._choose_topics(topics, self.left_topic, self.right_topic)
         by_name = {t.name: t for t in topics}
         self.msgtypes = (by_name[self.left_topic].msgtype, by_name[self.right_topic].msgtype)
         self.calibration = self._camera_info(topics)
@@ -143,7 +148,7 @@ class RosBag(StereoSource):
         pairs.close()  # closes the bag it opened
         if first is None:
             raise StreamError(f"{self.path}: no left/right pair of {self.left_topic} and {self.right_topic} within "
-                              f"{tolerance_ms:g} ms of each other")
+                              f"{self.tolerance_ns / 1e6:g} ms of each other")
         left, right = self._decode(first)
         if left.shape != right.shape:
             raise StreamError(f"{self.path}: left ({self.left_topic}) is {left.shape[1]}x{left.shape[0]}, right "

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import glob
 import os
+import dataclasses
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from .sinks import Sink
 from .source import FrameStamp
 
 FORMATS = {"ros1": BagFormat(1, "bag"), "ros2": BagFormat(2, "sqlite3"), "mcap": BagFormat(2, "mcap")}
+DEPTH_WITH_RIG = "32FC1 with the rig"  # the default depth topic: 32FC1 when the run has a rig, else none (for_rig)
 TOPICS = {"disparity": "/recsm/disparity", "depth": "/recsm/depth", "points": "/recsm/points", "confidence": "/recsm/confidence"}
 
 
@@ -37,8 +39,14 @@ TOPICS = {"disparity": "/recsm/disparity", "depth": "/recsm/depth", "points": "/
 class BagOutput:
     path: Path
     format: BagFormat
-    depth_encoding: str | None = None  # one of DEPTH_ENCODINGS; None: no depth topic
+    depth_encoding: str | None = None  # one of DEPTH_ENCODINGS; None: no depth topic; DEPTH_WITH_RIG: 32FC1 with a rig
     cloud_every: int = 0  # a PointCloud2 every N frames; 0: none
+
+    def for_rig(self, calibration: StereoCalibration | None) -> "BagOutput":
+        """The output once the run's rig is known (the input bag's CameraInfo, or --calib)."""
+        if self.depth_encoding != DEPTH_WITH_RIG:
+            return self
+        return dataclasses.replace(self, depth_encoding="32FC1" if calibration is not None else None)
 
     def lock(self) -> ProcessLock:
         """Held by the run writing this bag from before its first frame to the rename: a second run onto the same path

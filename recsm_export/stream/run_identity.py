@@ -1,13 +1,11 @@
-"""What a run was: the bundle, the source's inputs and every option that shapes the outputs.
+"""What a source's inputs are now: footage replaced under the same path gets another identity.
 
-`recsm-run` records it in the resume file, so a `--resume` with another bundle, other footage or other outputs
-is refused naming the difference instead of leaving a folder that mixes two runs; `--videos` records each
-source's `inputs_identity` in job.json, so footage replaced under the same path is redone."""
+A resume point records it within the run's identity (resume.py), so a `--resume` over other footage is refused;
+`--videos` records each source's in job.json, so such a source is redone."""
 
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 
 SAMPLE_BYTES = 1 << 20
@@ -34,25 +32,3 @@ def inputs_identity(paths) -> str:
                 f.seek(max(0, stat.st_size - SAMPLE_BYTES))
                 digest.update(f.read(SAMPLE_BYTES))
     return digest.hexdigest()
-
-
-def run_identity(bundle_dir: Path, source, options, keyframe_every: int | None) -> dict:
-    """Plain values (JSON) naming the run; `options` a RunOptions, `source` a StereoSource."""
-    calibration = options.calibration
-    return {
-        "bundle": hashlib.sha256((Path(bundle_dir) / "manifest.json").read_bytes()).hexdigest(),
-        "source": f"{source.kind} {inputs_identity(source.inputs)}",
-        "keyframe_every": keyframe_every,
-        **{key: value for key, value in options.identity().items() if key != "preview"},  # a preview is never resumed
-        "depth": options.write_depth, "depth_npy": options.write_depth_npy,
-        "ply_every": options.ply_every, "gt": str(Path(options.gt_dir).resolve()) if options.gt_dir else None,
-        "calibration": calibration.source if calibration is not None else None,
-    }
-
-
-def identity_differences(recorded: dict, now: dict) -> list[str]:
-    return sorted(key for key in set(recorded) | set(now) if recorded.get(key) != now.get(key))
-
-
-def encode(identity: dict) -> str:
-    return json.dumps(identity, sort_keys=True)

@@ -1,7 +1,10 @@
 """The source protocol of recsm-run: a stereo stream yields one FrameRecord per pair, whatever it reads.
 
-Videos, image folders (sources.py), ROS bags (ros_bag.py) and live cameras (live_camera.py) are StereoSources;
-the job reads records and never asks which kind it has. This module imports no source.
+Videos, image folders (sources.py), ROS bags (ros_bag.py), live cameras (live_camera.py) and a ROS 2 graph's
+subscriptions (ros2/subscription.py) are StereoSources: context managers that open their file, bag, device or
+subscriptions in `__enter__` and release them in `__exit__`, and carry their `Delivery` (every frame, or the newest
+one); the job reads records and never asks which kind it has. `open_source` (source_spec.py) makes one from what the
+user named. This module imports no source.
 """
 
 from __future__ import annotations
@@ -55,21 +58,61 @@ def bgr_to_rgb(frame_bgr: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
 
 
+@dataclass(frozen=True)
+class Delivery:
+    """How a source's frames reach the runner. Every frame: the reader queues them all, in order, at the lowest
+    priority (decoding waits for the cores inference leaves), `--max-frames` counts the source's frames, and a
+    stopped run can be resumed. The newest frame: frames come at the source's own rate, the reader keeps one, the
+    newest, dropping (and counting) the others, at its own priority so that frame stays fresh; `--max-frames`
+    counts stepped frames, and there is nothing to resume (the frames are gone)."""
+
+    name: str
+    newest_only: bool
+
+    @property
+    def resumable(self) -> bool:
+        return not self.newest_only
+
+
+EVERY_FRAME = Delivery("every frame", newest_only=False)
+NEWEST_FRAME = Delivery("newest frame", newest_only=True)
+
+
 class StereoSource:
-    """What recsm-run reads from: iterating yields one FrameRecord per stereo pair, in order. `frame_size`, `fps`,
+    """What recsm-run reads from: a context manager (`with source:` opens it, and releases what it holds on the way
+    out) whose iteration yields one FrameRecord per stereo pair, in order. `delivery`, `frame_size`, `fps`,
     `calibration` (the rig where the source carries it) and `stamps` (whether records carry the source's own stamp)
-    describe it, so the job never asks what kind of source it has."""
+    describe it, so the job never asks what kind of source it has. `kind` and `inputs` are known before it opens."""
 
     kind = ""
+    delivery = EVERY_FRAME
     fps = 10.0
+    frame_size: tuple[int, int] | None = None  # (h, w) of a view, once open
     calibration: StereoCalibration | None = None  # the rig, where the source carries it (a bag's CameraInfo)
-    live = False  # a camera: frames come at its rate, the runner takes the newest (live_camera.py)
     inputs: tuple[Path, ...] = ()  # the files or folders it reads (what a resumed run must still read)
     stamps = False  # records carry the source's own stamp (a bag's header): what an output bag is dated by
 
     def __init__(self):
         self.problems = StreamProblems()
         self.notes: list[str] = []  # what the user should know that is not a problem of the run (a bag without a rig)
+        self._opened = False
+
+    def __enter__(self) -> "StereoSource":
+        if not self._opened:  # entered again (a caller's `with` around the job's): opened once
+            self.open()
+            self._opened = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._opened:
+            self._opened = False
+            self.close()
+
+    def open(self) -> None:
+        """Open what it reads (StreamError when it cannot be read as stereo frames); the description is known after."""
+
+    def close(self) -> None:
+        """Release what `open` took."""
 
     def __iter__(self) -> Iterator[FrameRecord]:
         raise NotImplementedError

@@ -1,7 +1,7 @@
-"""Stereo files for recsm-run: a side-by-side video, a pair of videos, or image folders; `open_source` picks the
-source for a path (a ROS bag too: ros_bag.py). Each is a `StereoSource` (source.py) and yields FrameRecords,
-recording the problems it met without losing the frames before them: `truncated_at` (a frame that failed to
-decode mid-stream) and `length_mismatch` (left and right of different lengths; the common frames are used).
+"""Stereo files for recsm-run: a side-by-side video, a pair of videos, or image folders (`open_source` in
+source_spec.py picks the source the user named). Each is a `StereoSource` (source.py), opened by `with`, and yields
+FrameRecords, recording the problems it met without losing the frames before them: `truncated_at` (a frame that
+failed to decode mid-stream) and `length_mismatch` (left and right of different lengths; the common frames are used).
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ DECODER_THREADS = 1  # 0: OpenCV's default (one per core)
 
 
 class _Video:
+    """An open video: its first frame decoded, released by `release` (or when its frames end)."""
+
     def __init__(self, path: Path):
         if not path.exists():
             raise StreamError(f"{path}: no such file")
@@ -42,6 +44,9 @@ class _Video:
         self.first = first
         self.declared = int(self.capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self.fps = float(self.capture.get(cv2.CAP_PROP_FPS) or 0.0) or 10.0
+
+    def release(self) -> None:
+        self.capture.release()
 
     def frames(self, problems: StreamProblems) -> Iterator[np.ndarray]:
         """Every decoded frame, until one fails to decode or its packet declares another size (OpenCV would hand it
@@ -79,13 +84,19 @@ class SideBySideVideo(StereoSource):
 
     def __init__(self, path: Path):
         super().__init__()
-        self.video = _Video(path)
-        self.inputs = (Path(path),)
+        self.path = Path(path)
+        self.inputs = (self.path,)
+
+    def open(self) -> None:
+        self.video = _Video(self.path)
         self.fps = self.video.fps
         h, w = self.video.first.shape[:2]
-        if w % 2:
-            raise StreamError(f"{path}: side-by-side width {w} is odd, so it cannot be split into equal left/right halves")
+        if w % 2:  # the video dropped with this source: OpenCV releases it
+            raise StreamError(f"{self.path}: side-by-side width {w} is odd, so it cannot be split into equal left/right halves")
         self.frame_size = (h, w // 2)
+
+    def close(self) -> None:
+        self.video.release()
 
     def __iter__(self):
         half = self.frame_size[1]
@@ -98,13 +109,26 @@ class VideoPair(StereoSource):
 
     def __init__(self, left: Path, right: Path):
         super().__init__()
-        self.left, self.right = _Video(left), _Video(right)
         self.inputs = (Path(left), Path(right))
+
+    def open(self) -> None:
+        left, right = self.inputs
+        self.left = _Video(left)
+        try:
+            self.right = _Video(right)
+        except StreamError:
+            self.left.release()
+            raise
         self.fps = self.left.fps
         if self.left.first.shape != self.right.first.shape:
+            self.close()
             raise StreamError(f"left {left} is {self.left.first.shape[1]}x{self.left.first.shape[0]}, "
                               f"right {right} is {self.right.first.shape[1]}x{self.right.first.shape[0]}: sizes must match")
         self.frame_size = self.left.first.shape[:2]
+
+    def close(self) -> None:
+        self.left.release()
+        self.right.release()
 
     def __iter__(self):
         """Pairs until either view ends; then the frames the other still holds are counted (demuxed, not decoded):
@@ -137,12 +161,16 @@ class ImageFolders(StereoSource):
 
     def __init__(self, root: Path):
         super().__init__()
+        self.root = Path(root)
+        self.inputs = (self.root,)
+
+    def open(self) -> None:
+        root = self.root
         for left_name, right_name in FOLDER_LAYOUTS:
             if (root / left_name).is_dir() and (root / right_name).is_dir():
                 break
         else:
             raise StreamError(f"{root}: expected left/ + right/ or image_2/ + image_3/ folders")
-        self.inputs = (Path(root),)
         self.left_files = _images(root / left_name)
         self.right_files = _images(root / right_name)
         if not self.left_files or not self.right_files:
@@ -206,16 +234,3 @@ def is_ros_bag(path: Path) -> bool:
     """A ROS 1 .bag file or a ROS 2 bag's folder (its metadata.yaml)."""
     path = Path(path)
     return (path.is_file() and path.suffix == ".bag") or (path.is_dir() and (path / "metadata.yaml").is_file())
-
-
-def open_source(video: Path, right: Path | None = None) -> StereoSource:
-    video = Path(video)
-    if right is not None:
-        return VideoPair(video, Path(right))
-    if is_ros_bag(video):
-        from .ros_bag import RosBag  # imported here: reading a bag needs the ros extra
-
-        return RosBag(video)
-    if video.is_dir():
-        return ImageFolders(video)
-    return SideBySideVideo(video)
