@@ -10,7 +10,7 @@ SIGINT or SIGTERM, exit 0; 1 when it cannot start (a bad parameter, a bundle it 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import typer
@@ -18,6 +18,7 @@ import typer
 from recsm_export.cli.config_options import config_command
 from recsm_export.errors import RunError
 from recsm_export.extras import missing_modules
+from recsm_export.runtime.runner_options import option
 from recsm_export.stream.foxglove_sink import DEFAULT_PORT, FoxgloveOptions
 
 from .arguments import optional_value
@@ -28,12 +29,9 @@ app = typer.Typer(add_completion=False, help=__doc__)
 
 @dataclass(frozen=True)
 class Ros2Command:
-    bundle: Path | None = field(default=None, metadata={"argument": True, "help": "bundle directory written by recsm-export (the "
-                                                                                   "bundle parameter's default)"})
-    foxglove: int | None = field(default=None, metadata={
-        "help": f"also serve a Foxglove live view on this port (alone: {DEFAULT_PORT}; 0: any free port)", "flags": ("--foxglove",),
-        "metavar": "[PORT]"})
-    foxglove_host: str = field(default="127.0.0.1", metadata={"help": "the address the live view binds", "flags": ("--foxglove-host",)})
+    bundle: Path | None = option(None, "bundle directory written by recsm-export (the bundle parameter's default)",
+                                 argument=True)
+    foxglove: FoxgloveOptions | None = option(None, "a live view: a Foxglove WebSocket server (foxglove_sink.py)")
 
 
 def fail(message: str) -> None:
@@ -49,14 +47,13 @@ def run(command: Ros2Command) -> None:
     from recsm_export.ros2.options import NodeOptions
 
     try:
-        foxglove = None if command.foxglove is None else FoxgloveOptions(command.foxglove, command.foxglove_host)
-        code = run_node(NodeOptions(bundle=str(command.bundle or "")), foxglove, _ros_args)
+        code = run_node(NodeOptions(bundle=str(command.bundle or "")), command.foxglove, _ros_args)
     except (RunError, OSError, ValueError) as error:
         fail(str(error))
     raise typer.Exit(code)
 
 
-config_command(app, Ros2Command, run)
+config_command(app, Ros2Command, run, refused=lambda error: fail(str(error)))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -8,16 +8,17 @@ read when the node starts (a change is refused with that reason: restart the nod
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 
-from recsm_export.runtime.runner_options import FITS, RunnerOptions
+from recsm_export.runtime.runner_options import FITS, RunnerOptions, option
 
 QOS_PROFILES = ("sensor_data", "reliable")
 TRANSPORTS = ("raw", "compressed")
 
 
 def setting(default, help: str, live: bool = False):
-    return field(default=default, metadata={"help": help, "live": live})
+    """A node option: one ROS parameter, its help, and whether a running node takes a change."""
+    return option(default, help, live=live)
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ class RunnerOptions:
     fit: str = option("pad", "frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities "
                       "scale too: better for far scenes, worse for near ones)", "--fit")
     left_right: bool = option(False, "the confidence from a second, mirrored pass of the bundle per frame (left-right "
-                              "agreement, left_right.py): about twice the time per frame", "--left-right")
+                              "agreement, left_right.py): about twice the time per frame", "--left-right", panel="Confidence")
     # The keyframe policy's "lost track" thresholds (keyframe_policy.py): an application's, not a command's.
     consistency_ratio: float = option(2.0, "re-seed when the photometric error exceeds its baseline this many times",
                                       cli=False)

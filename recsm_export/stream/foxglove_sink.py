@@ -25,6 +25,7 @@ import numpy as np
 from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.extras import require_extra
 from recsm_export.runtime.depth import point_cloud
+from recsm_export.runtime.runner_options import OptionError, option
 
 from .sinks import FrameResult, Sink, colorize
 
@@ -36,12 +37,16 @@ CHANNELS = {"left": "/recsm/left", "disparity": "/recsm/disparity", "confidence"
 
 @dataclass(frozen=True)
 class FoxgloveOptions:
-    port: int = DEFAULT_PORT  # 0: any free port (the server says which)
-    host: str = "127.0.0.1"
+    """recsm-run's and recsm-ros2's --foxglove: given (a port), the live view is served."""
+
+    port: int = option(DEFAULT_PORT, f"also serve a Foxglove live view on this port (alone: {DEFAULT_PORT}; 0: any free "
+                       "port): left image, disparity, confidence, point cloud (with the rig)", "--foxglove",
+                       metavar="[PORT]", enables=True)
+    host: str = option("127.0.0.1", "the address the Foxglove live view binds", "--foxglove-host")
 
     def __post_init__(self) -> None:
         if isinstance(self.port, bool) or not isinstance(self.port, int) or not 0 <= self.port <= 65535:
-            raise ValueError(f"--foxglove takes a TCP port 0..65535, got {self.port!r}")
+            raise OptionError("port", f"--foxglove takes a TCP port 0..65535, got {self.port!r}")
 
 
 class FoxgloveSink(Sink):

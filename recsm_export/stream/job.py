@@ -22,9 +22,8 @@ from typing import Callable
 
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.errors import RunError
-from recsm_export.extras import MissingExtraError, require_extra
+from recsm_export.extras import MissingExtraError
 from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.runtime.manifest import BundleError
@@ -32,66 +31,16 @@ from recsm_export.runtime.runner import StreamRunner
 from recsm_export.runtime.runner_options import RunnerOptions
 
 from . import resume, sinks
-from .foxglove_sink import FoxgloveOptions, FoxgloveSink
+from .foxglove_sink import FoxgloveSink
 from .ground_truth import GroundTruthScorer, ground_truth_files
 from .output_folder import prepare_output
-from .output_options import OutputOptions
 from .reader import END, FrameReader
-from .ros_bag_writer import BagOutput, BagSink
+from .ros_bag_writer import BagSink
+from .run_options import RunOptions
 from .signals import EXIT_CODES, StopOnSignal
 from .source import StereoSource
 from .source_spec import SourceSpec, open_source
 from .writer import FrameWriter
-
-
-@dataclass(kw_only=True)
-class RunOptions(OutputOptions):
-    """One stream's run: what it writes (OutputOptions) and where, from what, how far."""
-
-    out: Path
-    overwrite: bool = False
-    max_frames: int | None = None
-    gt_dir: Path | None = None
-    queue_size: int = 8
-    # A calibrated rig (recsm_export/camera/calibration.py, --calib): raw frames are rectified first, and depth can
-    # be written. None: the source's own (a bag's CameraInfo), if it has one.
-    calibration: StereoCalibration | None = None
-    write_depth: bool = False  # depth/NNNNNN.png: 16-bit millimetres, 0 = invalid
-    write_depth_npy: bool = False  # depth_npy/NNNNNN.npy: float32 metres, 0 = invalid
-    ply_every: int = 0  # ply/NNNNNN.ply every Nth frame (coloured by the left image); 0: none
-    depth_preview: bool = False  # depth_preview.mp4: left frame beside its colourised depth
-    protected: tuple[Path, ...] = ()  # inputs (video, bundle, ground truth, ...): never inside what --overwrite replaces
-    resume: bool = False  # continue an interrupted run in `out` after its last complete frame
-    # The resume point is saved after the first frame, every resume_every frames, at SIGINT/SIGTERM and at the end; a
-    # resume after a kill rewrites the frames after the last one. Each save copies the state to the host and writes
-    # ~2 MB at 384x1248 (fsynced): ~7 ms, 4-5 % of a frame's time on two cores, so every 10 frames costs < 0.5 %.
-    resume_every: int = 10
-    out_bag: BagOutput | None = None  # the results as ROS messages in a new bag (a ROS bag source only: its stamps)
-    foxglove: FoxgloveOptions | None = None  # a live view: a Foxglove WebSocket server (foxglove_sink.py)
-    log: Callable[[str], None] | None = None  # where the run says what a person should know while it runs (the view's URL)
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.resume_every < 1:
-            raise ValueError(f"resume_every must be >= 1, got {self.resume_every}")
-        if self.ply_every < 0:
-            raise ValueError(f"ply_every must be >= 0, got {self.ply_every}")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise ValueError(f"max_frames must be at least 1, got {self.max_frames}")
-        if self.out_bag is not None:
-            bag, folder = Path(self.out_bag.path).resolve(), Path(self.out).resolve()
-            if bag == folder or folder in bag.parents or bag in folder.parents:
-                raise ValueError(f"--out-bag {self.out_bag.path} and --out {self.out} collide (the same path, or one inside the "
-                                 "other): give the bag a path outside the output folder")
-        if self.foxglove is not None:
-            try:  # before the output folder is touched
-                require_extra("foxglove", "--foxglove")
-            except MissingExtraError as error:
-                raise ValueError(str(error)) from None
-
-    @property
-    def wants_depth(self) -> bool:
-        return bool(self.write_depth or self.write_depth_npy or self.ply_every or self.depth_preview)
 
 
 @dataclass
@@ -138,8 +87,6 @@ def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[si
     if options.depth_preview:
         chosen.append(sinks.DepthPreviewSink(out, fps, calibration))
     if options.out_bag is not None:
-        if not source.stamps:
-            raise ValueError("--out-bag needs a ROS bag as the input (--bag): its messages carry the source frames' stamps")
         chosen.append(BagSink(options.out_bag, calibration))
     if options.foxglove is not None:
         try:
@@ -216,8 +163,11 @@ class _Run:
         if calibration is not None:
             calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
         identity = resume.run_identity(runner.bundle_dir, source, options, runner.options)  # --calib's rig, not the source's
-        out_bag = options.out_bag.for_rig(calibration) if options.out_bag is not None else None
-        if out_bag is not None:
+        out_bag = None
+        if options.out_bag is not None:
+            if not source.stamps:
+                raise ValueError("--out-bag belong to a bag input (--bag PATH): its messages carry the source frames' stamps")
+            out_bag = options.out_bag.for_run(source.recorded_as, calibration)
             out_bag.check(calibration)
         options = dataclasses.replace(options, calibration=calibration, out_bag=out_bag)
         scorer = GroundTruthScorer(ground_truth_files(options.gt_dir, source)) if options.gt_dir else None

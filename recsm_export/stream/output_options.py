@@ -1,7 +1,9 @@
 """What recsm-run writes for each frame, and how it marks the pixels it does not trust: written once.
 
-One stream's `RunOptions` is these plus where and from what; `--videos` carries these to every stream; the
-resume file and job.json record their `identity()`, so a rerun that asks for other outputs is refused by name.
+Each field is one recsm-run option (its help beside it; the command line is generated from these fields). One
+stream's `RunOptions` (run_options.py) is these plus where and from what; `--videos` carries these to every
+stream; the resume file and job.json record their `identity()`, so a rerun that asks for other outputs is refused
+by name.
 """
 
 from __future__ import annotations
@@ -9,26 +11,37 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from recsm_export.runtime.runner_options import OptionError, option
+
+OUTPUTS, CONFIDENCE = "Outputs", "Confidence"
+
 
 @dataclass(kw_only=True)
 class OutputOptions:
-    write_png: bool = True  # disp/NNNNNN.png: KITTI 16-bit disparity (x256, 0 = invalid)
-    write_npy: bool = False  # npy/NNNNNN.npy: float32 disparity, NaN = invalid (and confidence/NNNNNN.npy with write_confidence)
-    preview: bool = False  # preview.mp4: the left frame beside its colourised disparity, invalid pixels dark
-    write_confidence: bool = False  # confidence/NNNNNN.png: uint16, confidence x 65535
+    write_png: bool = option(True, "disp/: KITTI 16-bit disparity PNGs (x256, 0 = invalid)", "--png/--no-png", panel=OUTPUTS)
+    write_npy: bool = option(False, "also npy/: float32 disparities, NaN = invalid (and confidence .npy with --confidence)",
+                             "--npy", panel=OUTPUTS)
+    preview: bool = option(False, "preview.mp4: the left frame beside its colourised disparity, invalid pixels dark",
+                           "--preview", panel=OUTPUTS)
+    write_confidence: bool = option(False, "confidence/: the per-pixel confidence (P(disparity within KITTI's rule)) as "
+                                    "uint16 PNGs, value x 65535", "--confidence", panel=CONFIDENCE)
     # Pixels whose confidence is below this are invalid in every output, each in its format's convention; 0 keeps all.
-    min_confidence: float = 0.0
-    # zlib level of every 16-bit PNG (disparity, confidence, depth). 0 stores them: 1.5-2.3 ms to encode a frame at
-    # 384x1248 against 18-27 ms deflated (OpenCV's default, level 1), for files 1.7x as large (docs/experiments.md,
-    # png-settings). Every level gives the same pixels, so it is not part of a run's identity: a resume may change it.
-    png_compression: int = 0
+    min_confidence: float = option(0.0, "mark pixels whose confidence is below this invalid in every output (PNG 0, npy "
+                                   "NaN, no point, depth 0 / NaN, below the DisparityImage's min_disparity; 0: keep all)",
+                                   "--min-confidence", min=0.0, max=1.0, panel=CONFIDENCE)
+    # 0 stores them: 1.5-2.3 ms to encode a frame at 384x1248 against 18-27 ms deflated (OpenCV's default, level 1),
+    # for files 1.7x as large (docs/experiments.md, png-settings). Every level gives the same pixels, so it is not part
+    # of a run's identity: a resume may change it.
+    png_compression: int = option(0, "zlib level of every 16-bit PNG, 0..9: 0 stores them (the fastest, files 1.7x as "
+                                  "large as level 1's), higher levels compress more slowly; the pixels are the same",
+                                  "--png-compression", min=0, max=9, panel=OUTPUTS)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.min_confidence, (int, float)) and math.isfinite(self.min_confidence)
                 and 0.0 <= self.min_confidence <= 1.0):
-            raise ValueError(f"--min-confidence must be a number in 0..1, got {self.min_confidence!r}")
+            raise OptionError("min_confidence", f"--min-confidence must be a number in 0..1, got {self.min_confidence!r}")
         if isinstance(self.png_compression, bool) or not isinstance(self.png_compression, int) or not 0 <= self.png_compression <= 9:
-            raise ValueError(f"--png-compression must be a zlib level 0..9, got {self.png_compression!r}")
+            raise OptionError("png_compression", f"--png-compression must be a zlib level 0..9, got {self.png_compression!r}")
 
     @property
     def needs_confidence(self) -> bool:

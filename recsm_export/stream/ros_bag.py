@@ -130,6 +130,7 @@ class RosBag(StereoSource):
                  tolerance_ms: float = 10.0):
         super().__init__()
         self.path, self.format = bag_path(path), bag_format(path)
+        self.recorded_as = self.format
         self.inputs = (self.path,)
         self.kind = "ROS 1 bag" if self.format.ros == 1 else f"ROS 2 bag ({self.format.storage})"
         self.tolerance_ns = int(tolerance_ms * 1e6)

@@ -23,30 +23,45 @@ from pathlib import Path
 from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.files.process_lock import ProcessLock
 from recsm_export.files.staging import process_alive
+from recsm_export.runtime.runner_options import OptionError, option
 
 from . import ros_messages
 from .ros_bag import BagFormat
-from .ros_messages import DEPTH_ENCODINGS  # noqa: F401  (recsm-run's --bag-depth choices)
+from .ros_messages import DEPTH_ENCODINGS
 from .sinks import Sink
 from .source import FrameStamp
 
 FORMATS = {"ros1": BagFormat(1, "bag"), "ros2": BagFormat(2, "sqlite3"), "mcap": BagFormat(2, "mcap")}
-DEPTH_WITH_RIG = "32FC1 with the rig"  # the default depth topic: 32FC1 when the run has a rig, else none (for_rig)
 TOPICS = {"disparity": "/recsm/disparity", "depth": "/recsm/depth", "points": "/recsm/points", "confidence": "/recsm/confidence"}
 
 
 @dataclass(frozen=True)
 class BagOutput:
-    path: Path
-    format: BagFormat
-    depth_encoding: str | None = None  # one of DEPTH_ENCODINGS; None: no depth topic; DEPTH_WITH_RIG: 32FC1 with a rig
-    cloud_every: int = 0  # a PointCloud2 every N frames; 0: none
+    """recsm-run's --out-bag: given (a path), the results are written to that new bag as well."""
 
-    def for_rig(self, calibration: StereoCalibration | None) -> "BagOutput":
-        """The output once the run's rig is known (the input bag's CameraInfo, or --calib)."""
-        if self.depth_encoding != DEPTH_WITH_RIG:
-            return self
-        return dataclasses.replace(self, depth_encoding="32FC1" if calibration is not None else None)
+    path: Path = option(None, "with --bag: also write the results as ROS messages to this new bag (DisparityImage, depth "
+                        "Image, PointCloud2; stamped like the source)", "--out-bag", enables=True)
+    format_name: str | None = option(None, "ros1 (.bag), ros2 (sqlite3) or mcap (ROS 2) (default: the input bag's)",
+                                     "--out-bag-format")
+    # One of DEPTH_ENCODINGS; None: 32FC1 where the run has a rig, else no depth topic (for_run decides).
+    depth_encoding: str | None = option(None, "with --out-bag: a depth Image topic, 32FC1 metres or 16UC1 millimetres "
+                                        "(needs the rig; default: 32FC1 when the rig is known)", "--bag-depth")
+    cloud_every: int = option(0, "with --out-bag: a PointCloud2 every N frames (needs the rig; 0: none)", "--cloud-every",
+                              min=0)
+    format: BagFormat | None = option(None, "the format written (for_run: format_name's, or the input bag's)", cli=False)
+
+    def __post_init__(self) -> None:
+        if self.format_name is not None and self.format_name not in FORMATS:
+            raise OptionError("format_name", f"must be one of {', '.join(FORMATS)}, got {self.format_name!r}")
+        if self.depth_encoding is not None and self.depth_encoding not in DEPTH_ENCODINGS:
+            raise OptionError("depth_encoding", f"must be one of {', '.join(DEPTH_ENCODINGS)}, got {self.depth_encoding!r}")
+        if self.format is None and self.format_name is not None:
+            object.__setattr__(self, "format", FORMATS[self.format_name])
+
+    def for_run(self, recorded_as: BagFormat | None, calibration: StereoCalibration | None) -> "BagOutput":
+        """The output once the run's source (the bag it was recorded as) and rig (its CameraInfo, or --calib) are known."""
+        return dataclasses.replace(self, format=self.format or recorded_as,
+                                   depth_encoding=self.depth_encoding or ("32FC1" if calibration is not None else None))
 
     def lock(self) -> ProcessLock:
         """Held by the run writing this bag from before its first frame to the rename: a second run onto the same path
@@ -65,8 +80,6 @@ class BagOutput:
             raise ValueError(f"--out-bag {path}: its folder {path.parent} is not writable")
         if self.format.ros == 1 and path.suffix != ".bag":
             raise ValueError(f"--out-bag {path}: a ROS 1 bag is a .bag file (or choose --out-bag-format ros2 / mcap)")
-        if self.depth_encoding not in (None, *DEPTH_ENCODINGS):
-            raise ValueError(f"--bag-depth must be one of {', '.join(DEPTH_ENCODINGS)}, got {self.depth_encoding!r}")
         if (self.depth_encoding or self.cloud_every) and calibration is None:
             raise ValueError("depth and point clouds in --out-bag need the rig: the bag has no CameraInfo beside its image "
                              "topics, so give --calib FILE")

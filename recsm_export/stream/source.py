@@ -91,6 +91,7 @@ class StereoSource:
     calibration: StereoCalibration | None = None  # the rig, where the source carries it (a bag's CameraInfo)
     inputs: tuple[Path, ...] = ()  # the files or folders it reads (what a resumed run must still read)
     stamps = False  # records carry the source's own stamp (a bag's header): what an output bag is dated by
+    recorded_as = None  # a bag's format (ros_bag.BagFormat): what an output bag is written as unless asked otherwise
 
     def __init__(self):
         self.problems = StreamProblems()

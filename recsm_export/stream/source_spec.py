@@ -13,9 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from recsm_export.errors import RunError
+from recsm_export.runtime.runner_options import option
 
 from .source import StereoSource
 from .sources import ImageFolders, SideBySideVideo, VideoPair, is_ros_bag
+
+
+INPUT, ROS = "Input", "ROS"
 
 
 class SourceSpecError(RunError, ValueError):
@@ -24,15 +28,25 @@ class SourceSpecError(RunError, ValueError):
 
 @dataclass(frozen=True)
 class SourceSpec:
-    name: str = ""  # its output folder inside a --videos job's --out ("" for the single stream)
-    video: str | None = None  # a side-by-side video, the left video (with right), image folders, or a bag
-    right: str | None = None
-    gt: str | None = None  # KITTI ground-truth PNGs for its frames
-    camera: str | None = None  # a live side-by-side camera: a V4L2 index or device, or a stream URL
-    bag: str | None = None  # a ROS 1 .bag or a ROS 2 bag's folder
-    left_topic: str | None = None  # a bag's stereo pair (None: the one left/right pair in it)
-    right_topic: str | None = None
-    stamp_tolerance_ms: float = 10.0  # a bag's left and right images pair when their stamps are this close
+    """One stream's input; its fields are recsm-run's input options (with their help)."""
+
+    name: str = option("", "its output folder inside a --videos job's --out", cli=False)
+    video: str | None = option(None, "side-by-side video, left video (with --right), a folder of left/right images, or a "
+                               "bag", "--video", panel=INPUT, enables=True, one_stream=True)
+    right: str | None = option(None, "right-view video when --video is the left view", "--right", panel=INPUT,
+                               enables=True, one_stream=True)
+    gt: str | None = option(None, "KITTI ground-truth PNGs for its frames (a --videos line's --gt)", cli=False)
+    camera: str | None = option(None, "a live side-by-side stereo camera: a V4L2 index or device (0, /dev/video2) or a "
+                                "stream URL (rtsp://, udp://, http:// MJPEG); the newest frame is stepped, the others "
+                                "dropped and counted; Ctrl-C or --max-frames ends it", "--camera", panel=INPUT,
+                                enables=True, one_stream=True)
+    bag: str | None = option(None, "a ROS 1 .bag or ROS 2 bag folder (.db3 or .mcap) with left and right image topics; "
+                             "their CameraInfo, when present, is the rig", "--bag", panel=ROS, enables=True, one_stream=True)
+    left_topic: str | None = option(None, "with --bag: the left image topic (default: the one left/right pair in the bag)",
+                                    "--left-topic", panel=ROS)
+    right_topic: str | None = option(None, "with --bag: the right image topic", "--right-topic", panel=ROS)
+    stamp_tolerance_ms: float = option(10.0, "with --bag: left and right images pair when their header stamps are this "
+                                       "close", "--stamp-tolerance-ms", min=0.0, panel=ROS)
 
     def __post_init__(self) -> None:
         inputs = [flag for flag, value in (("--video", self.video), ("--bag", self.bag), ("--camera", self.camera))
