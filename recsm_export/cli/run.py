@@ -25,9 +25,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from recsm_export.cli.config_options import config_command, given_flags
-from recsm_export.camera.calibration import load_calibration
 from recsm_export.errors import RunError
-from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.runtime.runner_options import RunnerOptions, option
 from recsm_export.stream.decoder_log import DecoderLog
 from recsm_export.stream.job import run_one
@@ -66,8 +64,6 @@ class RunCommand:
 
     bundle: Path = field(metadata={"argument": True, "help": "bundle directory written by recsm-export"})
     source: SourceSpec | None = option(None, "the one stream's input (None with --videos)")
-    calib: Path | None = option(None, "rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal "
-                                "fx/baseline file; raw frames are rectified first", "--calib", panel=INPUT, one_stream=True)
     list_topics: bool = option(False, "with --bag: list its topics, types and message counts, and stop", "--list-topics",
                                panel=ROS, one_stream=True)
     videos: Path | None = option(None, "many streams: a folder of sources, or a list file of 'VIDEO [--right VIDEO] "
@@ -114,24 +110,24 @@ def list_bag_topics(command: RunCommand) -> int:
     return 0
 
 
-class FramesBar:
-    """The one stream's progress bar, shown from its first frame on: what fails before (the bundle, the source, the
-    resume point) is one line alone."""
+class LiveBar:
+    """A progress bar shown from the first progress on, so that what fails before (the bundle, the source, the resume
+    point, Ray) is one line alone."""
 
-    COLUMNS = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"), TextColumn("{task.fields[fps]:.1f} fps"),
-               TimeElapsedColumn())
+    def __init__(self, *columns, total: int | None = None, **fields):
+        self.columns, self.total, self.fields, self.bar, self.task = columns, total, fields, None, None
 
-    def __init__(self, total: int | None):
-        self.total, self.bar, self.task = total, None, None
-
-    def __call__(self, frames: int, fps: float) -> None:
+    def update(self, **values) -> None:
         if self.bar is None:
-            self.bar = Progress(*self.COLUMNS, console=console)
+            self.bar = Progress(*self.columns, console=console)
             self.bar.start()
-            self.task = self.bar.add_task("run", total=self.total, fps=0.0)
-        self.bar.update(self.task, completed=frames, fps=fps)
+            self.task = self.bar.add_task("run", total=self.total, **self.fields)
+        self.bar.update(self.task, **values)
 
-    def __enter__(self) -> "FramesBar":
+    def print(self, message: str) -> None:
+        console.print(message)  # above the bar while it shows
+
+    def __enter__(self) -> "LiveBar":
         return self
 
     def __exit__(self, *exc) -> None:
@@ -147,17 +143,19 @@ def one_stream(command: RunCommand) -> int:
         raise RunError("--camera needs --out DIR: a live stream has no file to put its results beside")
     if options.gt_dir is not None and not options.gt_dir.is_dir():
         raise RunError(f"{options.gt_dir}: --gt must be a folder of KITTI disparity PNGs")
-    inputs = (*spec.inputs(), command.bundle, options.gt_dir, command.calib)
+    inputs = (*spec.inputs(), command.bundle, options.gt_dir, options.calib)
     try:
-        options = dataclasses.replace(
-            options, out=options.out or default_out(Path(spec.video or spec.bag)),
-            calibration=load_calibration(command.calib) if command.calib is not None else None,
-            protected=tuple(p for p in inputs if p is not None), log=lambda message: console.print(escape(message)))
+        options = dataclasses.replace(options, out=options.out or default_out(Path(spec.video or spec.bag)),
+                                      protected=tuple(p for p in inputs if p is not None),
+                                      log=lambda message: console.print(escape(message)))
     except ValueError as error:
         raise RunError(str(error)) from error
     try:
-        with FramesBar(options.max_frames) as bar, DecoderLog() as decoder_log:
-            result = run_one(command.bundle, spec, options, command.runner, progress=bar, decoder_log=decoder_log)
+        with LiveBar(TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed} frames"),
+                     TextColumn("{task.fields[fps]:.1f} fps"), TimeElapsedColumn(), total=options.max_frames, fps=0.0) as bar, \
+                DecoderLog() as decoder_log:
+            result = run_one(command.bundle, spec, options, command.runner,
+                             progress=lambda frames, fps: bar.update(completed=frames, fps=fps), decoder_log=decoder_log)
     except ValueError as error:  # a frame or a ground-truth file the run could not take
         raise RunError(str(error)) from error
     report_stream(result)
@@ -197,8 +195,7 @@ def report_stream(result) -> None:
 
 def many_streams(command: RunCommand) -> int:
     """--videos: every source on Ray workers, one stream per worker at a time. Returns the exit code."""
-    from recsm_export.fleet.driver import ManyStreamsRequest, check_bundle, run_many
-    from recsm_export.fleet.ray_workers import check_ray_address
+    from recsm_export.fleet.driver import ManyStreamsRequest, run_many
     from recsm_export.fleet.source_list import read_sources
 
     given = command.given_for_one_stream()
@@ -209,26 +206,17 @@ def many_streams(command: RunCommand) -> int:
                        "the command resumes the job")
     if command.run.out is None:
         raise RunError("--videos needs --out DIR: the job's folder (one result folder per source, and job.json)")
-    try:  # here too, so that its one line comes before the progress bar
-        require_extra("ray", "many streams (--videos)")
-    except MissingExtraError as error:
-        raise RunError(str(error)) from error
-    if command.ray_address is not None:
-        check_ray_address(command.ray_address)
     try:
         request = ManyStreamsRequest(command.bundle, read_sources(command.videos), command.run.out, workers=command.workers,
                                      ray_address=command.ray_address, runner=command.runner, threads=command.runner.threads,
                                      outputs=command.run.output_options(), max_frames=command.run.max_frames)
     except ValueError as error:
         raise RunError(str(error)) from error
-    check_bundle(request)  # here too (run_many checks it for any caller), so that its one line comes before the progress bar
-    columns = (TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
-               TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn())
     try:
-        with Progress(*columns, console=console) as bar:
-            task = bar.add_task("streams", total=len(request.sources), frames=0)
-            result = run_many(request, progress=lambda p: bar.update(task, completed=p.sources_finished, frames=p.frames),
-                              log=lambda m: bar.console.print(m))
+        with LiveBar(TextColumn("recsm-run"), BarColumn(), TextColumn("{task.completed}/{task.total} streams"),
+                     TextColumn("{task.fields[frames]} frames"), TimeElapsedColumn(), total=len(request.sources), frames=0) as bar:
+            result = run_many(request, progress=lambda p: bar.update(completed=p.sources_finished, frames=p.frames),
+                              log=bar.print)
     except RuntimeError as error:  # Ray could not start or lost the job
         raise RunError(str(error)) from error
     job = result.manifest

@@ -33,15 +33,15 @@ from recsm_export.files.staging import NotOursError, commit, process_alive, reco
 from recsm_export.errors import RunError
 from recsm_export.runtime import BundleError, RunnerOptions, load_manifest, sha256_file
 from recsm_export.runtime.graph_sessions import check_bundle_graphs
+from recsm_export.stream.job import bundle_refused
 from recsm_export.stream.output_folder import OutputExistsError, is_run_output, refuse_output_over_inputs
 from recsm_export.stream.signals import EXIT_CODES, StopOnSignal
 
 from .job_manifest import JOB_FILE, JobManifest, folder_checksum, source_identity
 from .job_lock import LOCK_FILE, JobLock
-from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.stream.output_options import OutputOptions
 
-from .ray_workers import RayWorkers, check_ray_address
+from .ray_workers import RayWorkers, check_ray
 from .source_list import SourceSpec
 
 
@@ -167,23 +167,16 @@ def check_bundle(request: ManyStreamsRequest) -> None:
     try:
         manifest = load_manifest(request.bundle)
         check_bundle_graphs(request.bundle, manifest, request.runner.k)
+        request.outputs.check_bundle(manifest, request.bundle)
     except BundleError as error:
-        raise RunError(f"bundle failed verification: {error}") from error
-    except ValueError as error:  # a K the bundle lacks
+        raise bundle_refused(error) from error
+    except ValueError as error:  # a K the bundle lacks, no confidence where the outputs need one
         raise RunError(str(error)) from error
-    if request.outputs.needs_confidence and not manifest.has_confidence:
-        raise RunError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
-                       f"{request.bundle} has none (schema {manifest.schema_version}): export it again")
 
 
 def run_many(request: ManyStreamsRequest, progress: Callable[[Progress], None] | None = None, log=print) -> ManyStreamsResult:
     check_bundle(request)
-    try:  # before the job folder or job.json exists: a job that cannot start leaves nothing a rerun would refuse
-        require_extra("ray", "many streams (--videos)")
-    except MissingExtraError as error:
-        raise RunError(str(error)) from error
-    if request.ray_address is not None:
-        check_ray_address(request.ray_address)
+    check_ray(request.ray_address)  # before the job folder or job.json exists: nothing a rerun would refuse is left
     with JobLock(make_job_folder(request)):  # one driver per job: before the manifest is read or anything cleaned up
         return _run_job(request, open_job(request, log), progress, log)
 

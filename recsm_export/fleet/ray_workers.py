@@ -10,8 +10,18 @@ import socket
 import time
 from pathlib import Path
 
-from recsm_export.extras import require_extra
+from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.errors import RunError
+
+
+def check_ray(address: str | None) -> None:
+    """RunError naming what is missing: the `ray` extra, or a Ray head at `address` (None: a local Ray)."""
+    try:
+        require_extra("ray", "many streams (--videos)")
+    except MissingExtraError as error:
+        raise RunError(str(error)) from error
+    if address is not None:
+        check_ray_address(address)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -37,8 +47,7 @@ class RayWorkers:
             # Ray swaps 127.0.0.1 for a routable address unless it runs as a single-machine "cluster";
             # that switch is read from the environment when Ray is imported (and kept in ray_constants).
             os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
-        require_extra("ray", "many streams (--videos)")  # a MissingExtraError, a RuntimeError, naming the extra
-        import ray
+        import ray  # the extra checked by run_many (check_ray)
         from ray._private import ray_constants
 
         if request.ray_address is None:

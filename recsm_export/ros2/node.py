@@ -17,7 +17,8 @@ import numpy as np
 
 from recsm_export.camera.calibration import StereoCalibration
 from recsm_export.errors import RunError
-from recsm_export.runtime import BundleError, StreamRunner
+from recsm_export.runtime import StreamRunner
+from recsm_export.stream.job import open_runner
 from recsm_export.stream.reader import END, FrameReader
 from recsm_export.stream.signals import StopOnSignal
 from recsm_export.stream.sinks import FrameResult
@@ -48,15 +49,6 @@ class Once:
         if message not in self.said:
             self.said.add(message)
             self.log(message)
-
-
-def open_runner(options: NodeOptions) -> StreamRunner:
-    try:
-        return StreamRunner.open(options.bundle, options.runner_options())
-    except BundleError as error:
-        raise RunError(f"bundle failed verification: {error}") from error
-    except (ValueError, RuntimeError, OSError) as error:
-        raise RunError(str(error)) from error
 
 
 def subscription_qos(options: NodeOptions):
@@ -91,7 +83,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
         options = parameters.options
         if not options.bundle:
             raise RunError("no bundle: give it as recsm-ros2 BUNDLE or the parameter bundle (--ros-args -p bundle:=DIR)")
-        runner = open_runner(options)
+        runner = open_runner(options.bundle, options.runner_options())
         stats = runner.stats
         log.info(f"bundle {options.bundle}: {stats.provider} ({stats.precision}), K={runner.k}, fit {options.fit}, "
                  f"threads {options.threads or 'default'}, confidence {'yes' if runner.has_confidence else 'no'}"

@@ -15,7 +15,7 @@ import queue
 import signal
 import time
 from collections import deque
-from contextlib import nullcontext
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -23,7 +23,6 @@ from typing import Callable
 import numpy as np
 
 from recsm_export.errors import RunError
-from recsm_export.extras import MissingExtraError
 from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.runtime.manifest import BundleError
@@ -31,11 +30,10 @@ from recsm_export.runtime.runner import StreamRunner
 from recsm_export.runtime.runner_options import RunnerOptions
 
 from . import resume, sinks
-from .foxglove_sink import FoxgloveSink
 from .ground_truth import GroundTruthScorer, ground_truth_files
 from .output_folder import prepare_output
+from .outputs import outputs_for
 from .reader import END, FrameReader
-from .ros_bag_writer import BagSink
 from .run_options import RunOptions
 from .signals import EXIT_CODES, StopOnSignal
 from .source import StereoSource
@@ -63,78 +61,41 @@ class RunResult:
         return EXIT_CODES.get(self.interrupted, 1) if self.interrupted else (3 if self.problems else 0)
 
 
-def build_sinks(options: RunOptions, out: Path, source: StereoSource) -> list[sinks.Sink]:
-    """The outputs the options ask for, one sink each."""
-    chosen: list[sinks.Sink] = []
-    fps = source.fps
-    if options.write_png:
-        chosen.append(sinks.KittiPngSink(out, options.png_compression))
-    if options.write_npy:
-        chosen.append(sinks.NpySink(out))
-    if options.write_confidence:
-        chosen.append(sinks.ConfidencePngSink(out, options.png_compression))
-        if options.write_npy:
-            chosen.append(sinks.ConfidenceNpySink(out))
-    if options.preview:
-        chosen.append(sinks.PreviewSink(out, fps))
-    calibration = options.calibration
-    if options.write_depth:
-        chosen.append(sinks.DepthPngSink(out, calibration, options.png_compression))
-    if options.write_depth_npy:
-        chosen.append(sinks.DepthNpySink(out, calibration))
-    if options.ply_every:
-        chosen.append(sinks.PointCloudSink(out, calibration, options.ply_every))
-    if options.depth_preview:
-        chosen.append(sinks.DepthPreviewSink(out, fps, calibration))
-    if options.out_bag is not None:
-        chosen.append(BagSink(options.out_bag, calibration))
-    if options.foxglove is not None:
-        try:
-            viewer = FoxgloveSink(options.foxglove, calibration)
-        except MissingExtraError as error:
-            raise RunError(str(error)) from None
-        chosen.append(viewer)
-        if options.log is not None:
-            options.log(f"Foxglove live view on {viewer.url}")
-    return chosen
+def bundle_refused(error: BundleError) -> RunError:
+    """A bundle that fails its checks (checksums, graphs), in the words every command uses."""
+    return RunError(f"bundle failed verification: {error}")
 
 
 def open_runner(bundle: Path, options: RunnerOptions) -> StreamRunner:
-    """The bundle's runner, or a RunError saying why it cannot be opened here."""
+    """The bundle's runner, or a RunError saying why it cannot be opened here (recsm-run's, the fleet's, the node's)."""
     try:
         return StreamRunner.open(bundle, options)
     except BundleError as error:
-        raise RunError(f"bundle failed verification: {error}") from error
-    except (ValueError, RuntimeError) as error:
+        raise bundle_refused(error) from error
+    except (ValueError, RuntimeError, OSError) as error:
         raise RunError(str(error)) from error
 
 
 def run_one(bundle: Path, spec: SourceSpec, options: RunOptions, runner_options: RunnerOptions,
             progress: Callable[[int, float], None] | None = None, decoder_log=None) -> RunResult:
-    """One stream from what the user named: every refusal of --resume and the resume point read first (nothing
-    decoded, no session made), then the runner, then `run_stream`."""
+    """One stream from what the user named: where it starts (every refusal of --resume, the resume point read: nothing
+    decoded, no session made), then the runner, then the stream."""
     source = open_source(spec)
-    start = _resume_point(bundle, source, options, runner_options)
-    return run_stream(open_runner(bundle, runner_options), source, options, progress, decoder_log, start)
-
-
-def _resume_point(bundle: Path, source: StereoSource, options: RunOptions, runner_options: RunnerOptions):
-    resume.check_request(options, source.delivery)
-    if not options.resume:
-        return None
-    return resume.load(options.out, resume.run_identity(bundle, source, options, runner_options), options.min_confidence)
+    start = resume.starting_point(bundle, source, options, runner_options)
+    return _stream(open_runner(bundle, runner_options), source, options, start, progress, decoder_log)
 
 
 def run_stream(runner: StreamRunner, source: StereoSource, options: RunOptions,
-               progress: Callable[[int, float], None] | None = None, decoder_log=None,
-               start: resume.ResumePoint | None = None) -> RunResult:
+               progress: Callable[[int, float], None] | None = None, decoder_log=None) -> RunResult:
     """Stream `source` (opened here) through `runner` into `options.out`. `decoder_log` (a `decoder_log.DecoderLog`
-    listening while this runs) makes the errors FFmpeg printed a problem of the run; `start`: the resume point
-    `run_one` read already."""
-    if start is None:
-        start = _resume_point(runner.bundle_dir, source, options, runner.options)
-    with options.out_bag.lock() if options.out_bag is not None else nullcontext(), source:  # one live run per output bag
-        run = _Run.prepare(runner, source, options, start)
+    listening while this runs) makes the errors FFmpeg printed a problem of the run."""
+    start = resume.starting_point(runner.bundle_dir, source, options, runner.options)
+    return _stream(runner, source, options, start, progress, decoder_log)
+
+
+def _stream(runner, source, options: RunOptions, start: resume.StartingPoint, progress, decoder_log) -> RunResult:
+    with ExitStack() as held:  # the source, and the output bag's lock: released however the run ends
+        run = _Run.prepare(runner, held.enter_context(source), options, start, held)
         run.loop(progress)
         return run.finish(decoder_log)
 
@@ -155,34 +116,30 @@ class _Run:
     latencies: deque = field(default_factory=lambda: deque(maxlen=LATENCY_WINDOW))
 
     @classmethod
-    def prepare(cls, runner, source, options: RunOptions, start) -> "_Run":
-        """Bad input fails here, before any output changes."""
+    def prepare(cls, runner, source, options: RunOptions, start, held: ExitStack) -> "_Run":
+        """Bad input fails here, before any output changes. `held`: what the run holds until it ends."""
         calibration = options.calibration or source.calibration  # --calib, or a bag's CameraInfo
         if options.wants_depth and calibration is None:
             raise ValueError("depth, point clouds and the depth preview need the rig's calibration (--calib FILE)")
         if calibration is not None:
             calibration.check_frame_size(source.frame_size[1], source.frame_size[0])
-        identity = resume.run_identity(runner.bundle_dir, source, options, runner.options)  # --calib's rig, not the source's
         out_bag = None
         if options.out_bag is not None:
             if not source.stamps:
                 raise ValueError("--out-bag belong to a bag input (--bag PATH): its messages carry the source frames' stamps")
             out_bag = options.out_bag.for_run(source.recorded_as, calibration)
+            held.enter_context(out_bag.lock())  # one live run per output bag
             out_bag.check(calibration)
         options = dataclasses.replace(options, calibration=calibration, out_bag=out_bag)
         scorer = GroundTruthScorer(ground_truth_files(options.gt_dir, source)) if options.gt_dir else None
-        if options.needs_confidence and not runner.has_confidence:
-            raise ValueError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
-                             f"{runner.bundle_dir} has none (schema {runner.manifest.schema_version}): export it again")
+        options.check_bundle(runner.manifest, runner.bundle_dir)
         out = Path(options.out)
-        if start is None:
+        if not start.resumed:
             prepare_output(out, options.overwrite, (*options.protected, runner.bundle_dir))
-            outputs = build_sinks(options, out, source)
-        else:
-            outputs = build_sinks(options, out, source)
-            start.continue_run(runner, scorer, outputs)
-        state = resume.ResumeState(identity, runner, scorer, start.kept_density if start else [])
-        return cls(runner, source, options, scorer, state, outputs, start.next_frame if start else 0)
+        outputs = outputs_for(options, out, source)
+        start.continue_run(runner, scorer, outputs)
+        state = resume.ResumeState(start, runner, scorer)
+        return cls(runner, source, options, scorer, state, outputs, start.next_frame)
 
     def loop(self, progress) -> None:
         """Step every frame the reader hands over, the writer writing it; a signal stops it after the frame in flight."""

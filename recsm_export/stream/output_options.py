@@ -47,6 +47,12 @@ class OutputOptions:
     def needs_confidence(self) -> bool:
         return self.write_confidence or self.min_confidence > 0
 
+    def check_bundle(self, manifest, bundle_dir) -> None:
+        """ValueError unless the bundle (its runtime.manifest.Manifest) outputs the confidence these outputs need."""
+        if self.needs_confidence and not manifest.has_confidence:
+            raise ValueError(f"--confidence and --min-confidence need a bundle whose graphs output a confidence (schema 3); "
+                             f"{bundle_dir} has none (schema {manifest.schema_version}): export it again")
+
     def output_options(self) -> "OutputOptions":
         """These options alone (a RunOptions is more)."""
         return OutputOptions(**{option.name: getattr(self, option.name) for option in fields(OutputOptions)})

@@ -15,8 +15,8 @@ at SIGINT/SIGTERM) into the output folder's RESUME_FILE. It holds:
 A resume is refused, in order, by what the command alone says (`check_request`: with --overwrite, from a source
 whose frames do not come back, with an output written whole at the end) before any source is opened or session
 made; then by the file (`load`: missing, damaged, of another run) before a session is made; then by what only the
-runner and the folder can tell (`ResumePoint.continue_run`: the state's size, the digest, the frame count, the files
-of the frames before it).
+runner and the folder can tell (`StartingPoint.continue_run`: the state's size, the digest, the frame count, the
+files of the frames before it). `starting_point` is where a run learns whether it starts at frame 0 or continues.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import hashlib
 import io
 import json
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -128,20 +128,26 @@ def _kept_densities(recorded, first_frame: int, min_confidence: float) -> list[f
 
 
 @dataclass
-class ResumePoint:
-    """A resume point read back: the next frame, the runner's snapshot, the scorer's state and the kept densities.
-    `intact`: its digest matches (checked once the fields that name their own problem have had their say)."""
+class StartingPoint:
+    """Where a run starts: frame 0 with nothing to restore, or a resume point read back (`resumed`): the next frame,
+    the runner's snapshot, the scorer's state and the kept densities. `identity`: the run's, recorded with every resume
+    point it writes. `intact`: the digest matches (checked once the fields that name their own problem have had their
+    say)."""
 
-    path: Path
-    next_frame: int
-    snapshot: dict  # the runner's
-    scorer_state: dict
-    kept_density: list[float]
-    intact: bool
+    identity: dict
+    resumed: bool = False
+    path: Path | None = None
+    next_frame: int = 0
+    snapshot: dict | None = None  # the runner's
+    scorer_state: dict | None = None
+    kept_density: list[float] = field(default_factory=list)
+    intact: bool = True
 
     def continue_run(self, runner, scorer, outputs) -> None:
-        """Restore the scorer and the runner to this point; ResumeFileError (nothing written) when the runner, the
-        digest or the files of the frames before it disagree."""
+        """Restore the scorer and the runner to this point (a fresh start: nothing); ResumeFileError (nothing written)
+        when the runner, the digest or the files of the frames before it disagree."""
+        if not self.resumed:
+            return
         if scorer is not None:
             scorer.load_state(self.scorer_state)
         try:
@@ -162,9 +168,18 @@ class ResumePoint:
                                       "--overwrite")
 
 
-def load(out: Path, identity: dict, min_confidence: float) -> ResumePoint:
+def starting_point(bundle_dir: Path, source, options, runner: RunnerOptions) -> StartingPoint:
+    """Where this run starts: every refusal the command alone decides (`check_request`), then, with --resume, the
+    resume point in --out read and checked against this run's identity. Reads files only: nothing is decoded, no
+    session made."""
+    check_request(options, source.delivery)
+    identity = run_identity(bundle_dir, source, options, runner)
+    return load(options.out, identity, options.min_confidence) if options.resume else StartingPoint(identity)
+
+
+def load(out: Path, identity: dict, min_confidence: float) -> StartingPoint:
     """The interrupted run's resume point in `out`, refused unless it is whole and of this run (`identity`); the
-    leftovers of its last write removed. Reads files only: no session is needed."""
+    leftovers of its last write removed."""
     out = Path(out)
     path = out / RESUME_FILE
     if not out.is_dir() or not is_run_output(out):
@@ -186,7 +201,7 @@ def load(out: Path, identity: dict, min_confidence: float) -> ResumePoint:
     _check_same_run(out, snapshot.pop(IDENTITY, None), identity)
     scorer_state = {key: snapshot.pop(key) for key in SCORER_FIELDS if key in snapshot}
     kept = _kept_densities(snapshot.pop(KEPT_DENSITY, None), int(next_frame), min_confidence)
-    return ResumePoint(path, int(next_frame), snapshot, scorer_state, kept, intact)
+    return StartingPoint(identity, True, path, int(next_frame), snapshot, scorer_state, kept, intact)
 
 
 def _check_same_run(out: Path, recorded, identity: dict) -> None:
@@ -204,11 +219,12 @@ def _check_same_run(out: Path, recorded, identity: dict) -> None:
 
 
 class ResumeState:
-    """What the job saves after a frame: the runner's snapshot, the identity, the scorer's state and the densities."""
+    """What the job saves after a frame: the runner's snapshot, the identity, the scorer's state and the densities
+    (`kept_density`: the starting point's, appended to by the job as frames come)."""
 
-    def __init__(self, identity: dict, runner, scorer, kept_density: list[float]):
-        self.recorded_identity = np.array(json.dumps(identity, sort_keys=True))
-        self.runner, self.scorer, self.kept_density = runner, scorer, kept_density
+    def __init__(self, start: StartingPoint, runner, scorer):
+        self.recorded_identity = np.array(json.dumps(start.identity, sort_keys=True))
+        self.runner, self.scorer, self.kept_density = runner, scorer, start.kept_density
 
     def after(self, index: int) -> dict:
         """The resume point after frame `index` (the runner's state copied to the host)."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.calibration import StereoCalibration, load_calibration
 from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.runtime.runner_options import OptionError, option
 
@@ -32,8 +32,11 @@ class RunOptions(OutputOptions):
     gt_dir: Path | None = option(None, "folder of KITTI ground-truth PNGs: adds EPE, D1, bad-3, TEPE", "--gt", panel=INPUT,
                                  one_stream=True)
     queue_size: int = option(8, "frames decoded ahead of the runner (a newest-frame source: 1)", cli=False)
-    # Raw frames are rectified first, and depth can be written. None: the source's own (a bag's CameraInfo), if any.
-    calibration: StereoCalibration | None = option(None, "the rig (recsm_export/camera/calibration.py): --calib's", cli=False)
+    calib: Path | None = option(None, "rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal "
+                                "fx/baseline file; raw frames are rectified first", "--calib", panel=INPUT, one_stream=True)
+    # The rig (recsm_export/camera/calibration.py): --calib's, loaded where the options are made. Raw frames are
+    # rectified first, and depth can be written. None: the source's own (a bag's CameraInfo), if any.
+    calibration: StereoCalibration | None = option(None, "the rig: --calib's", cli=False)
     write_depth: bool = option(False, "depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs the rig)", "--depth",
                                panel=OUTPUTS, one_stream=True)
     write_depth_npy: bool = option(False, "depth_npy/: float32 depth in metres, 0 = invalid (needs the rig)", "--depth-npy",
@@ -59,6 +62,8 @@ class RunOptions(OutputOptions):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.calib is not None and self.calibration is None:
+            self.calibration = load_calibration(self.calib)  # a CalibrationError names the file and the problem
         if self.resume_every < 1:
             raise OptionError("resume_every", f"resume_every must be >= 1, got {self.resume_every}")
         if self.ply_every < 0:
