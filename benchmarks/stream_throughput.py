@@ -34,6 +34,14 @@ from recsm_export.stream.output_options import OutputOptions
 from recsm_export.stream.source_spec import SourceSpec, open_source
 
 
+def portable(path) -> str:
+    """A path as a report may name it: relative to the repository when inside it, else its name alone (a report names
+    no machine's folders)."""
+    path = Path(path).resolve()
+    root = Path(__file__).resolve().parents[1]
+    return str(path.relative_to(root)) if root in path.parents else path.name
+
+
 def read_all(video):
     """Every record of the video, its source opened for the reading and closed after."""
     with open_source(SourceSpec(video=str(video))) as source:
@@ -224,12 +232,12 @@ def main() -> None:
     at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
     h, w = frames[0][0].shape[:2]
     result = {
-        "bundle": str(args.bundle), "video": str(args.video), "frames": len(frames), "frame_size": [h, w], "k": k, "cpu": cpu_name(),
+        "bundle": portable(args.bundle), "video": portable(args.video), "frames": len(frames), "frame_size": [h, w], "k": k, "cpu": cpu_name(),
         "cores": cores, "provider": args.provider, "modes": modes, "runner_ms": own_ms, "runner_share_of_bare_frame": own_ms * bare_fps / 1e3,
         "rss_mb_after_50": at_50, f"rss_mb_after_{args.memory_frames}": at_n, "rss_growth_mb": at_n - at_50,
     }
     print(f"recsm-run against a bare session.run loop: {cpu_name()}, {cores} cores, {args.provider} provider, K={k}, "
-          f"{len(frames)} frames of {h}x{w} ({args.video}): frames/s over frames {WARM_UP + 1}-{len(frames) - TAIL} of each "
+          f"{len(frames)} frames of {h}x{w} ({portable(args.video)}): frames/s over frames {WARM_UP + 1}-{len(frames) - TAIL} of each "
           f"run (start-up and the reader's lead cancelled), {args.pairs} pairs per mode; ratio, ceiling and their quotient taken within each pair, "
           f"median (range), and the best recsm-run rate over the best bare one.\n")
     print("| mode | recsm-run frames/s | bare loop frames/s | ratio (range) | decoding + PNG, CPU ms a frame | ceiling 1 / (1 + share) "
