@@ -21,7 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from recsm_export.export.graphs import step_spec  # noqa: E402
 from recsm_export.export.torch_to_onnx import as_feeds, example_inputs  # noqa: E402
-from recsm_export.runtime.providers import SessionSettings, create_session  # noqa: E402
+from recsm_export.runtime.providers import SessionSettings  # noqa: E402
+from recsm_export.runtime.sessions import create_session  # noqa: E402
 
 
 def main() -> None:

@@ -27,7 +27,8 @@ from recsm_export.export.graphs import step_spec
 from recsm_export.export.pipeline import export_unvalidated
 from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
 from recsm_export.files.staging import write_file_atomically
-from recsm_export.runtime.providers import SessionSettings, create_session
+from recsm_export.runtime.providers import SessionSettings
+from recsm_export.runtime.sessions import create_session
 
 
 

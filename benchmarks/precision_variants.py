@@ -13,7 +13,8 @@ from pathlib import Path
 
 from recsm_export.export.graphs import step_spec
 from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
-from recsm_export.runtime.providers import SessionSettings, create_session, short_name, status
+from recsm_export.runtime.providers import SessionSettings, short_name, status
+from recsm_export.runtime.sessions import create_session
 from recsm_export.runtime.runner import StreamRunner, load_manifest
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.source_spec import SourceSpec, open_source

@@ -25,7 +25,8 @@ from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.export.graphs import KEYFRAME_SPEC, step_spec
 from recsm_export.export.pipeline import export_unvalidated
 from recsm_export.export.torch_to_onnx import as_feeds, example_inputs
-from recsm_export.runtime.providers import SessionSettings, create_session
+from recsm_export.runtime.providers import SessionSettings
+from recsm_export.runtime.sessions import create_session
 
 
 def module_of(node_name: str, depth: int) -> str:

@@ -57,7 +57,8 @@ from recsm_export.export.graphs import KEYFRAME_SPEC, graph_module, step_spec  #
 from recsm_export.export.pipeline import export_unvalidated  # noqa: E402
 from recsm_export.export.simplify import simplify_graph  # noqa: E402
 from recsm_export.export.torch_to_onnx import as_feeds, example_inputs  # noqa: E402
-from recsm_export.runtime.providers import SessionSettings, create_session, short_name  # noqa: E402
+from recsm_export.runtime.providers import SessionSettings, short_name  # noqa: E402
+from recsm_export.runtime.sessions import create_session  # noqa: E402
 
 RESOLUTIONS = ((192, 640), (384, 1248), (768, 2496))
 MAIN = (384, 1248)

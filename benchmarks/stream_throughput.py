@@ -28,7 +28,8 @@ from machine import cpu_name  # benchmarks/machine.py (the script's folder is on
 from recsm_export.files.json_text import json_text
 from recsm_export.files.disparity_io import write_kitti_png
 from recsm_export.runtime import FrameGeometry, GraphOutputs, Manifest, StreamRunner, load_manifest, photometric_error
-from recsm_export.runtime.providers import SessionSettings, canonical, create_session
+from recsm_export.runtime.providers import SessionSettings, canonical
+from recsm_export.runtime.sessions import create_session
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.output_options import OutputOptions
 from recsm_export.stream.source_spec import SourceSpec, open_source

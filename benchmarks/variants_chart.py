@@ -27,7 +27,8 @@ from recsm.evaluation.baselines import sgbm_disparity, sgbm_for_width  # noqa: E
 from recsm_export.files.staging import write_file_atomically  # noqa: E402
 from recsm_export.metrics import stereo as metrics  # noqa: E402
 from recsm_export.runtime import FrameGeometry, load_manifest  # noqa: E402
-from recsm_export.runtime.providers import SessionSettings, create_session, short_name  # noqa: E402
+from recsm_export.runtime.providers import SessionSettings, short_name  # noqa: E402
+from recsm_export.runtime.sessions import create_session  # noqa: E402
 
 
 

@@ -13,7 +13,7 @@ RUNTIME = Path(recsm_export.__file__).parent / "runtime"
 # Inside a bundle the runtime's modules sit side by side under these names (export/bundle.py copies them).
 BUNDLE_NAMES = {"runner"} | {f"recsm_{name}" for name in ("manifest", "providers", "openvino_backend", "depth", "graph_sessions",
                                                           "session_choice", "frame_geometry", "frames", "keyframe_policy",
-                                                          "photometric", "stats", "runner_options", "left_right")}
+                                                          "photometric", "stats", "runner_options", "left_right", "sessions", "ort_backend")}
 
 
 def imports(path: Path):

@@ -9,7 +9,8 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from recsm_export.runtime import providers
-from recsm_export.runtime.providers import ProviderUnavailableError, SessionSettings, create_session
+from recsm_export.runtime.providers import ProviderUnavailableError, SessionSettings
+from recsm_export.runtime.sessions import create_session
 from recsm_export.runtime.runner import StreamRunner
 
 from .test_runtime import run_in_subprocess

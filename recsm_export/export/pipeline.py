@@ -21,7 +21,8 @@ from recsm import CheckpointError, RecSM, RecSMConfig, load_checkpoint
 from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.errors import ExportError
 from recsm_export.runtime.manifest import FileEntry, Graph, InputConvention, Manifest, Port, Session, schema_for_outputs, sha256_file
-from recsm_export.runtime.providers import CPU, ProviderStatus, create_session, resolve, runtime_name
+from recsm_export.runtime.providers import CPU, ProviderStatus, resolve, runtime_name
+from recsm_export.runtime.sessions import create_session
 
 from . import bundle as bundle_io
 from .cpu_layout import LayoutResult, align_for_blocked_layout

@@ -11,7 +11,8 @@ import numpy as np
 import torch
 
 from recsm import RecSM
-from recsm_export.runtime.providers import ProviderFallbackError, ProviderStatus, ProviderUnavailableError, SessionSettings, create_session
+from recsm_export.runtime.providers import ProviderFallbackError, ProviderStatus, ProviderUnavailableError, SessionSettings
+from recsm_export.runtime.sessions import create_session
 
 from .graphs import GraphSpec, graph_module
 from .torch_to_onnx import as_feeds, example_inputs

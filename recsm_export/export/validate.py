@@ -30,8 +30,9 @@ import torch
 from recsm import RecSM
 from recsm.data.synthetic import StereoClip, generate_clip
 from recsm_export.errors import ExportError
-from recsm_export.runtime.providers import SessionSettings, create_session
-from recsm_export.runtime.manifest import GraphOutputs
+from recsm_export.runtime.providers import SessionSettings
+from recsm_export.runtime.sessions import create_session
+from recsm_export.runtime.sessions import GraphOutputs
 
 from .graphs import GraphSpec
 

@@ -5,14 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
 try:
     from . import manifest as _manifest
+    from . import ort_backend as _ort_backend
     from . import providers as _providers
+    from . import sessions as _sessions
 except ImportError:  # inside a bundle the runtime's modules sit side by side as recsm_<name>.py
     import recsm_manifest as _manifest
+    import recsm_ort_backend as _ort_backend
     import recsm_providers as _providers
+    import recsm_sessions as _sessions
 
 
 def check_graph_ports(path: Path, name: str, graph: _manifest.Graph, session) -> None:
@@ -52,7 +55,7 @@ def check_bundle_graphs(bundle_dir: Path, manifest: _manifest.Manifest, k: int |
     steps = manifest.step_graphs
     k = manifest.step_k(k)
     graphs, settings = manifest.graphs, _providers.SessionSettings(threads=1)
-    step, keyframe = (_providers.create_session(Path(bundle_dir) / graphs[name].file, settings)
+    step, keyframe = (_sessions.create_session(Path(bundle_dir) / graphs[name].file, settings)
                       for name in (steps[k], manifest.init_graph))
     check_graphs(bundle_dir, manifest, steps[k], step, keyframe)
 
@@ -60,8 +63,8 @@ def check_bundle_graphs(bundle_dir: Path, manifest: _manifest.Manifest, k: int |
 class GraphSessions:
     """The step graph of one K and the keyframe graph, on one provider, with their input and output
     names read from the manifest. Runs return `GraphOutputs` (shown, state, confidence) by output name.
-    On a GPU provider the state stays on the device between steps; the shown disparity and the
-    confidence come to the host."""
+    On a provider that computes on a device (the table's `state_device`) the state stays there between steps; the
+    shown disparity and the confidence come to the host."""
 
     def __init__(self, bundle_dir: Path, manifest: _manifest.Manifest, step_graph: str, settings: _providers.SessionSettings,
                  files: dict | None = None):
@@ -69,50 +72,42 @@ class GraphSessions:
         graphs = manifest.graphs
         files = files or {}
         self.settings = settings
-        self.on_device = _providers.spec(settings.provider).device == "gpu"
+        self.device = _providers.spec(settings.provider).state_device
         init = manifest.init_graph
         self.step_file = files.get(step_graph, graphs[step_graph].file)
         self.keyframe_file = files.get(init, graphs[init].file)
-        self.step = _providers.create_session(bundle_dir / self.step_file, settings)
-        self.keyframe = _providers.create_session(bundle_dir / self.keyframe_file, settings)
+        self.step = _sessions.create_session(bundle_dir / self.step_file, settings)
+        self.keyframe = _sessions.create_session(bundle_dir / self.keyframe_file, settings)
         check_graphs(bundle_dir, manifest, step_graph, self.step, self.keyframe)
         step_ports, key_ports = graphs[step_graph], graphs[init]
         self.step_inputs = [p.name for p in step_ports.inputs]  # left, right, previous disparity
         self.outputs = [p.name for p in step_ports.outputs]  # disp[, state][, confidence]
         self.keyframe_inputs = [p.name for p in key_ports.inputs]
         self.has_confidence = "confidence" in self.outputs
+        self.state_name = "state" if "state" in self.outputs else "disp"
+
+    @property
+    def on_device(self) -> bool:
+        return self.device != "cpu"
 
     def to_state(self, disparity: np.ndarray):
-        """The recursion's state as the step graph takes it (an OrtValue on the device for GPU providers)."""
-        return ort.OrtValue.ortvalue_from_numpy(disparity, "cuda", 0) if self.on_device else disparity
+        """The recursion's state as the step graph takes it (an OrtValue on the device where the state stays there)."""
+        return _ort_backend.to_device(disparity, self.device)
 
     def state_to_host(self, state) -> np.ndarray | None:
         """The state as a host array (a copy from the device where it lives there; only for a snapshot)."""
-        return state.numpy() if isinstance(state, ort.OrtValue) else state
+        return _ort_backend.to_host(state)
 
-    def run_keyframe(self, left: np.ndarray, right: np.ndarray) -> _manifest.GraphOutputs:
+    def run_keyframe(self, left: np.ndarray, right: np.ndarray) -> _sessions.GraphOutputs:
         """Everything on the host."""
-        return _manifest.GraphOutputs.of(self.outputs, self.keyframe.run(None, dict(zip(self.keyframe_inputs, (left, right)))))
+        return _sessions.GraphOutputs.of(self.outputs, self.keyframe.run(None, dict(zip(self.keyframe_inputs, (left, right)))))
 
-    def run_step(self, left: np.ndarray, right: np.ndarray, state) -> _manifest.GraphOutputs:
+    def run_step(self, left: np.ndarray, right: np.ndarray, state) -> _sessions.GraphOutputs:
         """The shown disparity and the confidence on the host; the new state where the session keeps it."""
         if not self.on_device:
-            return _manifest.GraphOutputs.of(self.outputs, self.step.run(None, dict(zip(self.step_inputs, (left, right, state)))))
-        state = state if isinstance(state, ort.OrtValue) else self.to_state(state)
-        binding = self.step.io_binding()
-        binding.bind_cpu_input(self.step_inputs[0], left)
-        binding.bind_cpu_input(self.step_inputs[1], right)
-        binding.bind_ortvalue_input(self.step_inputs[2], state)
-        state_name = "state" if "state" in self.outputs else "disp"
-        for name in self.outputs:  # the state stays on the device, what a user reads comes to the host
-            if name == state_name:
-                binding.bind_output(name, "cuda", 0)
-            else:
-                binding.bind_output(name, "cpu")
-        self.step.run_with_iobinding(binding)
-        values = binding.get_outputs()
-        named = dict(zip(self.outputs, values))
-        shown = named["disp"] if state_name != "disp" else None
-        shown = shown.numpy() if shown is not None else named["disp"].numpy()  # one-output graphs: a copy of the state
+            return _sessions.GraphOutputs.of(self.outputs, self.step.run(None, dict(zip(self.step_inputs, (left, right, state)))))
+        named = _ort_backend.run_bound(self.step, dict(zip(self.step_inputs[:2], (left, right))), {self.step_inputs[2]: state},
+                                       self.outputs, self.state_name, self.device)
+        shown = named["disp"].numpy()  # one-output graphs: a copy of the state, which stays on the device
         confidence = named["confidence"].numpy() if "confidence" in named else None
-        return _manifest.GraphOutputs(shown, named[state_name], confidence)
+        return _sessions.GraphOutputs(shown, named[self.state_name], confidence)

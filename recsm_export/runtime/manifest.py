@@ -34,20 +34,6 @@ def schema_for_outputs(names: tuple[str, ...]) -> int:
     raise ValueError(f"no schema has graphs that output {list(names)}")
 
 
-@dataclass
-class GraphOutputs:
-    """One run of a graph by role: the disparity shown, the state fed back (the shown one where the graph has no
-    `state` output), and the confidence (None where the graph has none)."""
-    shown: object
-    state: object
-    confidence: object = None
-
-    @classmethod
-    def of(cls, names, values) -> "GraphOutputs":
-        named = dict(zip(names, values))
-        return cls(named["disp"], named.get("state", named["disp"]), named.get("confidence"))
-
-
 class BundleError(ValueError):
     """A bundle that cannot be trusted or used; subclasses say why."""
 

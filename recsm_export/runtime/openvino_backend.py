@@ -4,8 +4,9 @@ The onnxruntime-ep-openvino plugin registers everywhere but offers a device only
 the vendor id), so on an AMD CPU (two AMD EPYCs, measured) it offers none, while OpenVINO's runtime (PyPI
 `openvino`) sees the CPU and runs the same ONNX files, bf16 included where the CPU computes it.
 `OpenVINOSession` compiles one ONNX file with the precision hint a bundle's session names and offers the part of
-onnxruntime.InferenceSession the toolkit uses (`run`, `get_inputs`, `get_outputs`, `get_providers`), so the runner,
-validation, profiling and the accuracy gate treat it like any session.
+onnxruntime.InferenceSession the toolkit uses (`run`, `get_inputs`, `get_outputs` with the manifest's `Port`s,
+`get_providers`): the session interface of sessions.py, so the runner, validation, profiling and the accuracy gate
+treat it like any session. It keeps no state on a device (the CPU's memory is the host's), so it needs no binding.
 
 `openvino` is imported by name when first needed: a bundle carries this file, and a machine without the
 package never loads it.
@@ -14,9 +15,13 @@ package never loads it.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
 
 import numpy as np
+
+try:
+    from . import manifest as _manifest
+except ImportError:  # inside a bundle, beside runner.py
+    import recsm_manifest as _manifest
 
 PROVIDER = "OpenVINOExecutionProvider"  # the provider this backend stands in for
 HINTS = {"fp32": "f32", "bf16": "bf16", "fp16": "f16"}  # OpenVINO's INFERENCE_PRECISION_HINT values
@@ -61,20 +66,11 @@ def version() -> str:
     return str(_runtime["openvino"].__version__)
 
 
-@dataclass(frozen=True)
-class Port:
-    """What onnxruntime's NodeArg says of a port: its name and shape (ints, or a name for a dynamic dimension)."""
-
-    name: str
-    shape: list
-    type: str = "tensor(float)"
-
-
-def _ports(nodes) -> list[Port]:
+def _ports(nodes) -> list[_manifest.Port]:
     ports = []
     for node in nodes:
         shape = [d.get_length() if d.is_static else "dynamic" for d in node.get_partial_shape()]
-        ports.append(Port(node.get_any_name(), shape))
+        ports.append(_manifest.Port(node.get_any_name(), shape))
     return ports
 
 
@@ -99,10 +95,10 @@ class OpenVINOSession:
         self.request = self.compiled.create_infer_request()
         self.precision = precision
 
-    def get_inputs(self) -> list[Port]:
+    def get_inputs(self) -> list[_manifest.Port]:
         return self._inputs
 
-    def get_outputs(self) -> list[Port]:
+    def get_outputs(self) -> list[_manifest.Port]:
         return self._outputs
 
     def get_providers(self) -> list[str]:

@@ -1,10 +1,8 @@
-"""ONNX Runtime execution providers as data, and the one factory every session comes from.
+"""ONNX Runtime execution providers as data, and their status on this machine: the table and nothing else.
 
-Export validation, profiling, the benchmarks and the runtime all call `create_session`, so a
-provider's options, its precision hint and its fallback check are written once. Provider options
-follow ONNX Runtime's documented names. A session is checked to really run on the provider it asked
-for: ONNX Runtime silently falls back to CPU when, for example, CUDA libraries are missing, and a
-CPU timing must never be reported under a GPU's name.
+Which providers the toolkit knows (in preference order), their aliases, the precisions each can be asked for, the
+device a session's state can stay on between runs, and whether each is usable here and why not. Sessions are made
+in sessions.py (ONNX Runtime's in ort_backend.py, OpenVINO's own runtime in openvino_backend.py).
 
 OpenVINO comes as a plugin library (PyPI `onnxruntime-ep-openvino`, the `[openvino]` extra) beside
 the stock onnxruntime wheel: it is registered with `onnxruntime.register_execution_provider_library`
@@ -17,8 +15,6 @@ Imports onnxruntime only: every bundle carries a verbatim copy of this file (as
 from __future__ import annotations
 
 import importlib
-import json
-import tempfile
 from dataclasses import dataclass
 
 import onnxruntime as ort
@@ -33,25 +29,25 @@ except ImportError:  # inside a bundle, beside runner.py
 class ProviderSpec:
     name: str  # ONNX Runtime's name
     aliases: tuple[str, ...]  # what a user types: --providers cpu,openvino
-    device: str  # "cpu" or "gpu": where a session's inputs and outputs can stay between runs
+    device: str  # "cpu" or "gpu": the kind of hardware it computes on
     precisions: tuple[str, ...]  # compute precisions it can be asked for on an fp32 graph (first: its exact one)
     plugin: str = ""  # Python package that carries the provider as a plugin library
+    state_device: str = "cpu"  # the ONNX Runtime device its sessions' state is bound to between runs (OrtValue's name)
     install: str = ""  # how a user gets it, for the reason it is absent
 
 
 # Preference order: the first available one is the default where a bundle says nothing else.
 PROVIDERS: tuple[ProviderSpec, ...] = (
-    ProviderSpec("TensorrtExecutionProvider", ("tensorrt", "trt"), "gpu", ("fp32", "fp16"),
+    ProviderSpec("TensorrtExecutionProvider", ("tensorrt", "trt"), "gpu", ("fp32", "fp16"), state_device="cuda",
                  install="onnxruntime-gpu with TensorRT on a machine with an NVIDIA GPU"),
-    ProviderSpec("CUDAExecutionProvider", ("cuda",), "gpu", ("fp32",), install="onnxruntime-gpu on a machine with an NVIDIA GPU"),
+    ProviderSpec("CUDAExecutionProvider", ("cuda",), "gpu", ("fp32",), state_device="cuda",
+                 install="onnxruntime-gpu on a machine with an NVIDIA GPU"),
     # ONNX Runtime's plugin where it offers a device, else OpenVINO's own runtime (openvino_backend.py): one provider.
     ProviderSpec("OpenVINOExecutionProvider", ("openvino", "ov"), "cpu", ("fp32", "bf16", "fp16"), plugin="onnxruntime_ep_openvino",
                  install="pip install 'recsm-deploy[openvino]' (the onnxruntime-ep-openvino plugin and openvino)"),
     ProviderSpec("CPUExecutionProvider", ("cpu",), "cpu", ("fp32",)),
 )
 CPU = "CPUExecutionProvider"
-# OpenVINO's INFERENCE_PRECISION_HINT values; unless told f32 it picks bf16 by itself on CPUs with AMX.
-_OPENVINO_HINTS = {"fp32": "f32", "bf16": "bf16", "fp16": "f16"}
 
 
 class ProviderFallbackError(RuntimeError):
@@ -181,62 +177,9 @@ def resolve(requested: list[str] | None) -> list[ProviderStatus]:
     return [status(name) for name in requested]
 
 
-def _session_options(settings: SessionSettings) -> ort.SessionOptions:
-    options = ort.SessionOptions()
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    if settings.threads:
-        options.intra_op_num_threads = settings.threads
-    if settings.stop_spinning:
-        options.add_session_config_entry("session.force_spinning_stop", "1")
-    if settings.profile_prefix:
-        options.enable_profiling = True
-        options.profile_file_prefix = settings.profile_prefix
-    return options
-
-
 def runtime_name(provider: str) -> str:
     """Which runtime runs this provider's sessions here, with its version (what a manifest records per variant)."""
     state = status(provider)
     if state.runtime == "openvino":
         return f"openvino {_openvino_backend.version()}"
     return f"onnxruntime {ort.__version__}"
-
-
-def create_session(path, settings: SessionSettings = SessionSettings()) -> ort.InferenceSession:
-    """An InferenceSession for the ONNX file at `path` on the provider and precision `settings` name.
-
-    Raises ProviderUnavailableError (with the reason) for a provider that is not usable here,
-    ValueError for a precision the provider cannot be asked for, and ProviderFallbackError when
-    ONNX Runtime would run the graph on another provider than the one asked for."""
-    provider = spec(settings.provider)
-    if settings.precision not in provider.precisions:
-        raise ValueError(f"{provider.name} cannot be asked for {settings.precision}; it offers {', '.join(provider.precisions)}")
-    state = status(provider.name)
-    if not state.available:
-        raise ProviderUnavailableError(f"{provider.name}: {state.reason}")
-    if state.runtime == "openvino":
-        return _openvino_backend.OpenVINOSession(path, settings.precision, settings.threads)
-    options = _session_options(settings)
-    if provider.plugin:
-        config = {"INFERENCE_PRECISION_HINT": _OPENVINO_HINTS[settings.precision]}
-        if settings.threads:
-            config["INFERENCE_NUM_THREADS"] = str(settings.threads)
-        devices = [d for d in _devices(provider) if d.device.type == ort.OrtHardwareDeviceType.CPU][:1] or _devices(provider)[:1]
-        options.add_provider_for_devices(devices, {"load_config": json.dumps({"CPU": config})})
-        session = ort.InferenceSession(str(path), sess_options=options)
-    else:
-        chain = [_provider_entry(provider, settings)]
-        if provider.name != CPU:
-            chain.append(CPU)  # for the few nodes a GPU provider does not take
-        session = ort.InferenceSession(str(path), sess_options=options, providers=chain)
-    if session.get_providers()[0] != provider.name:
-        raise ProviderFallbackError(f"asked for {provider.name}, the session runs on {session.get_providers()[0]}")
-    return session
-
-
-def _provider_entry(provider: ProviderSpec, settings: SessionSettings):
-    if provider.name == "TensorrtExecutionProvider":
-        cache = tempfile.mkdtemp(prefix="recsm-trt-")
-        return (provider.name, {"trt_fp16_enable": settings.precision == "fp16", "trt_engine_cache_enable": True,
-                                "trt_engine_cache_path": cache})
-    return (provider.name, {})

@@ -58,8 +58,9 @@ except ImportError:  # inside a bundle: runner.py sits beside its copies of the 
     import recsm_stats as _stats
 
 # The runtime's modules a bundle carries beside runner.py, each as recsm_<name>.py (export/bundle.py copies them).
-BUNDLED_MODULES = ("manifest", "providers", "openvino_backend", "depth", "graph_sessions", "session_choice", "frame_geometry",
-                   "frames", "keyframe_policy", "left_right", "photometric", "stats", "runner_options")
+BUNDLED_MODULES = ("manifest", "providers", "sessions", "ort_backend", "openvino_backend", "depth", "graph_sessions",
+                   "session_choice", "frame_geometry", "frames", "keyframe_policy", "left_right", "photometric", "stats",
+                   "runner_options")
 
 # The bundle errors, also under runner's names: an application of a bundle imports them from runner.py.
 Manifest, load_manifest = _manifest.Manifest, _manifest.load_manifest

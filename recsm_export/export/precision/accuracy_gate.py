@@ -25,7 +25,7 @@ import numpy as np
 from recsm.data.aloe import aloe_clip, find_aloe
 from recsm.data.synthetic import EVAL_SEEDS, StereoClip, generate_clip
 from recsm_export.metrics import stereo as metrics
-from recsm_export.runtime.manifest import GraphOutputs
+from recsm_export.runtime.sessions import GraphOutputs
 from recsm_export.runtime.runner import FrameGeometry
 from recsm_export.metrics.sparsification import sparsification
 
