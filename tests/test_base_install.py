@@ -18,7 +18,7 @@ import pytest
 
 from recsm.data.clip_writer import write_side_by_side_video
 from recsm.data.synthetic import generate_clip
-from recsm_export.camera.calibration import load_calibration
+from recsm_export.camera.calibration_files import load_calibration
 
 from .virtual_rig import SQUARE, write_board_folder
 

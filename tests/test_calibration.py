@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_corners, load_calibration, save_calibration
+from recsm_export.camera.calibration_files import load_calibration, save_calibration
+from recsm_export.camera.chessboard import calibrate_folder, find_corners
+from recsm_export.camera.rig import CalibrationError
 from recsm_export.camera.rectify import Rectifier
 from recsm_export.cli.calibrate import app as calibrate_app
 

@@ -9,7 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from recsm.data.synthetic import generate_clip
-from recsm_export.camera.calibration import StereoCalibration, save_calibration
+from recsm_export.camera.calibration_files import save_calibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.cli.run import app as run_app
 from recsm_export.export.pipeline import ExportOptions, export_bundle
 from recsm_export.runtime.depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply

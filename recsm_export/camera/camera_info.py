@@ -14,7 +14,7 @@ import numpy as np
 
 from recsm_export.runtime.depth import reprojection_matrix
 
-from .calibration import CalibrationError, StereoCalibration
+from .rig import CalibrationError, StereoCalibration
 
 DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "")  # OpenCV's 5- and 8-coefficient models
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .calibration import CalibrationError, StereoCalibration
+from .rig import CalibrationError, StereoCalibration
 
 
 class Rectifier:

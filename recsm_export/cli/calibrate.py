@@ -17,7 +17,9 @@ from rich.console import Console
 from rich.markup import escape
 
 from recsm_export.files.staging import write_file_atomically
-from recsm_export.camera.calibration import CalibrationError, calibrate_folder, find_pairs, save_calibration
+from recsm_export.camera.calibration_files import save_calibration
+from recsm_export.camera.chessboard import calibrate_folder, find_pairs
+from recsm_export.camera.rig import CalibrationError
 from recsm_export.camera.rectify import Rectifier
 
 app = typer.Typer(add_completion=False, help=__doc__)

@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.errors import RunError
 from recsm_export.runtime import StreamRunner
 from recsm_export.stream.job import open_runner

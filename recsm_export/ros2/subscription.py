@@ -17,7 +17,7 @@ from __future__ import annotations
 import threading
 import time
 
-from recsm_export.camera.calibration import CalibrationError
+from recsm_export.camera.rig import CalibrationError
 from recsm_export.camera.camera_info import CameraInfo, calibration_from_camera_info
 from recsm_export.stream.ros_images import ImageDecodeError, compressed_to_rgb, image_to_rgb
 from recsm_export.stream.source import NEWEST_FRAME, FrameRecord, FrameStamp, StereoSource

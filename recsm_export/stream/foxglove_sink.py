@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.extras import require_extra
 from recsm_export.runtime.depth import point_cloud
 from recsm_export.runtime.runner_options import OptionError, option

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from recsm_export.extras import MissingExtraError, require_extra
-from recsm_export.camera.calibration import CalibrationError, StereoCalibration
+from recsm_export.camera.rig import CalibrationError, StereoCalibration
 from recsm_export.camera.camera_info import CameraInfo, calibration_from_camera_info
 
 from .ros_images import ImageDecodeError, compressed_to_rgb, image_to_rgb

@@ -20,7 +20,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.files.process_lock import ProcessLock
 from recsm_export.files.staging import process_alive
 from recsm_export.runtime.runner_options import OptionError, option

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.runtime.depth import depth_from_disparity, depth_png_millimetres, point_cloud
 
 from .ros_images import float_image_fields, millimetre_image_fields

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from recsm_export.camera.calibration import StereoCalibration, load_calibration
+from recsm_export.camera.calibration_files import load_calibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.runtime.runner_options import OptionError, option
 
@@ -34,7 +35,7 @@ class RunOptions(OutputOptions):
     queue_size: int = option(8, "frames decoded ahead of the runner (a newest-frame source: 1)", cli=False)
     calib: Path | None = option(None, "rig calibration: recsm-calibrate's YAML, KITTI calib_cam_to_cam.txt, or a minimal "
                                 "fx/baseline file; raw frames are rectified first", "--calib", panel=INPUT, one_stream=True)
-    # The rig (recsm_export/camera/calibration.py): --calib's, loaded where the options are made. Raw frames are
+    # The rig (recsm_export/camera/rig.py): --calib's, loaded where the options are made. Raw frames are
     # rectified first, and depth can be written. None: the source's own (a bag's CameraInfo), if any.
     calibration: StereoCalibration | None = option(None, "the rig: --calib's", cli=False)
     write_depth: bool = option(False, "depth/: 16-bit PNG depth in millimetres, 0 = invalid (needs the rig)", "--depth",

@@ -17,7 +17,7 @@ import numpy as np
 
 from recsm_export.files.disparity_io import write_kitti_png, write_png
 from recsm_export.files.staging import write_file_atomically
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.runtime.depth import depth_from_disparity, depth_png_millimetres, point_cloud, write_ply
 
 

@@ -16,7 +16,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.errors import RunError
 
 
