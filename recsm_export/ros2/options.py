@@ -11,6 +11,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 from recsm_export.runtime.runner_options import FITS, RunnerOptions, option
+from recsm_export.stream.output_options import threshold_problem
 
 QOS_PROFILES = ("sensor_data", "reliable")
 TRANSPORTS = ("raw", "compressed")
@@ -51,8 +52,8 @@ class NodeOptions:
             raise ValueError(f"queue_size must be >= 1, got {self.queue_size}")
         if self.fit not in FITS:
             raise ValueError(f"fit must be one of {', '.join(FITS)}, got {self.fit!r}")
-        if not (math.isfinite(self.min_confidence) and 0.0 <= self.min_confidence <= 1.0):
-            raise ValueError(f"min_confidence must be a number in 0..1, got {self.min_confidence}")
+        if threshold_problem(self.min_confidence):
+            raise ValueError(f"min_confidence {threshold_problem(self.min_confidence)}")
         for name in ("slop", "max_stamp_gap"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):

@@ -16,6 +16,13 @@ from recsm_export.runtime.runner_options import OptionError, option
 OUTPUTS, CONFIDENCE = "Outputs", "Confidence"
 
 
+def threshold_problem(value) -> str:
+    """Why `value` is no confidence threshold (a number in 0..1), "" when it is one: recsm-run's and the node's."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and 0.0 <= value <= 1.0:
+        return ""
+    return f"must be a number in 0..1, got {value!r}"
+
+
 @dataclass(kw_only=True)
 class OutputOptions:
     write_png: bool = option(True, "disp/: KITTI 16-bit disparity PNGs (x256, 0 = invalid)", "--png/--no-png", panel=OUTPUTS)
@@ -37,9 +44,9 @@ class OutputOptions:
                                   "--png-compression", min=0, max=9, panel=OUTPUTS)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.min_confidence, (int, float)) and math.isfinite(self.min_confidence)
-                and 0.0 <= self.min_confidence <= 1.0):
-            raise OptionError("min_confidence", f"--min-confidence must be a number in 0..1, got {self.min_confidence!r}")
+        problem = threshold_problem(self.min_confidence)
+        if problem:
+            raise OptionError("min_confidence", f"--min-confidence {problem}")
         if isinstance(self.png_compression, bool) or not isinstance(self.png_compression, int) or not 0 <= self.png_compression <= 9:
             raise OptionError("png_compression", f"--png-compression must be a zlib level 0..9, got {self.png_compression!r}")
 
