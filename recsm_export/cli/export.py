@@ -8,11 +8,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from recsm.model.config import RecSMConfig
 from recsm_export.errors import ExportError
 from recsm_export.cli.config_options import config_command
 from recsm_export.export.pipeline import ExportOptions, ExportReport, export_bundle
-from recsm_export.export.precision.table import spec as precision_spec
 from recsm_export.runtime.providers import short_name
 
 app = typer.Typer(add_completion=False, help=__doc__)
@@ -65,24 +63,7 @@ def summary_tables(report: ExportReport) -> list[Table]:
 
 
 def run(options: ExportOptions) -> None:
-    """The options as ExportOptions (generated from its fields); the bad values a field's range cannot say are usage
-    errors here (exit 2), before any work."""
-    if options.random_init and options.checkpoint:
-        raise typer.BadParameter("--random-init and --checkpoint exclude each other")
-    if not options.atol > 0:
-        raise typer.BadParameter(f"must be > 0 px, got {options.atol}", param_hint="--atol")
-    if options.preset not in RecSMConfig.preset_names():
-        raise typer.BadParameter(f"unknown preset {options.preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}",
-                                 param_hint="--preset")
-    if not options.k or min(options.k) < 1:
-        raise typer.BadParameter(f"--k values must be >= 1, got {options.k}", param_hint="--k")
-    if not options.precisions:
-        raise typer.BadParameter("name at least one precision variant, e.g. fp32", param_hint="--precision")
-    for name in options.precisions:
-        try:
-            precision_spec(name)
-        except ValueError as error:
-            raise typer.BadParameter(str(error), param_hint="--precision") from error
+    """The options as ExportOptions (generated from its fields, a bad value its field's usage error, exit 2)."""
     try:
         report = export_bundle(options, log=lambda m: console.print(f"[dim]{escape(m)}[/dim]"))
     except (ExportError, OSError) as error:  # OSError: a full or read-only disk too

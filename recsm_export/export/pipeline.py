@@ -11,7 +11,7 @@ import dataclasses
 import datetime as _dt
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from importlib import metadata as _metadata
 from pathlib import Path
 
@@ -22,6 +22,7 @@ from recsm.model.checkpoint import SHIPPED_CHECKPOINT
 from recsm_export.errors import ExportError
 from recsm_export.runtime.manifest import FileEntry, Graph, InputConvention, Manifest, Port, Session, schema_for_outputs, sha256_file
 from recsm_export.runtime.providers import CPU, ProviderStatus, resolve, runtime_name
+from recsm_export.runtime.runner_options import OptionError, option
 from recsm_export.runtime.sessions import create_session
 
 from . import bundle as bundle_io
@@ -43,48 +44,68 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 MIN_OPSET, MAX_OPSET = 13, 20
 
 
-def _option(default, help: str, *flags: str, factory=None, **settings):
-    """An ExportOptions field with its command-line help and spelling (recsm-export's options are these fields)."""
-    metadata = {"help": help, **({"flags": flags} if flags else {}), **settings}
-    if factory is not None:
-        return field(default_factory=factory, metadata=metadata)
-    return field(default=default, metadata=metadata)
-
-
 @dataclass
 class ExportOptions:
     """Every option of recsm-export, written once: the command's options are generated from these fields
     (recsm_export/cli/config_options.py); check_options validates them against the checkpoint."""
 
-    k: list[int] = _option(None, "K per step graph: one value or a list such as 1,2,3", factory=lambda: [3])
-    opset: int = _option(17, "ONNX opset; the export fails if the file has another", min=MIN_OPSET, max=MAX_OPSET)
-    checkpoint: Path | None = _option(None, "weights (default: the shipped artifacts/recsm-lite.safetensors)")
-    height: int = _option(384, "graph height (a multiple of the preset's 16)", min=16)
-    width: int = _option(1248, "graph width (a multiple of the preset's 16)", min=16)
-    dynamic: bool = _option(False, "symbolic H and W instead of a static size", "--dynamic")
-    out: Path = _option(Path("bundle"), "bundle directory (replaced only by a complete, validated bundle)")
-    providers: list[str] | None = _option(None, "comma-separated providers to validate and profile besides the CPU provider "
+    k: list[int] = option(None, "K per step graph: one value or a list such as 1,2,3", factory=lambda: [3])
+    opset: int = option(17, "ONNX opset; the export fails if the file has another", min=MIN_OPSET, max=MAX_OPSET)
+    checkpoint: Path | None = option(None, "weights (default: the shipped artifacts/recsm-lite.safetensors)")
+    height: int = option(384, "graph height (a multiple of the preset's 16)", min=16)
+    width: int = option(1248, "graph width (a multiple of the preset's 16)", min=16)
+    dynamic: bool = option(False, "symbolic H and W instead of a static size", "--dynamic")
+    out: Path = option(Path("bundle"), "bundle directory (replaced only by a complete, validated bundle)")
+    providers: list[str] | None = option(None, "comma-separated providers to validate and profile besides the CPU provider "
                                                 "(default: every usable one)")
     # Precision variants to build, validate, gate and time on every provider that offers them (precision/table.py).
     # One that fails validation or the accuracy gate is not listed in the bundle's sessions, with its figures.
-    precisions: list[str] = _option(None, "precision variants to build, validate, gate and time on every provider that offers "
+    precisions: list[str] = option(None, "precision variants to build, validate, gate and time on every provider that offers "
                                           "them: fp32, bf16 (OpenVINO), int8 (QDQ graphs), fp16 (graphs for GPUs); one that fails "
                                           "is left out of the bundle with its figures", "--precision", factory=lambda: ["fp32"])
-    gate_frames: int = _option(10, "frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)", min=2)
+    gate_frames: int = option(10, "frames per synthetic clip of the accuracy gate (the Aloe clip has its protocol's 30)", min=2)
     # What the int8 variant's activation ranges are calibrated on (quantize.CALIBRATION_SOURCES); tests only.
-    int8_calibration: str = _option("generated", "", cli=False)
-    aloe: Path | None = _option(None, "folder with aloeL.jpg, aloeR.jpg, aloeGT.png for the accuracy gate (default: OpenCV's "
+    int8_calibration: str = option("generated", "", cli=False)
+    aloe: Path | None = option(None, "folder with aloeL.jpg, aloeR.jpg, aloeGT.png for the accuracy gate (default: OpenCV's "
                                       "sample data where installed)")
-    frames: int = _option(10, "closed-loop validation length", min=1)
-    atol: float = _option(0.05, "px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)")
-    simplify: bool = _option(True, "simplify with onnxsim", "--simplify/--no-simplify")
-    cpu_layout: bool = _option(True, "the exact rewrites for ONNX Runtime's blocked CPU layout (cpu_layout.py)",
+    frames: int = option(10, "closed-loop validation length", min=1)
+    atol: float = option(0.05, "px: max |onnx - torch| open loop; closed loop the p99 (p99.9 within 10x, every pixel within 40x)")
+    simplify: bool = option(True, "simplify with onnxsim", "--simplify/--no-simplify")
+    cpu_layout: bool = option(True, "the exact rewrites for ONNX Runtime's blocked CPU layout (cpu_layout.py)",
                                "--cpu-layout/--no-cpu-layout")
-    profile: bool = _option(True, "profile every graph on every usable provider", "--profile/--skip-profile")
-    random_init: bool = _option(False, "untrained weights of --preset (profiling only)", "--random-init")
-    preset: str = _option("lite", "preset for --random-init")
-    profile_runs: int = _option(10, "timed runs per graph and provider", min=1)
-    threads: int = _option(0, "intra-op threads for ONNX Runtime and torch (0: their defaults)", min=0)
+    profile: bool = option(True, "profile every graph on every usable provider", "--profile/--skip-profile")
+    random_init: bool = option(False, "untrained weights of --preset (profiling only)", "--random-init")
+    preset: str = option("lite", "preset for --random-init")
+    profile_runs: int = option(10, "timed runs per graph and provider", min=1)
+    threads: int = option(0, "intra-op threads for ONNX Runtime and torch (0: their defaults)", min=0)
+
+    def __post_init__(self) -> None:
+        """What the options alone decide (an OptionError naming the field: recsm-export's usage error); what needs the
+        checkpoint (its SCS count, its size multiple) is `check_options`'."""
+        if self.random_init and self.checkpoint:
+            raise OptionError("checkpoint", "--random-init and --checkpoint exclude each other")
+        if not self.k or min(self.k) < 1:
+            raise OptionError("k", f"--k values must be >= 1, got {self.k}")
+        if not MIN_OPSET <= self.opset <= MAX_OPSET:
+            raise OptionError("opset", f"--opset {self.opset}: the exporter writes opsets {MIN_OPSET}..{MAX_OPSET}")
+        if self.frames < 1:
+            raise OptionError("frames", f"--frames must be >= 1, got {self.frames}")
+        if not self.atol > 0:
+            raise OptionError("atol", f"--atol must be > 0 px, got {self.atol}")
+        if not self.precisions:
+            raise OptionError("precisions", "name at least one precision variant, e.g. fp32")
+        for name in self.precisions:
+            try:
+                precision_spec(name)
+            except ValueError as error:  # naming the known ones
+                raise OptionError("precisions", str(error)) from None
+        if self.gate_frames < 2:
+            raise OptionError("gate_frames", f"--gate-frames must be >= 2 (a keyframe and a step), got {self.gate_frames}")
+        if self.int8_calibration not in CALIBRATION_SOURCES:
+            raise OptionError("int8_calibration", f"int8_calibration must be one of {', '.join(CALIBRATION_SOURCES)}, got "
+                              f"{self.int8_calibration!r}")
+        if self.preset not in RecSMConfig.preset_names():
+            raise OptionError("preset", f"unknown preset {self.preset!r}; choose one of {', '.join(RecSMConfig.preset_names())}")
 
 
 @dataclass
@@ -130,26 +151,13 @@ def _portable(path: Path) -> str:
 
 
 def check_options(options: ExportOptions, cfg: RecSMConfig) -> None:
-    if not options.k:
-        raise ValueError("--k needs at least one value")
-    too_deep = [k for k in options.k if k > cfg.num_scs or k < 1]
+    """What the checkpoint decides of the options (ExportOptions checked the rest where it was made)."""
+    too_deep = [k for k in options.k if k > cfg.num_scs]
     if too_deep:
         raise ValueError(f"--k {too_deep[0]}: this checkpoint has {cfg.num_scs} SCS blocks, so K must be 1..{cfg.num_scs}")
     m = cfg.size_multiple
     if options.height % m or options.width % m or options.height <= 0 or options.width <= 0:
         raise ValueError(f"--height/--width {options.height}x{options.width} must be positive multiples of {m} for preset {cfg.preset!r}")
-    if not MIN_OPSET <= options.opset <= MAX_OPSET:
-        raise ValueError(f"--opset {options.opset}: the exporter writes opsets {MIN_OPSET}..{MAX_OPSET}")
-    if options.frames < 1:
-        raise ValueError(f"--frames must be >= 1, got {options.frames}")
-    if options.atol <= 0:
-        raise ValueError(f"--atol must be > 0, got {options.atol}")
-    for name in options.precisions:
-        precision_spec(name)  # ValueError naming the known ones
-    if options.gate_frames < 2:
-        raise ValueError(f"--gate-frames must be >= 2 (a keyframe and a step), got {options.gate_frames}")
-    if options.int8_calibration not in CALIBRATION_SOURCES:
-        raise ValueError(f"int8_calibration must be one of {', '.join(CALIBRATION_SOURCES)}, got {options.int8_calibration!r}")
 
 
 def graph_metadata(cfg: RecSMConfig, spec: GraphSpec, provenance: dict, options: ExportOptions) -> dict[str, str]:

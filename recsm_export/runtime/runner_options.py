@@ -23,10 +23,14 @@ class OptionError(ValueError):
         self.field = field
 
 
-def option(default, help: str, *flags: str, **settings):
+def option(default, help: str, *flags: str, factory=None, **settings):
     """A field of an options dataclass with its help and, where a command line is generated from it
-    (recsm_export/cli/config_options.py), its spellings and other settings: the one place an option is written."""
-    return field(default=default, metadata={"help": help, **({"flags": flags} if flags else {}), **settings})
+    (recsm_export/cli/config_options.py), its spellings and other settings: the one place an option is written.
+    `factory`: a default made afresh for each instance (a list)."""
+    metadata = {"help": help, **({"flags": flags} if flags else {}), **settings}
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
+    return field(default=default, metadata=metadata)
 
 
 @dataclass(frozen=True)
