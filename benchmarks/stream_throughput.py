@@ -28,10 +28,25 @@ from machine import cpu_name  # benchmarks/machine.py (the script's folder is on
 from recsm_export.files.json_text import json_text
 from recsm_export.files.disparity_io import write_kitti_png
 from recsm_export.runtime import FrameGeometry, GraphOutputs, Manifest, StreamRunner, load_manifest, photometric_error
-from recsm_export.runtime.providers import SessionSettings, canonical, create_session
+from recsm_export.runtime.providers import SessionSettings, canonical
+from recsm_export.runtime.sessions import create_session
 from recsm_export.stream.job import RunOptions, run_stream
 from recsm_export.stream.output_options import OutputOptions
-from recsm_export.stream.sources import open_source
+from recsm_export.stream.source_spec import SourceSpec, open_source
+
+
+def portable(path) -> str:
+    """A path as a report may name it: relative to the repository when inside it, else its name alone (a report names
+    no machine's folders)."""
+    path = Path(path).resolve()
+    root = Path(__file__).resolve().parents[1]
+    return str(path.relative_to(root)) if root in path.parents else path.name
+
+
+def read_all(video):
+    """Every record of the video, its source opened for the reading and closed after."""
+    with open_source(SourceSpec(video=str(video))) as source:
+        yield from source
 
 
 def rss_mb() -> float:
@@ -75,7 +90,7 @@ def end_to_end(bundle: Path, video: Path, k: int, threads: int, provider: str = 
     runner = StreamRunner.open(bundle, k=k, providers=[provider], threads=threads)
     done = []
     with tempfile.TemporaryDirectory() as tmp:
-        result = run_stream(runner, open_source(video), RunOptions(out=Path(tmp) / "out", **options),
+        result = run_stream(runner, open_source(SourceSpec(video=str(video))), RunOptions(out=Path(tmp) / "out", **options),
                             progress=lambda frames, fps: done.append(time.perf_counter()))
     if result.problems:
         raise SystemExit(f"{video}: {'; '.join(result.problems)}")
@@ -112,7 +127,7 @@ def io_cpu_ms(video: Path, disparities: list, levels: set[int]) -> dict:
     """CPU milliseconds per frame, all threads counted, of decoding `video` and of writing the model's disparities
     for its frames as KITTI PNGs at each zlib level (recsm-run's reader and writer work)."""
     started = time.process_time()
-    decoded = sum(1 for _ in open_source(video))  # every record decoded (and converted to RGB), as the reader does
+    decoded = sum(1 for _ in read_all(video))  # every record decoded (and converted to RGB), as the reader does
     decode_ms = 1e3 * (time.process_time() - started) / decoded
     write_ms = {}
     for level in sorted(levels):
@@ -207,7 +222,7 @@ def main() -> None:
     args = parser.parse_args()
     manifest = load_manifest(args.bundle)
     k = args.k or max(manifest.step_graphs)
-    frames = [(record.left, record.right) for record in open_source(args.video)]
+    frames = [(record.left, record.right) for record in read_all(args.video)]
     cores = args.threads or os.cpu_count() or 1
     check_length(args.video, len(frames))
     disparities = model_disparities(args.bundle, frames, k, args.threads, args.provider)  # what the PNG writer encodes
@@ -218,12 +233,12 @@ def main() -> None:
     at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
     h, w = frames[0][0].shape[:2]
     result = {
-        "bundle": str(args.bundle), "video": str(args.video), "frames": len(frames), "frame_size": [h, w], "k": k, "cpu": cpu_name(),
+        "bundle": portable(args.bundle), "video": portable(args.video), "frames": len(frames), "frame_size": [h, w], "k": k, "cpu": cpu_name(),
         "cores": cores, "provider": args.provider, "modes": modes, "runner_ms": own_ms, "runner_share_of_bare_frame": own_ms * bare_fps / 1e3,
         "rss_mb_after_50": at_50, f"rss_mb_after_{args.memory_frames}": at_n, "rss_growth_mb": at_n - at_50,
     }
     print(f"recsm-run against a bare session.run loop: {cpu_name()}, {cores} cores, {args.provider} provider, K={k}, "
-          f"{len(frames)} frames of {h}x{w} ({args.video}): frames/s over frames {WARM_UP + 1}-{len(frames) - TAIL} of each "
+          f"{len(frames)} frames of {h}x{w} ({portable(args.video)}): frames/s over frames {WARM_UP + 1}-{len(frames) - TAIL} of each "
           f"run (start-up and the reader's lead cancelled), {args.pairs} pairs per mode; ratio, ceiling and their quotient taken within each pair, "
           f"median (range), and the best recsm-run rate over the best bare one.\n")
     print("| mode | recsm-run frames/s | bare loop frames/s | ratio (range) | decoding + PNG, CPU ms a frame | ceiling 1 / (1 + share) "

@@ -10,8 +10,18 @@ import socket
 import time
 from pathlib import Path
 
-from recsm_export.extras import require_extra
+from recsm_export.extras import MissingExtraError, require_extra
 from recsm_export.errors import RunError
+
+
+def check_ray(address: str | None) -> None:
+    """RunError naming what is missing: the `ray` extra, or a Ray head at `address` (None: a local Ray)."""
+    try:
+        require_extra("ray", "many streams (--videos)")
+    except MissingExtraError as error:
+        raise RunError(str(error)) from error
+    if address is not None:
+        check_ray_address(address)
 
 
 def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
@@ -37,8 +47,7 @@ class RayWorkers:
             # Ray swaps 127.0.0.1 for a routable address unless it runs as a single-machine "cluster";
             # that switch is read from the environment when Ray is imported (and kept in ray_constants).
             os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
-        require_extra("ray", "many streams (--videos)")  # a MissingExtraError, a RuntimeError, naming the extra
-        import ray
+        import ray  # the extra checked by run_many (check_ray)
         from ray._private import ray_constants
 
         if request.ray_address is None:
@@ -60,14 +69,14 @@ class RayWorkers:
             raise RuntimeError(f"the local Ray came up on {self.address}, not on 127.0.0.1; start it yourself "
                                "(ray start --head --node-ip-address 127.0.0.1) and pass --ray-address")
         self.actor_class = ray.remote(num_cpus=1, max_concurrency=2, max_restarts=0)(StreamWorker)
-        self.runner_options = dataclasses.replace(request.runner, threads=threads).open_arguments()
-        self.output_options = {**vars(request.outputs), "max_frames": request.max_frames}
+        self.runner_options = dataclasses.replace(request.runner, threads=threads)
+        self.output_options, self.max_frames = request.outputs, request.max_frames
         self.bundle = str(Path(request.bundle).absolute())
 
     def start(self, stop, timeout_s: float = 300.0):
         """(actor, pid) of a ready worker (its sessions are created before it takes a stream), or
         (None, None) when `stop` was signalled while waiting. RuntimeError if it cannot start."""
-        actor = self.actor_class.remote(self.bundle, self.runner_options, self.output_options)
+        actor = self.actor_class.remote(self.bundle, self.runner_options, self.output_options, self.max_frames)
         ready_ref, deadline = actor.pid.remote(), time.monotonic() + timeout_s
         while stop.signal is None:
             ready, _ = self.ray.wait([ready_ref], timeout=0.5)

@@ -9,14 +9,16 @@ after the frame in flight is published whole, then the node is destroyed and rcl
 from __future__ import annotations
 
 import threading
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from recsm_export.camera.calibration import StereoCalibration
+from recsm_export.camera.rig import StereoCalibration
 from recsm_export.errors import RunError
-from recsm_export.runtime import BundleError, StreamRunner
+from recsm_export.runtime import StreamRunner
+from recsm_export.stream.job import open_runner
 from recsm_export.stream.reader import END, FrameReader
 from recsm_export.stream.signals import StopOnSignal
 from recsm_export.stream.sinks import FrameResult
@@ -49,15 +51,6 @@ class Once:
             self.log(message)
 
 
-def open_runner(options: NodeOptions) -> StreamRunner:
-    try:
-        return StreamRunner.open(options.bundle, **options.runner_options().open_arguments())
-    except BundleError as error:
-        raise RunError(f"bundle failed verification: {error}") from error
-    except (ValueError, RuntimeError, OSError) as error:
-        raise RunError(str(error)) from error
-
-
 def subscription_qos(options: NodeOptions):
     from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
@@ -81,6 +74,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
     node = rclpy.create_node(NODE_NAME)
     log = node.get_logger()
     sinks, executor, spinner = [], None, None
+    stack = ExitStack()  # the subscriptions, closed before the node goes
     try:
         try:
             parameters = NodeParameters(node, options)
@@ -89,7 +83,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
         options = parameters.options
         if not options.bundle:
             raise RunError("no bundle: give it as recsm-ros2 BUNDLE or the parameter bundle (--ros-args -p bundle:=DIR)")
-        runner = open_runner(options)
+        runner = open_runner(options.bundle, options.runner_options())
         stats = runner.stats
         log.info(f"bundle {options.bundle}: {stats.provider} ({stats.precision}), K={runner.k}, fit {options.fit}, "
                  f"threads {options.threads or 'default'}, confidence {'yes' if runner.has_confidence else 'no'}"
@@ -98,7 +92,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
         if options.min_confidence > 0 and not runner.has_confidence:
             say(f"min_confidence {options.min_confidence:g} needs a bundle with a confidence output; {options.bundle} has "
                 "none: every pixel is kept")
-        source = Ros2StereoSource(node, options, subscription_qos(options), say)
+        source = stack.enter_context(Ros2StereoSource(node, options, subscription_qos(options), say))  # subscribed
         sinks.append(Ros2Publishers(node, QoSProfile(depth=5), runner.has_confidence, options.points))
         if foxglove is not None:
             from recsm_export.extras import MissingExtraError
@@ -137,6 +131,7 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
             executor.shutdown(timeout_sec=1.0)
         if spinner is not None:
             spinner.join(1.0)
+        stack.close()
         node.destroy_node()
         rclpy.try_shutdown()
 
