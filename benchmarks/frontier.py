@@ -57,7 +57,8 @@ from recsm_export.export.budget.fit_timing import median, ratio_per_round
 from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
 from recsm_export.metrics import stereo as metrics
-from recsm_export.runtime.providers import CPU, SessionSettings, create_session, short_name, status
+from recsm_export.runtime.providers import CPU, SessionSettings, short_name, status
+from recsm_export.runtime.sessions import create_session
 
 OPENVINO = "OpenVINOExecutionProvider"
 PROJECT = Path(__file__).resolve().parents[1]

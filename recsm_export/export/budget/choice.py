@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from recsm_export.errors import ExportError
-from recsm_export.runtime.providers import CPU, SessionSettings, create_session, short_name
+from recsm_export.runtime.providers import CPU, SessionSettings, short_name
+from recsm_export.runtime.sessions import create_session
 
 from .candidates import Candidate, CandidateGraphs, build_graphs, candidates, default_sizes, parse_size
 from .fit_accuracy import clip_d1, closed_loop

@@ -10,7 +10,7 @@ import numpy as np
 from recsm.data.synthetic import StereoClip
 from recsm_export.metrics import stereo as metrics
 from recsm_export.runtime.frame_geometry import FrameGeometry
-from recsm_export.runtime.manifest import GraphOutputs
+from recsm_export.runtime.sessions import GraphOutputs
 
 
 def closed_loop(keyframe, step, clip: StereoClip, graph_size: tuple[int, int], multiple: int) -> tuple[np.ndarray, np.ndarray | None]:

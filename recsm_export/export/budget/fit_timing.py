@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 
 from recsm_export.runtime.frame_geometry import FrameGeometry
-from recsm_export.runtime.manifest import GraphOutputs
+from recsm_export.runtime.sessions import GraphOutputs
 from recsm_export.runtime.photometric import photometric_error
 
 
