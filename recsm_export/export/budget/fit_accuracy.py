@@ -10,26 +10,12 @@ import numpy as np
 from recsm.data.synthetic import StereoClip
 from recsm_export.metrics import stereo as metrics
 from recsm_export.runtime.frame_geometry import FrameGeometry
-from recsm_export.runtime.sessions import GraphOutputs
+from recsm_export.export.precision.accuracy_gate import closed_loop_on_sessions
 
 
 def closed_loop(keyframe, step, clip: StereoClip, graph_size: tuple[int, int], multiple: int) -> tuple[np.ndarray, np.ndarray | None]:
-    """(disparities [N, H, W], confidences [N, H, W] or None) at the clip's size."""
-    geometry = FrameGeometry([1, 3, *graph_size], multiple, "pad")
-    h, w = clip.left.shape[1:3]
-    placement = geometry.place(h, w)
-    key_inputs, key_outputs = [i.name for i in keyframe.get_inputs()], [o.name for o in keyframe.get_outputs()]
-    step_inputs, step_outputs = [i.name for i in step.get_inputs()], [o.name for o in step.get_outputs()]
-    shown, confidences, state = [], [], None
-    for left, right in zip(clip.left, clip.right):
-        l, r = geometry.image_to_graph(left, placement), geometry.image_to_graph(right, placement)
-        if state is None:
-            out = GraphOutputs.of(key_outputs, keyframe.run(None, dict(zip(key_inputs, (l, r)))))
-        else:
-            out = GraphOutputs.of(step_outputs, step.run(None, dict(zip(step_inputs, (l, r, state)))))
-        state = np.ascontiguousarray(out.state)
-        shown.append(geometry.disparity_from_graph(out.shown, placement, h, w))
-        confidences.append(None if out.confidence is None else geometry.confidence_from_graph(out.confidence, placement, h, w))
+    """(disparities [N, H, W], confidences [N, H, W] or None) at the clip's size, frames padded or scaled into the graph."""
+    shown, confidences = closed_loop_on_sessions(keyframe, step, clip, FrameGeometry([1, 3, *graph_size], multiple, "pad"))
     return np.stack(shown), (None if confidences[0] is None else np.stack(confidences))
 
 

@@ -65,7 +65,7 @@ class AccuracyFigures:
                 "synthetic_confidence_ause": rounded(self.synthetic_ause), "aloe_confidence_ause": rounded(self.aloe_ause)}
 
 
-def _closed_loop(keyframe, step, clip: StereoClip, geometry: FrameGeometry) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+def closed_loop_on_sessions(keyframe, step, clip: StereoClip, geometry: FrameGeometry) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
     """(predictions as shown, confidences or None) at the clip's size: keyframe session on frame 0, then the step
     session on its own state."""
     h, w = clip.left.shape[1:3]
@@ -101,13 +101,13 @@ def measure(keyframe, step, clips: GateClips, graph_height: int, graph_width: in
     geometry = FrameGeometry([1, 3, graph_height, graph_width], multiple, "pad")
     scores, shown, confident = [], [], []
     for clip in clips.synthetic:
-        predictions, confidences = _closed_loop(keyframe, step, clip, geometry)
+        predictions, confidences = closed_loop_on_sessions(keyframe, step, clip, geometry)
         scores += [metrics.d1(p, clip.disparity[t], clip.valid[t]) for t, p in enumerate(predictions) if t > 0]
         shown += predictions[1:]
         confident += confidences[1:]
     figures = AccuracyFigures(float(np.mean(scores)), None, _ause(shown, confident, clips.synthetic, 1))
     if clips.aloe is not None:
-        predictions, confidences = _closed_loop(keyframe, step, clips.aloe, geometry)
+        predictions, confidences = closed_loop_on_sessions(keyframe, step, clips.aloe, geometry)
         figures.aloe_d1 = float(np.mean([metrics.d1(p, clips.aloe.disparity[t], clips.aloe.valid[t]) for t, p in enumerate(predictions)]))
         figures.aloe_ause = _ause(predictions, confidences, [clips.aloe], 0)
     return figures
