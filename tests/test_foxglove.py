@@ -62,7 +62,7 @@ def client(port: int, out: Path, seconds: float, *flags):
 
 
 def test_a_foxglove_client_decodes_the_left_image_the_confidence_and_the_point_cloud(tiny_bundle, tmp_path):
-    frames, clip = frames_folder(tmp_path, 30)
+    frames, clip = frames_folder(tmp_path, 90)  # a viewer is sent at most 30 frames a second: enough of them to check
     port = free_port()
     viewer = client(port, tmp_path / "seen.json", 60)
     recsm_run(tiny_bundle.bundle, frames, tmp_path / "out", "--calib", str(tmp_path / "calib.json"), "--npy", "--confidence",
@@ -99,7 +99,7 @@ def test_a_foxglove_client_decodes_the_left_image_the_confidence_and_the_point_c
 
 
 def test_a_client_that_never_reads_does_not_slow_the_run(tmp_path):
-    frames, _ = frames_folder(tmp_path, 400)  # long enough that the server's start and its bounded stop are not the figure
+    frames, _ = frames_folder(tmp_path, 800)  # long enough that the server's start and its bounded stop are not the figure
     alone = recsm_run(SMALL_BUNDLE, frames, tmp_path / "alone", "--no-png", "--calib", str(tmp_path / "calib.json"))
     port = free_port()
     stalled = client(port, tmp_path / "stalled.json", 120, "--stall")
@@ -108,5 +108,5 @@ def test_a_client_that_never_reads_does_not_slow_the_run(tmp_path):
     stalled.kill()
     stalled.wait()
     print(f"fps alone {alone['fps']:.1f}, with a stalled Foxglove client {watched['fps']:.1f}")
-    assert watched["frames"] == alone["frames"] == 400
+    assert watched["frames"] == alone["frames"] == 800
     assert watched["fps"] > 0.7 * alone["fps"]  # within a shared machine's noise; a blocked pipeline would be far below

@@ -33,7 +33,7 @@ from .sinks import FrameResult, Sink, colorize
 DEFAULT_PORT = 8765  # Foxglove's own default
 BACKLOG = 8  # messages kept per client before its oldest are dropped
 MAX_RATE_HZ = 30.0  # a live view needs no more; the encoding it saves is the pipeline's CPU
-STOP_WAIT_S = 0.25  # how long the run's end waits for the last frame to go out and the server to stop
+STOP_WAIT_S = 0.1  # how long the run's end waits for the last frame to go out and the server to stop
 CHANNELS = {"left": "/recsm/left", "disparity": "/recsm/disparity", "confidence": "/recsm/confidence", "points": "/recsm/points"}
 
 

@@ -82,7 +82,13 @@ def choose(figures: list[CandidateFigures], budget_ms: float, frame_size: tuple[
                                 f"{best.candidate.name}, takes {ms:.1f} ms on {short_name(provider)} with {frame_size[0]}x"
                                 f"{frame_size[1]} frames scaled into it); nothing written")
     scored = [f for f in within if f.dev_d1 is not None and math.isfinite(f.dev_d1)] or within
-    return min(scored, key=lambda f: (f.dev_d1 if f.dev_d1 is not None and math.isfinite(f.dev_d1) else math.inf, f.fastest[1]))
+
+    def recorded(f: CandidateFigures) -> tuple[float, float]:
+        # By the figures as the manifest records them (to_dict's rounding), so the choice can be read back from it.
+        d1 = round(100 * f.dev_d1, 3) if f.dev_d1 is not None and math.isfinite(f.dev_d1) else math.inf
+        return d1, round(f.fastest[1], 2)
+
+    return min(scored, key=recorded)
 
 
 def candidate_list(options, multiple: int) -> list[Candidate]:
