@@ -11,8 +11,9 @@ where the upsampler and the recursion lag). The learned head (confidence.py) ran
 real ones worse than this map (docs/experiments.md, confidence-families), so this map is both the shipped
 confidence and the floor any learned design must beat on every held-out family of generated clips.
 
-Everything runs at full resolution on the graph's own inputs: a warp (two GatherElements), two separable box filters
-(AveragePool, border pixels averaged over the window's inside) and a few elementwise operations. The scales are
+Everything runs at full resolution on the graph's own inputs: a warp (two GatherElements on zero-padded views), one
+separable box filter of the scaled sum (AveragePool, border pixels averaged over the window's inside) and a few
+elementwise operations. The scales are
 either fixed (measured on generated calibration clips) or the frame's own means (`normalise="frame"`); the
 logit's scale and offset are Platt scaling, fitted on generated clips, so the probability means what it says.
 """
@@ -73,33 +74,51 @@ def box_filter(x: torch.Tensor, window: int) -> torch.Tensor:
 def warp_image_horizontal(image: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
     """warp.warp_horizontal's values (linear along the row, outside reads 0) for a few-channel image, by GatherElements
     along the width: at full resolution on 3 channels it runs in about 0.6x the time of the network's row gather, which
-    is laid out for feature maps of many channels (and needs two transposes of the image here)."""
+    is laid out for feature maps of many channels (and needs two transposes of the image here).
+
+    The image is padded with zero columns so that one index serves both neighbours and nothing outside the view needs
+    a mask: column c of the first padding is image column c - 2, of the second c - 1, and every match beyond the view
+    is clamped onto the zeros. The same values as masking, bit for bit, with one index tensor expanded instead of two.
+    """
     b, c, h, w = image.shape
     position = match_positions(disparity)
     left_column = torch.floor(position)
     weight = position - left_column
+    index = (left_column.clamp(-2, w) + 2).to(torch.int64).expand(b, c, h, w)
+    left_sample = torch.gather(F.pad(image, (2, 1)), 3, index)
+    right_sample = torch.gather(F.pad(image, (1, 2)), 3, index)
+    return left_sample * (1 - weight) + right_sample * weight
 
-    def sample(column: torch.Tensor) -> torch.Tensor:
-        inside = ((column >= 0) & (column <= w - 1)).to(image.dtype)
-        index = column.clamp(0, w - 1).to(torch.int64).expand(b, c, h, w)
-        return torch.gather(image, 3, index) * inside
 
-    return sample(left_column) * (1 - weight) + sample(left_column + 1) * weight
+def photometric_error(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """mean_c |left - right warped by disparity| [B, 1, H, W]; the channels summed by slices, which ONNX Runtime runs
+    in about a third of the time of a ReduceMean over a 3-channel axis."""
+    difference = (left - warp_image_horizontal(right, disparity)).abs()
+    total = difference[:, :1]
+    for channel in range(1, difference.shape[1]):
+        total = total + difference[:, channel:channel + 1]
+    return total * (1.0 / difference.shape[1])
+
+
+def disparity_gradient(disparity: torch.Tensor) -> torch.Tensor:
+    """|d(x+1) - d(x)| + |d(y+1) - d(y)| [B, 1, H, W], 0 across the last column and row."""
+    padded = F.pad(disparity, (0, 1, 0, 1), mode="replicate")
+    return (padded[:, :, :-1, 1:] - disparity).abs() + (padded[:, :, 1:, :-1] - disparity).abs()
 
 
 def analytic_terms(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(e, g) [B, 1, H, W]: left/right RGB 0..255, disparity [B, 1, H, W] px of the left view."""
-    photometric = (left - warp_image_horizontal(right, disparity)).abs().mean(dim=1, keepdim=True)
-    padded = F.pad(disparity, (0, 1, 0, 1), mode="replicate")
-    gradient = (padded[:, :, :-1, 1:] - disparity).abs() + (padded[:, :, 1:, :-1] - disparity).abs()
-    return box_filter(photometric, window), box_filter(gradient, window)
+    return box_filter(photometric_error(left, right, disparity), window), box_filter(disparity_gradient(disparity), window)
 
 
-def analytic_score(e: torch.Tensor, g: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
+def analytic_score(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
     if cfg.normalise == "frame":
         # The frame's own means (a tiny floor: a flat frame has no gradient at all)
+        e, g = analytic_terms(left, right, disparity, cfg.window)
         return e / e.mean(dim=(2, 3), keepdim=True).clamp_min(1e-3) + g / g.mean(dim=(2, 3), keepdim=True).clamp_min(1e-3)
-    return e / cfg.photometric_scale + g / cfg.gradient_scale
+    # The box filter is linear, so the scaled terms are added first and filtered once: half the pooling
+    scaled = photometric_error(left, right, disparity) * (1.0 / cfg.photometric_scale) + disparity_gradient(disparity) * (1.0 / cfg.gradient_scale)
+    return box_filter(scaled, cfg.window)
 
 
 def score_logit(score: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
@@ -108,5 +127,4 @@ def score_logit(score: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Ten
 
 def analytic_confidence(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
     """[B, 1, H, W] in 0..1: the probability that `disparity` is within KITTI's rule, by the map above."""
-    e, g = analytic_terms(left, right, disparity, cfg.window)
-    return torch.sigmoid(score_logit(analytic_score(e, g, cfg), cfg))
+    return torch.sigmoid(score_logit(analytic_score(left, right, disparity, cfg), cfg))
