@@ -1,6 +1,7 @@
 """The analytic confidence (recsm/model/analytic_confidence.py): the graph computes the map a numpy reference does,
 and the study that chooses the shipped confidence runs end to end."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -46,7 +47,8 @@ def reference_map(left, right, disparity, cfg: AnalyticConfidenceConfig) -> np.n
         score = e / e.mean() + g / g.mean()
     else:
         score = e / cfg.photometric_scale + g / cfg.gradient_scale
-    return 1 / (1 + np.exp(-(cfg.logit_offset + cfg.logit_scale * np.log(SCORE_FLOOR + score))))
+    log_score = np.log(SCORE_FLOOR + score)
+    return 1 / (1 + np.exp(-(cfg.logit_offset + cfg.logit_scale * log_score + cfg.frame_logit_scale * log_score.mean())))
 
 
 @pytest.fixture()
@@ -60,11 +62,11 @@ def frame():
     return left, right, disparity
 
 
-@pytest.mark.parametrize("normalise", ["fixed", "frame"])
-def test_the_torch_map_equals_the_numpy_reference(frame, normalise):
+@pytest.mark.parametrize("normalise, frame_logit_scale", [("fixed", 0.0), ("frame", 0.0), ("fixed", -0.6)])
+def test_the_torch_map_equals_the_numpy_reference(frame, normalise, frame_logit_scale):
     left, right, disparity = frame
     cfg = AnalyticConfidenceConfig(window=5, normalise=normalise, photometric_scale=6.0, gradient_scale=0.7, logit_scale=-1.3,
-                                   logit_offset=0.4)
+                                   logit_offset=0.4, frame_logit_scale=frame_logit_scale)
     as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a, np.float32)).permute(2, 0, 1)[None]
     got = analytic_confidence(as_tensor(left), as_tensor(right), torch.from_numpy(disparity.astype(np.float32))[None, None], cfg)
     np.testing.assert_allclose(got[0, 0].numpy(), reference_map(left, right, disparity.astype(np.float32), cfg), atol=2e-5)
@@ -72,7 +74,8 @@ def test_the_torch_map_equals_the_numpy_reference(frame, normalise):
 
 def test_the_step_graphs_confidence_is_the_analytic_map_of_its_disparity(tmp_path):
     """Exported as a bundle exports it: ONNX Runtime's confidence output is the reference map of its own disp output."""
-    analytic = AnalyticConfidenceConfig(window=7, photometric_scale=9.0, gradient_scale=1.5, logit_scale=-1.1, logit_offset=1.2)
+    analytic = AnalyticConfidenceConfig(window=7, photometric_scale=9.0, gradient_scale=1.5, logit_scale=-1.1, logit_offset=1.2,
+                                        frame_logit_scale=-0.4)
     torch.manual_seed(0)
     model = RecSM(RecSMConfig.preset("tiny", confidence_map="analytic", analytic=analytic)).eval()
     spec = step_spec(2).for_model(model)
@@ -126,6 +129,12 @@ def test_the_choosing_rule_runs_on_a_tiny_configuration(tmp_path):
         assert stored["learned_beats_analytic_on_every_family"][name] == beats
     assert (stored["choice"] == "analytic") == (not any(stored["learned_beats_analytic_on_every_family"].values()))
     AnalyticConfidenceConfig(**stored["analytic"]["chosen"])  # what it chose is a valid configuration
+    # Real ground truth scores occluded pixels and those outside the right view; the default set does too, from the
+    # same cached tables as the set of pixels seen in both views
+    visible = run_study(dataclasses.replace(cfg, pixels="visible", out=str(tmp_path / "visible")), log=lambda m: None)
+    assert all(report["families"][f]["pixels"] > visible["families"][f]["pixels"] for f in FAMILIES)
+    hidden = lambda study: sum(study["families"][f]["taxonomy"][c]["share_of_pixels"] for f in FAMILIES for c in ("occluded", "outside"))
+    assert hidden(report) > 2 * hidden(visible)
 
 
 HEAD_BUNDLE = Path(__file__).parent / "data" / "head-bundle"  # exported at f2f9800: its confidence is the learned head's
@@ -161,7 +170,9 @@ def test_the_study_ranks_the_analytic_map_most_confident_where_its_score_is_lowe
     e = rng.uniform(0, 40, 10_000).astype(np.float32)
     wrong = e > 30
     zeros = np.zeros_like(e)
-    table = PixelTable(wrong, zeros, e, zeros, e / e.mean(), zeros, zeros, np.zeros(e.size, np.int8))
+    everywhere = np.ones(e.size, bool)
+    table = PixelTable(wrong, zeros, e, zeros, e / e.mean(), zeros, zeros, np.zeros(e.size, np.int8), everywhere, everywhere,
+                       np.zeros(e.size, np.int32))
     assert analytic_ause(table, "fixed", (10.0, 1.0)) < 1e-3
     assert analytic_ause(table, "frame", (10.0, 1.0)) < 1e-3
 

@@ -5,8 +5,11 @@ So the candidates are judged family by family, each family a different way of ma
 design is adopted only where it beats the analytic map (model/analytic_confidence.py) on every one of them,
 fitted without the family it is judged on. Real clips never enter here: they accept or refuse the choice after.
 
-Per family the shipped network runs its clips closed loop at K; for the pixels with ground truth of frames 1..N-1
-are kept whether the shown disparity is wrong (KITTI's rule), the head's logit and the analytic map's two terms.
+Per family the shipped network runs its clips closed loop at K; for every pixel of frames 1..N-1 are kept whether
+the shown disparity is wrong (KITTI's rule), the head's logit and the analytic map's two terms, and whether it has
+ground truth and is seen in both views. The study scores every pixel with ground truth (`pixels="all"`, as real
+ground truth does: KITTI's disp_occ, the Aloe protocol), or only those seen in both views (`"visible"`, the
+generator's `valid`, which leaves out exactly the occluded and outside pixels the right view cannot confirm).
 The same pixels give the taxonomy of the wrong pixels: why they are wrong (outside the right view, occluded in it,
 at a depth edge, moving, textureless) and how photometrically visible each kind is.
 
@@ -45,6 +48,7 @@ FAMILIES = ("flying-photo", "road-procedural", "road-photo", "no-camera", "view-
 MISMATCHED_RIG = CameraSettings(view_gain_spread=0.35, colour_balance=0.2, gamma=(0.7, 1.4))
 CROWDED = FlyingSettings(min_objects=22, max_objects=34, max_disparity_fraction=0.34, bar_probability=0.3)
 SEED_OFFSET = 500  # dev seeds from here on: the head's held-out clips use the first ones
+PIXEL_SETS = ("all", "visible")
 CATEGORIES = ("outside", "occluded", "depth-edge", "moving", "textureless", "other")
 
 
@@ -60,6 +64,7 @@ class FamilyStudyConfig:
     width: int = 384
     k: int = 3
     window: int = 7
+    pixels: str = field(default="all", metadata={"help": "which pixels are scored: all (every pixel with ground truth) or visible (seen in both views)"})
     max_fit_pixels: int = 400_000
     threads: int = 2
     seed: int = 53
@@ -67,6 +72,8 @@ class FamilyStudyConfig:
     def __post_init__(self) -> None:
         if self.clips < 1 or self.calibration_clips < 1 or self.frames < 2:
             raise ValueError("need at least one dev clip and one calibration clip per family, and two frames per clip")
+        if self.pixels not in PIXEL_SETS:
+            raise ValueError(f"pixels must be one of {', '.join(PIXEL_SETS)}, got {self.pixels!r}")
 
 
 def family_clip(family: str, seed: int, cfg: FamilyStudyConfig, bank: TextureBank | None) -> StereoClip:
@@ -94,9 +101,9 @@ def dev_seeds(family: str, count: int) -> list[int]:
 
 @dataclass
 class PixelTable:
-    """The pixels with ground truth of a family's frames 1..N-1, one entry each."""
+    """Every pixel of a family's frames 1..N-1, one entry each."""
 
-    wrong: np.ndarray  # bool
+    wrong: np.ndarray  # bool; False without ground truth
     head_logit: np.ndarray
     photometric: np.ndarray  # e, 8-bit levels
     gradient: np.ndarray  # g, pixels
@@ -104,10 +111,22 @@ class PixelTable:
     gradient_frame: np.ndarray
     left_right: np.ndarray  # |d_left - d_right(x - d_left)| px, the mirrored pass's (runtime/left_right.py)
     category: np.ndarray  # index into CATEGORIES
+    has_truth: np.ndarray  # bool: a ground-truth disparity > 0
+    visible: np.ndarray  # bool: seen in both views (the generator's valid)
+    frame: np.ndarray  # int32, the frame the pixel is of: unique within a table
 
     @staticmethod
     def concatenate(tables: list["PixelTable"]) -> "PixelTable":
-        return PixelTable(*(np.concatenate([getattr(t, f.name) for t in tables]) for f in dataclasses.fields(PixelTable)))
+        offsets = np.cumsum([0] + [int(t.frame.max()) + 1 if t.frame.size else 0 for t in tables[:-1]])
+        columns = {f.name: np.concatenate([getattr(t, f.name) for t in tables]) for f in dataclasses.fields(PixelTable) if f.name != "frame"}
+        return PixelTable(**columns, frame=np.concatenate([t.frame + o for t, o in zip(tables, offsets)]).astype(np.int32))
+
+    def where(self, keep: np.ndarray) -> "PixelTable":
+        return PixelTable(*(getattr(self, f.name)[keep] for f in dataclasses.fields(PixelTable)))
+
+    def scored(self, pixels: str) -> np.ndarray:
+        """The pixels a study with this pixel set scores."""
+        return self.has_truth & self.visible if pixels == "visible" else self.has_truth
 
 
 def cached_table(path: Path, compute) -> PixelTable:
@@ -170,13 +189,16 @@ def clip_table(model, clip: StereoClip, cfg: FamilyStudyConfig) -> PixelTable:
             continue
         difference = left_right_difference(result.shown[0, 0].numpy(), mirrored.shown[0, 0].flip(-1).numpy())
         e, g = (t[0, 0].numpy() for t in analytic_terms(l, r, result.shown, cfg.window))
-        gt, valid = clip.disparity[index], clip.valid[index] & (clip.disparity[index] > 0)
+        gt = clip.disparity[index]
+        has_truth = gt > 0
         shown = result.shown[0, 0].numpy()
         p = result.confidence[0, 0].double().clamp(1e-7, 1 - 1e-7).numpy()
         logit = np.log(p / (1 - p))
         category = wrong_pixel_categories(left, gt, clip.disparity[index - 1])
         columns = [logit, e, g, e / max(e.mean(), 1e-3), g / max(g.mean(), 1e-3), difference]
-        tables.append(PixelTable(d1_ratio(shown, gt)[valid] > 1.0, *(c[valid].astype(np.float32) for c in columns), category[valid]))
+        wrong = has_truth & (d1_ratio(shown, np.where(has_truth, gt, 1.0)) > 1.0)
+        tables.append(PixelTable(wrong.ravel(), *(c.ravel().astype(np.float32) for c in columns), category.ravel(), has_truth.ravel(),
+                                 (clip.valid[index] & has_truth).ravel(), np.full(gt.size, index - 1, np.int32)))
     return PixelTable.concatenate(tables)
 
 
@@ -215,6 +237,11 @@ def log_score(table: PixelTable, normalise: str, scales: tuple[float, float]) ->
     return np.log(SCORE_FLOOR + score)
 
 
+def frame_mean(values: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Each pixel's frame's mean of `values` (over all the frame's pixels, as the graph's ReduceMean takes it)."""
+    return (np.bincount(frame, weights=values) / np.bincount(frame))[frame]
+
+
 def analytic_ause(table: PixelTable, normalise: str, scales: tuple[float, float]) -> float:
     """The analytic map's AUSE: a larger score is a less confident pixel."""
     return _ause(-log_score(table, normalise, scales), table.wrong)
@@ -249,16 +276,20 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     bank = TextureBank.load(cfg.texture_bank) if cfg.texture_bank else None
     calibration_seeds = iter(training_seeds(cfg.calibration_clips * len(FAMILIES), cfg.seed))
     out = Path(cfg.out)
-    cache = out / "cache" / f"{sha256_file(cfg.checkpoint)[:12]}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}_{cfg.height}x{cfg.width}_k{cfg.k}_w{cfg.window}"
-    dev, held = {}, {}
+    cache = out / "cache" / (f"{sha256_file(cfg.checkpoint)[:12]}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}_{cfg.height}x{cfg.width}"
+                             f"_k{cfg.k}_w{cfg.window}_every-pixel")
+    dev_all, held_all = {}, {}
     for family in FAMILIES:
         seeds = [next(calibration_seeds) for _ in range(cfg.calibration_clips)]
-        dev[family] = cached_table(cache / f"{family}-dev.npz", lambda: [clip_table(model, family_clip(family, s, cfg, bank), cfg)
-                                                                      for s in dev_seeds(family, cfg.clips)])
-        held[family] = cached_table(cache / f"{family}-calibration.npz", lambda: [clip_table(model, family_clip(family, s, cfg, bank), cfg)
-                                                                               for s in seeds])
-        log(f"{family}: {dev[family].wrong.size} dev pixels, D1 {100 * dev[family].wrong.mean():.2f} %")
-    calib = PixelTable.concatenate(list(held.values()))
+        dev_all[family] = cached_table(cache / f"{family}-dev.npz", lambda: [clip_table(model, family_clip(family, s, cfg, bank), cfg)
+                                                                          for s in dev_seeds(family, cfg.clips)])
+        held_all[family] = cached_table(cache / f"{family}-calibration.npz", lambda: [clip_table(model, family_clip(family, s, cfg, bank), cfg)
+                                                                                   for s in seeds])
+        scored = dev_all[family].scored(cfg.pixels)
+        log(f"{family}: {int(scored.sum())} dev pixels scored, D1 {100 * dev_all[family].wrong[scored].mean():.2f} %")
+    calib_all = PixelTable.concatenate(list(held_all.values()))
+    dev = {f: t.where(t.scored(cfg.pixels)) for f, t in dev_all.items()}
+    calib = calib_all.where(calib_all.scored(cfg.pixels))
     scales = (float(np.median(calib.photometric)), float(np.median(calib.gradient)))
     report = {"config": dataclasses.asdict(cfg), "scales": {"photometric": scales[0], "gradient": scales[1]}, "families": {}}
 
@@ -271,18 +302,42 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
                                "ause": {f: analytic_ause(dev[f], normalise, scales) for f in FAMILIES}}
         analytic[normalise]["mean_ause"] = float(np.mean(list(analytic[normalise]["ause"].values())))
     normalise = min(analytic, key=lambda n: analytic[n]["mean_ause"])
-    chosen = analytic[normalise]
-    analytic_cfg = AnalyticConfidenceConfig(window=cfg.window, normalise=normalise, photometric_scale=scales[0], gradient_scale=scales[1],
-                                            logit_scale=chosen["logit_scale"], logit_offset=chosen["logit_offset"])
 
-    def analytic_logit(table: PixelTable) -> np.ndarray:
-        return chosen["logit_offset"] + chosen["logit_scale"] * log_score(table, normalise, scales)
+    def frame_rate(table_all: PixelTable) -> np.ndarray:
+        """The frame's mean log score at each scored pixel, over every pixel of the frame (the graph's mean)."""
+        return frame_mean(log_score(table_all, normalise, scales), table_all.frame)[table_all.scored(cfg.pixels)]
 
-    def left_right_features(table: PixelTable) -> np.ndarray:
-        return np.stack([analytic_logit(table), np.log(LEFT_RIGHT_FLOOR + table.left_right)], axis=1)
+    rates = {f: frame_rate(t) for f, t in dev_all.items()}
+    calib_rate = frame_rate(calib_all)
 
+    # The calibration forms: Platt on the log score, or with the frame's mean log score beside it.
     sub = _subsample(calib.wrong.size, cfg.max_fit_pixels, cfg.seed)
-    left_right_weights = fit_logistic(left_right_features(calib)[sub], ~calib.wrong[sub])
+    w = fit_logistic(np.stack([log_score(calib, normalise, scales), calib_rate], axis=1)[sub], ~calib.wrong[sub])
+    forms = {"platt": (analytic[normalise]["logit_scale"], 0.0, analytic[normalise]["logit_offset"]),
+             "platt+frame": (float(w[0]), float(w[1]), float(w[2]))}
+
+    def form_logit(form: str, table: PixelTable, rate: np.ndarray) -> np.ndarray:
+        scale, frame_scale, offset = forms[form]
+        return offset + scale * log_score(table, normalise, scales) + frame_scale * rate
+
+    calibrations = {}
+    for form in forms:
+        logits = {f: form_logit(form, dev[f], rates[f]) for f in FAMILIES}
+        ece = {f: calibration(1 / (1 + np.exp(-logits[f])), ~dev[f].wrong).ece for f in FAMILIES}
+        ause = {f: _ause(logits[f], dev[f].wrong) for f in FAMILIES}
+        calibrations[form] = {"weights": forms[form], "ece": ece, "max_ece": max(ece.values()), "ause": ause,
+                              "mean_ause": float(np.mean(list(ause.values())))}
+    platt, with_frame = calibrations["platt"], calibrations["platt+frame"]
+    form = "platt+frame" if (with_frame["max_ece"] < platt["max_ece"] and with_frame["mean_ause"] <= platt["mean_ause"] + 0.001) else "platt"
+    chosen = calibrations[form]
+    scale, frame_scale, offset = forms[form]
+    analytic_cfg = AnalyticConfidenceConfig(window=cfg.window, normalise=normalise, photometric_scale=scales[0], gradient_scale=scales[1],
+                                            logit_scale=scale, logit_offset=offset, frame_logit_scale=frame_scale)
+
+    def left_right_features(table: PixelTable, rate: np.ndarray) -> np.ndarray:
+        return np.stack([form_logit(form, table, rate), np.log(LEFT_RIGHT_FLOOR + table.left_right)], axis=1)
+
+    left_right_weights = fit_logistic(left_right_features(calib, calib_rate)[sub], ~calib.wrong[sub])
     analytic_cfg = dataclasses.replace(analytic_cfg, left_right=tuple(float(v) for v in left_right_weights))
 
     learned = {"head": {}, "head+analytic": {}}
@@ -290,21 +345,22 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
         table = dev[family]
         learned["head"][family] = _ause(table.head_logit, table.wrong)
         others = PixelTable.concatenate([dev[f] for f in FAMILIES if f != family])
-        sub = _subsample(others.wrong.size, cfg.max_fit_pixels, cfg.seed)
-        w = fit_logistic(learned_features(others, scales)[sub], ~others.wrong[sub])
+        fit = _subsample(others.wrong.size, cfg.max_fit_pixels, cfg.seed)
+        w = fit_logistic(learned_features(others, scales)[fit], ~others.wrong[fit])
         learned["head+analytic"][family] = _ause(learned_features(table, scales) @ w[:-1], table.wrong)
-        probability = 1 / (1 + np.exp(-analytic_logit(table)))
-        left_right_logit = left_right_features(table) @ left_right_weights[:-1] + left_right_weights[-1]
+        left_right_logit = left_right_features(table, rates[family]) @ left_right_weights[:-1] + left_right_weights[-1]
         report["families"][family] = {
-            "pixels": int(table.wrong.size), "d1": float(table.wrong.mean()), "ece": calibration(probability, ~table.wrong).ece,
+            "pixels": int(table.wrong.size), "d1": float(table.wrong.mean()), "ece": chosen["ece"][family],
+            "ece_platt": platt["ece"][family], "ece_platt_frame": with_frame["ece"][family],
             "ece_left_right": calibration(1 / (1 + np.exp(-left_right_logit)), ~table.wrong).ece,
             "ause": {"analytic-fixed": analytic["fixed"]["ause"][family], "analytic-frame": analytic["frame"]["ause"][family],
-                     "head": learned["head"][family], "head+analytic": learned["head+analytic"][family],
+                     "analytic": chosen["ause"][family], "head": learned["head"][family], "head+analytic": learned["head+analytic"][family],
                      "left-right": _ause(left_right_logit, table.wrong)},
             "taxonomy": taxonomy(table)}
     beats = {name: all(values[f] < chosen["ause"][f] for f in FAMILIES) for name, values in learned.items()}
     winners = [name for name, ok in beats.items() if ok]
-    report["analytic"] = {"variants": analytic, "chosen": dataclasses.asdict(analytic_cfg)}  # left-right: opt-in, never the choice
+    report["analytic"] = {"variants": analytic, "calibrations": calibrations, "calibration": form,
+                          "chosen": dataclasses.asdict(analytic_cfg)}  # left-right: opt-in, never the choice
     report["learned_beats_analytic_on_every_family"] = beats
     report["choice"] = min(winners, key=lambda n: np.mean(list(learned[n].values()))) if winners else "analytic"
     out.mkdir(parents=True, exist_ok=True)
@@ -315,15 +371,16 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
 
 
 def render_report(report: dict) -> str:
-    names = ("analytic-fixed", "analytic-frame", "head", "head+analytic", "left-right")
+    names = ("analytic-fixed", "analytic-frame", "analytic", "head", "head+analytic", "left-right")
     lines = ["# Confidence by held-out family of generated clips", "",
-             f"Rule: docs/experiments.md, confidence-families. Choice: **{report['choice']}**; the analytic map normalised "
-             f"{report['analytic']['chosen']['normalise']!r}.", "",
-             "| family | pixels | D1 % | " + " | ".join(f"AUSE {n}" for n in names) + " | ECE analytic | ECE left-right |",
-             "|---|---:|---:|" + "---:|" * len(names) + "---:|---:|"]
+             f"Rule: docs/experiments.md, confidence-families(-all-pixels). Pixels scored: {report['config']['pixels']}. "
+             f"Choice: **{report['choice']}**; the analytic map normalised {report['analytic']['chosen']['normalise']!r}, "
+             f"calibrated by {report['analytic']['calibration']!r} (analytic: the map as it ships, with that calibration).", "",
+             "| family | pixels | D1 % | " + " | ".join(f"AUSE {n}" for n in names) + " | ECE platt | ECE platt+frame | ECE left-right |",
+             "|---|---:|---:|" + "---:|" * len(names) + "---:|---:|---:|"]
     for family, row in report["families"].items():
         lines.append(f"| {family} | {row['pixels']} | {100 * row['d1']:.2f} | " + " | ".join(f"{row['ause'][n]:.4f}" for n in names)
-                     + f" | {row['ece']:.4f} | {row['ece_left_right']:.4f} |")
+                     + f" | {row['ece_platt']:.4f} | {row['ece_platt_frame']:.4f} | {row['ece_left_right']:.4f} |")
     lines += ["", "## Why the wrong pixels are wrong (share of the wrong pixels; their mean photometric error e, 8-bit levels)", "",
               "| family | " + " | ".join(CATEGORIES) + " | e of wrong / e of correct |", "|---|" + "---:|" * (len(CATEGORIES) + 1)]
     for family, row in report["families"].items():

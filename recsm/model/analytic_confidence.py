@@ -3,7 +3,8 @@
     e = box(mean_c |left - right warped by d|)      the photometric error, 8-bit levels
     g = box(|d(x+1) - d(x)| + |d(y+1) - d(y)|)      the disparity's gradient magnitude, pixels
     score = e / photometric_scale + g / gradient_scale
-    confidence = sigmoid(logit_offset + logit_scale * log(SCORE_FLOOR + score))
+    confidence = sigmoid(logit_offset + logit_scale * log(SCORE_FLOOR + score)
+                         [+ frame_logit_scale * the frame's mean of log(SCORE_FLOOR + score)])
 
 On real video the wrong pixels of a recursive estimate are where the right view disagrees (a wrong match,
 an occlusion, a match outside the view: the warp reads 0 there) or where the disparity jumps (depth edges,
@@ -38,6 +39,9 @@ class AnalyticConfidenceConfig:
     gradient_scale: float = 1.0  # pixels
     logit_scale: float = -1.0  # Platt scaling of log(SCORE_FLOOR + score)
     logit_offset: float = 1.0
+    # The frame's base rate: the logit also moves by this times the frame's mean of log(SCORE_FLOOR + score), so a
+    # frame that matches worse overall is less confident everywhere (0: Platt scaling alone)
+    frame_logit_scale: float = 0.0
     # The opt-in left-right mode's logistic weights (recsm_export/runtime/left_right.py), fitted beside the map; the
     # graphs never use them: the runtime reads them from the manifest. None: not fitted.
     left_right: tuple[float, float, float] | None = None
@@ -122,7 +126,11 @@ def analytic_score(left: torch.Tensor, right: torch.Tensor, disparity: torch.Ten
 
 
 def score_logit(score: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
-    return cfg.logit_offset + cfg.logit_scale * torch.log(SCORE_FLOOR + score)
+    log_score = torch.log(SCORE_FLOOR + score)
+    logit = cfg.logit_offset + cfg.logit_scale * log_score
+    if cfg.frame_logit_scale:
+        logit = logit + cfg.frame_logit_scale * log_score.mean(dim=(2, 3), keepdim=True)
+    return logit
 
 
 def analytic_confidence(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
