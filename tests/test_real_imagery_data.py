@@ -9,7 +9,7 @@ import pytest
 
 from recsm.data import texture_bank
 from recsm.data.aloe import CLIP_FRAMES, CLIP_HEIGHT, CLIP_WIDTH, aloe_clip, find_aloe, video_from_pair
-from recsm.data.camera import CameraSettings, ViewSensor, capture, draw_rig
+from recsm.data.sensor_effects import CameraSettings, ViewSensor, capture, draw_rig
 from recsm.data.flying import FlyingSettings, generate_flying_clip
 from recsm.data.texture_bank import EvaluationViewError, TextureBank, build_texture_bank, check_not_evaluation_view
 from recsm.training.synthetic_source import DataMix, SyntheticSource

@@ -40,7 +40,7 @@ def run(
     else:
         raise typer.BadParameter(f"unknown generator {generator!r}; use 'flying' or 'road'")
     if camera_effects:
-        from recsm.data.camera import seen_by_rig
+        from recsm.data.sensor_effects import seen_by_rig
 
         clip = seen_by_rig(clip)
     write_clip_folders(clip, out, images=images)

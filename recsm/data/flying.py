@@ -17,7 +17,7 @@ both views show the same texel there. The left view evaluates each surface at it
 right view solves x_l - d(x_l, y) = x_r for x_l by Newton's method (slopes are bounded below 1, so
 the root is unique) and keeps, per pixel, the surface of largest disparity. `disparity` is the
 left view's nearest surface; `valid` marks pixels seen in both views (inside the right image at
-x - d, and the same surface there). No camera effect is applied here: `camera.py` adds them per
+x - d, and the same surface there). No sensor effect is applied here: `sensor_effects.py` adds them per
 view at training time, so the ground truth stays exact.
 """
 

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from recsm.data.camera import CameraSettings, seen_by_rig
+from recsm.data.sensor_effects import CameraSettings, seen_by_rig
 from recsm.data.flying import FlyingSettings, generate_flying_clip
 from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, StereoClip, generate_clip
 from recsm.data.texture_bank import TextureBank

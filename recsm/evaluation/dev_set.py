@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from recsm.data.camera import seen_by_rig
+from recsm.data.sensor_effects import seen_by_rig
 from recsm.data.flying import generate_flying_clip
 from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, StereoClip, generate_clip
 from recsm.data.texture_bank import TextureBank

@@ -2,7 +2,7 @@
 
 The pool mixes the road-scene generator (`data/synthetic.py`) with the flying-objects generator
 (`data/flying.py`, real photographs as textures) as `DataMix` says. At sampling time each
-sequence gets a stereo rig of its own (`data/camera.py`: per-view exposure, colour, blur,
+sequence gets a stereo rig of its own (`data/sensor_effects.py`: per-view exposure, colour, blur,
 vignetting, noise, JPEG) and a share of sequences repeat one frame (a still scene, where only the
 sensor noise changes), so the recursion learns to settle instead of flicker.
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from recsm.data.camera import capture, draw_rig
+from recsm.data.sensor_effects import capture, draw_rig
 from recsm.data.synthetic import StereoClip, generate_clip, is_held_out_seed
 
 _BANKS: dict[str, object] = {}  # texture banks loaded once per (worker) process

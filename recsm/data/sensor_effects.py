@@ -1,4 +1,4 @@
-"""Camera realism for training views: what makes two real cameras of a rig differ.
+"""Sensor effects for training views: what makes the two cameras of a rig record a scene differently.
 
 Each view of a sequence gets its own sensor (drawn once per sequence, so it is stable over time as
 a real camera is): defocus blur, vignetting about an off-centre point, exposure and per-channel
