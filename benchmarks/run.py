@@ -238,7 +238,7 @@ def stream_figures(bundle: Path, video: Path, threads: int, memory_frames: int, 
     disparities = model_disparities(bundle, frames, k, threads)
     cores = threads or os.cpu_count() or 1
     throughput = paired_throughput(bundle, manifest, video, frames, disparities, k, threads, cores, pairs, {})
-    at_50, at_n = memory_growth(bundle, frames, k, memory_frames, threads)
+    at_50, at_n = memory_growth(bundle, video, k, memory_frames, threads)
     return {"bundle": str(bundle), "k": k, **{key: value for key, value in throughput.items() if key != "rows"},
             "rss_after_50_mb": at_50, "rss_after_n_mb": at_n, "memory_frames": memory_frames, "growth_mb": at_n - at_50}
 

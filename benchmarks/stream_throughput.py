@@ -1,5 +1,5 @@
 """End-to-end recsm-run frames/s beside a bare loop of session.run on the same bundle and frames,
-and the resident memory of one StreamRunner stream after 50 and after N frames. Not a test:
+and the resident memory of one StreamRunner stream after 50 and after N frames, in a process of its own. Not a test:
 
     python benchmarks/stream_throughput.py bundle/ [--video artifacts/sample/stereo.mkv] [--memory-frames 1000]
 
@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import resource
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -198,7 +200,9 @@ def model_disparities(bundle: Path, frames: list, k: int, threads: int, provider
     return [runner.step(left, right) for left, right in frames]
 
 
-def memory_growth(bundle: Path, frames: list, k: int, total: int, threads: int) -> tuple[float, float]:
+def stream_memory(bundle: Path, video: Path, k: int, total: int, threads: int) -> tuple[float, float]:
+    """This process's RSS (MB) after 50 and after `total` steps of one StreamRunner over the video's frames (repeated)."""
+    frames = [(record.left, record.right) for record in read_all(video)]
     runner = StreamRunner.open(bundle, k=k, providers=["CPUExecutionProvider"], threads=threads)
     at_50 = None
     for i in range(total):
@@ -207,6 +211,15 @@ def memory_growth(bundle: Path, frames: list, k: int, total: int, threads: int) 
         if i + 1 == 50:
             at_50 = rss_mb()
     return at_50, rss_mb()
+
+
+def memory_growth(bundle: Path, video: Path, k: int, total: int, threads: int) -> tuple[float, float]:
+    """`stream_memory` in a fresh process: one stream's memory. In the benchmark's own process the runs before it leave
+    memory freed but kept by the allocator (400-460 MB at 384x1248 after the paired runs, no session or runner alive,
+    given back by malloc_trim), which read as the stream's: 722-890 MB after 50 frames where a fresh process has 680,
+    a different amount each run of the same code."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(stream_memory, bundle, video, k, total, threads).result()
 
 
 def main() -> None:
@@ -230,7 +243,7 @@ def main() -> None:
                                      args.pairs, options, args.provider) for name, options in MODES.items()}
     own_ms = runner_ms(manifest, frames, k)
     bare_fps = modes["--no-png"]["bare_fps"]
-    at_50, at_n = memory_growth(args.bundle, frames, k, args.memory_frames, args.threads)
+    at_50, at_n = memory_growth(args.bundle, args.video, k, args.memory_frames, args.threads)
     h, w = frames[0][0].shape[:2]
     result = {
         "bundle": portable(args.bundle), "video": portable(args.video), "frames": len(frames), "frame_size": [h, w], "k": k, "cpu": cpu_name(),
