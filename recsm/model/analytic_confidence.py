@@ -47,7 +47,7 @@ class AnalyticConfidenceConfig:
     left_right: tuple[float, float, float] | None = None
     # The keyframe policy's confidence drop for this map (runtime/keyframe_policy.py), derived on generated dev clips
     # by the lost-track-signal rule (docs/experiments.md, confidence-drop); the runtime reads it from the manifest.
-    lost_track_drop: float = 1.008
+    lost_track_drop: float = 1.009
 
     def __post_init__(self) -> None:
         if not isinstance(self.window, int) or self.window < 1 or self.window % 2 == 0:

@@ -12,8 +12,9 @@ the keyframe divided by `confidence_drop` is lost track too. The drop is derived
 generated dev clips, by one rule (docs/experiments.md, lost-track-signal and confidence-drop): 24 clips cut from one
 dev clip to another, 24 uncut, the threshold with as many false triggers on the uncut frames as the error rule. For
 the learned head 1.065 (its error rule found 5 of 24 cuts, the confidence 23 at the same 4 false triggers in 336
-uncut frames, and a re-seed at a cut lowered D1 over the next 8 frames from 41 to 27 %); for the analytic map 1.008
-(the error rule 4 cuts at 17 false triggers, the confidence drop 17 cuts at 17; AUC 0.83 against 0.50). A bundle's
+uncut frames, and a re-seed at a cut lowered D1 over the next 8 frames from 41 to 27 %); for the analytic map with
+the shipped constants 1.009 (the error rule 4 cuts at 17 false triggers, the confidence drop 17 cuts at 17; AUC 0.84
+against 0.50). A bundle's
 model config records the analytic map's (`analytic.lost_track_drop`); others take the head's.
 """
 
