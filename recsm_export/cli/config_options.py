@@ -5,7 +5,8 @@ other typer.Option setting (metavar, min, ...); `flags` names the option's spell
 name (`("--png/--no-png",)`, or `("--overwrite",)` for a flag without a `--no-` form), `argument=True` makes the
 field a positional argument (required when it has no default), `panel` the --help panel it is listed in (a nested
 group's panel stands for its fields that name none), `"cli": False` keeps it off the command line (the config's
-default stands).
+default stands). `live` (a running process takes a change) and `choices` (the values `__post_init__` takes) are for
+recsm-ros2's parameters (ros2/options.py), no command line's concern.
 
 A field whose type is itself a dataclass is a group: its fields are options too, and the group is made from them. A
 group `X | None` is None unless its field marked `enables=True` is given (`--out-bag PATH` makes a BagOutput of
@@ -130,7 +131,7 @@ class _Group:
 
     def _declare(self, f: dataclasses.Field, panel: str | None) -> None:
         settings = {k: v for k, v in f.metadata.items() if k not in ("flags", "argument", "cli", "panel", "enables", "comma_list",
-                                                                        "one_stream")}
+                                                                        "one_stream", "live", "choices")}
         flags, argument = f.metadata.get("flags", ()), f.metadata.get("argument", False)
         typer_type, is_repeatable = option_type(self.hints[f.name])
         if not argument:

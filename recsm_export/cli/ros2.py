@@ -47,7 +47,7 @@ def run(command: Ros2Command) -> None:
     from recsm_export.ros2.options import NodeOptions
 
     try:
-        code = run_node(NodeOptions(bundle=str(command.bundle or "")), command.foxglove, _ros_args)
+        code = run_node(NodeOptions(bundle=str(command.bundle) if command.bundle else None), command.foxglove, _ros_args)
     except (RunError, OSError, ValueError) as error:
         fail(str(error))
     raise typer.Exit(code)

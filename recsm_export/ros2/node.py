@@ -83,10 +83,10 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
         options = parameters.options
         if not options.bundle:
             raise RunError("no bundle: give it as recsm-ros2 BUNDLE or the parameter bundle (--ros-args -p bundle:=DIR)")
-        runner = open_runner(options.bundle, options.runner_options())
+        runner = open_runner(options.bundle, options.runner)
         stats = runner.stats
-        log.info(f"bundle {options.bundle}: {stats.provider} ({stats.precision}), K={runner.k}, fit {options.fit}, "
-                 f"threads {options.threads or 'default'}, confidence {'yes' if runner.has_confidence else 'no'}"
+        log.info(f"bundle {options.bundle}: {stats.provider} ({stats.precision}), K={runner.k}, fit {options.runner.fit}, "
+                 f"threads {options.runner.threads or 'default'}, confidence {'yes' if runner.has_confidence else 'no'}"
                  + (f"; {stats.fallback}" if stats.fallback else ""))
         say = Once(log.info)
         if options.min_confidence > 0 and not runner.has_confidence:
@@ -154,10 +154,10 @@ def _loop(node, runner: StreamRunner, source, sinks, parameters, log) -> dict:
                 changed = parameters.pending()
                 if changed is not None:
                     options = changed
-                    runner.policy.every = options.keyframe_every or None
+                    runner.policy.every = options.runner.keyframe_every
                     source.set_slop(options.slop)
                     log.info(f"parameters now: min_confidence {options.min_confidence:g}, keyframe_every "
-                             f"{options.keyframe_every}, slop {options.slop:g} s, max_stamp_gap {options.max_stamp_gap:g} s, "
+                             f"{options.runner.keyframe_every or 'when needed'}, slop {options.slop:g} s, max_stamp_gap {options.max_stamp_gap:g} s, "
                              f"status_every {options.status_every}")
                 reason = continuity.check(record, options.max_stamp_gap)
                 if reason is not None:

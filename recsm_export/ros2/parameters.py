@@ -1,5 +1,10 @@
-"""NodeOptions as ROS parameters: each field declared under its own name (the command line's BUNDLE as the default
-of `bundle`, any `--ros-args -p` or parameter file above it), and one callback that takes or refuses every change.
+"""NodeOptions as ROS parameters: each setting (options.py: a field of NodeOptions, RunnerOptions or OutputOptions)
+declared under its field's name with its field's default and help (the descriptor's description, its range the
+descriptor's additional constraints), the command line's BUNDLE as the default of `bundle`, any `--ros-args -p` or
+parameter file above it; and one callback that takes or refuses every change.
+
+A field whose default is None is declared with its type and no value (ROS's "not set"); a float takes an integer
+too (`-p slop:=0`); a comma-separated string is a tuple field's value (`providers:=openvino,cpu`).
 
 A value is refused with the reason NodeOptions gives (a number out of range, a choice not among the choices); a
 setting that is read when the node starts is refused on a running node with "restart the node"; a change that is
@@ -8,17 +13,41 @@ taken is picked up by the node's loop before its next frame (`pending`).
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
+from rclpy.parameter import Parameter
 
-from .options import NodeOptions
+from .options import SETTINGS, BY_NAME, NodeOptions, Setting
+
+ROS_TYPES = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER, float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
 
 
 class ParameterError(ValueError):
     """A parameter the node cannot start with; the message names it and says why."""
+
+
+def ros_value(setting: Setting, value):
+    """A field's value as its parameter holds it (None: not set)."""
+    if setting.comma_list and value is not None:
+        return ",".join(value)
+    return value
+
+
+def field_value(setting: Setting, value):
+    """A parameter's value as its field takes it, or a TypeError saying what the parameter takes."""
+    if value is None:
+        if setting.optional:
+            return None
+        raise TypeError(f"{setting.name} takes a {setting.type.__name__}, got no value")
+    if setting.type is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, setting.type) or (setting.type is not bool and isinstance(value, bool)):
+        raise TypeError(f"{setting.name} takes a {setting.type.__name__}, got {value!r}")
+    if setting.comma_list:
+        return tuple(item.strip() for item in value.split(",") if item.strip()) or None
+    return value
 
 
 class NodeParameters:
@@ -28,17 +57,19 @@ class NodeParameters:
         self._lock = threading.Lock()
         self._pending: NodeOptions | None = None
         node.add_on_set_parameters_callback(self._on_set)
-        for field in dataclasses.fields(NodeOptions):
-            value = getattr(defaults, field.name)
+        for setting in SETTINGS:
+            value = ros_value(setting, defaults.value(setting.name))
             # floats take integers too (-p slop:=0): typed dynamically, checked by the callback
-            descriptor = ParameterDescriptor(description=field.metadata["help"], dynamic_typing=isinstance(value, float),
-                                             read_only=False)
+            dynamic = setting.type is float
+            descriptor = ParameterDescriptor(description=setting.help, additional_constraints=setting.constraints,
+                                             dynamic_typing=dynamic, read_only=False)
             try:
-                node.declare_parameter(field.name, value, descriptor)
+                node.declare_parameter(setting.name, ROS_TYPES[setting.type] if value is None and not dynamic else value,
+                                       descriptor)
             except InvalidParameterValueException as error:
-                raise ParameterError(f"parameter {field.name}: {_reason(error)}") from None
+                raise ParameterError(f"parameter {setting.name}: {_reason(error)}") from None
             except (InvalidParameterTypeException, ParameterException) as error:
-                raise ParameterError(f"parameter {field.name}: takes a {type(value).__name__} "
+                raise ParameterError(f"parameter {setting.name}: takes a {setting.type.__name__} "
                                      f"({type(error).__name__}: {error})") from None
         self.started = True
 
@@ -47,20 +78,19 @@ class NodeParameters:
             current = self._pending or self.options
             changes = {}
             for parameter in parameters:
-                name, value = parameter.name, parameter.value
-                if name not in current.values():
+                setting = BY_NAME.get(parameter.name)
+                if setting is None:
                     continue  # the node's own (use_sim_time, ...)
-                expected = type(getattr(current, name))
-                if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                    value = float(value)
-                if not isinstance(value, expected) or (expected is not bool and isinstance(value, bool)):
-                    return SetParametersResult(successful=False, reason=f"{name} takes a {expected.__name__}, got {value!r}")
-                if self.started and not NodeOptions.live(name) and value != getattr(current, name):
-                    return SetParametersResult(successful=False, reason=f"{name} is read when the node starts: restart the node "
-                                                                        "to change it")
-                changes[name] = value
+                try:
+                    value = field_value(setting, parameter.value)
+                except TypeError as error:
+                    return SetParametersResult(successful=False, reason=str(error))
+                if self.started and not setting.live and value != current.value(setting.name):
+                    return SetParametersResult(successful=False, reason=f"{setting.name} is read when the node starts: "
+                                                                        "restart the node to change it")
+                changes[setting.name] = value
             try:
-                candidate = dataclasses.replace(current, **changes)
+                candidate = current.replace(**changes)
             except ValueError as error:
                 return SetParametersResult(successful=False, reason=str(error))
             if self.started:

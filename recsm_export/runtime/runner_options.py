@@ -41,10 +41,12 @@ class RunnerOptions:
     k: int | None = option(None, "SCS count (default: the largest in the bundle)", "--k", min=1)
     precision: str | None = option(None, "the bundle's precision variant to run, e.g. int8 or bf16 (default: the fastest "
                                    "validated one usable here)", "--precision")
-    keyframe_every: int | None = option(None, "re-seed through the keyframe graph every N frames", "--keyframe-every", min=1)
+    # live: a running runner takes a change (its policy's `every`): recsm-ros2's parameter is set on a running node
+    keyframe_every: int | None = option(None, "re-seed through the keyframe graph every N frames (default: only when "
+                                        "needed)", "--keyframe-every", min=1, live=True)
     threads: int = option(0, "ONNX Runtime intra-op threads (0: default)", "--threads", min=0)
     fit: str = option("pad", "frames smaller than the bundle: 'pad' them, or 'scale' them up to fill it (disparities "
-                      "scale too: better for far scenes, worse for near ones)", "--fit")
+                      "scale too: better for far scenes, worse for near ones)", "--fit", choices=FITS)
     left_right: bool = option(False, "the confidence from a second, mirrored pass of the bundle per frame (left-right "
                               "agreement, left_right.py): about twice the time per frame", "--left-right", panel="Confidence")
     # The keyframe policy's "lost track" thresholds (keyframe_policy.py): an application's, not a command's.
