@@ -6,7 +6,12 @@ what recsm-ros2 sees on a robot, and what a consumer of its topics receives.
 PLAN.json: {"frames": "frames.npz" (left_N / right_N arrays, RGB uint8), "plan": [{"left": "left_0", "right":
 "right_0" or null, "info": true, "shift_ns": 0}, ...], "rig": {"fx", "cx", "cy", "baseline"}, "transport": "raw" or
 "compressed", "encoding": "rgb8" / "bgr8" / "mono8", "qos": "sensor_data" or "reliable", "rate": fps, "lockstep": wait for
-each frame's disparity before the next, "settle_s": how long to record after the last frame, "namespace": ""}
+each frame's disparity before the next, "settle_s": how long to record after the last frame, "namespace": "", "keep":
+false to record only when each output arrived (not its pixels: a benchmark's consumer), "node": the node's name}
+
+A frame of the plan may also carry "set_parameters": {name: value} (set on the node through its set_parameters
+service before the frame is sent, atomically, the answer awaited) and "get_parameters": [name, ...] (read after):
+each answer goes to the report's "parameters", with the frame it came before.
 
 Each frame is stamped as a camera stamps it, with the time it is sent (plus its shift_ns: a stream that jumps). It
 publishes left/image_rect and right/image_rect (or their /compressed) with left/camera_info and right/camera_info,
@@ -23,7 +28,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import rclpy
+from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from stereo_msgs.msg import DisparityImage
@@ -44,7 +51,9 @@ def float_image(message: Image) -> np.ndarray:
 class Peer:
     def __init__(self, plan: dict):
         self.plan = plan
-        self.frames = np.load(Path(plan["frames"]))
+        with np.load(Path(plan["frames"])) as frames:
+            self.frames = {key: frames[key] for key in frames.files}  # read once: sending is the peer's only work
+        self.keep = plan.get("keep", True)
         self.node = rclpy.create_node("camera_peer", namespace=plan.get("namespace", ""))
         qos = qos_profile_sensor_data if plan["qos"] == "sensor_data" else QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         compressed = plan["transport"] == "compressed"
@@ -60,22 +69,48 @@ class Peer:
             self.node.create_subscription(Image, "confidence", lambda m: self.on_image("confidence", m), reliable),
             self.node.create_subscription(Image, "depth", lambda m: self.on_image("depth", m), reliable),
             self.node.create_subscription(PointCloud2, "points2", self.on_points, reliable)]
+        node = plan.get("node", "recsm_stereo")
+        self.set_client = self.node.create_client(SetParameters, f"{node}/set_parameters")
+        self.get_client = self.node.create_client(GetParameters, f"{node}/get_parameters")
+        self.parameters = []
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
 
     def on_disparity(self, message: DisparityImage) -> None:
-        stamp = stamp_of(message.header)
-        self.received["disparity"][stamp] = float_image(message.image)
+        stamp, now = stamp_of(message.header), time.time_ns()
+        self.received["disparity"][stamp] = float_image(message.image) if self.keep else None
         self.meta[stamp] = {"f": message.f, "t": message.t, "min_disparity": message.min_disparity,
-                            "frame_id": message.header.frame_id, "received_ns": time.time_ns()}
+                            "frame_id": message.header.frame_id, "received_ns": now}
 
     def on_image(self, name: str, message: Image) -> None:
-        self.received[name][stamp_of(message.header)] = float_image(message)
+        self.received[name][stamp_of(message.header)] = float_image(message) if self.keep else None
 
     def on_points(self, message: PointCloud2) -> None:
         names = [f.name for f in message.fields]
         assert names == ["x", "y", "z", "rgb"] and message.point_step == 16, (names, message.point_step)
-        self.received["points2"][stamp_of(message.header)] = np.frombuffer(bytes(message.data), POINT_ROWS).copy()
+        rows = np.frombuffer(bytes(message.data), POINT_ROWS).copy() if self.keep else None
+        self.received["points2"][stamp_of(message.header)] = rows
+
+    def call(self, client, request, timeout: float = 10.0):
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise SystemExit(f"the node's {client.srv_name} service never appeared within {timeout:g} s")
+        future = client.call_async(request)
+        if not self.spin_for(timeout, future.done):
+            raise SystemExit(f"{client.srv_name} did not answer within {timeout:g} s")
+        return future.result()
+
+    def set_parameters(self, frame: int, values: dict) -> None:
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()
+                                                    for name, value in values.items()])
+        results = self.call(self.set_client, request).results
+        for (name, value), result in zip(values.items(), results):
+            self.parameters.append({"frame": frame, "set": name, "value": value, "successful": result.successful,
+                                    "reason": result.reason})
+
+    def get_parameters(self, frame: int, names: list) -> None:
+        values = self.call(self.get_client, GetParameters.Request(names=names)).values
+        for name, value in zip(names, values):
+            self.parameters.append({"frame": frame, "get": name, "value": parameter_value_to_python(value)})
 
     def spin_for(self, seconds: float, until=None) -> bool:
         end = time.monotonic() + seconds
@@ -125,6 +160,10 @@ class Peer:
         sent = []
         started = time.monotonic()
         for i, frame in enumerate(self.plan["plan"]):
+            if frame.get("set_parameters"):
+                self.set_parameters(i, frame["set_parameters"])
+            if frame.get("get_parameters"):
+                self.get_parameters(i, frame["get_parameters"])
             due = started + i * period
             self.spin_for(max(0.0, due - time.monotonic()))
             stamp = time.time_ns() + frame.get("shift_ns", 0)
@@ -140,7 +179,7 @@ class Peer:
             if self.plan["lockstep"] and frame["right"] is not None:
                 self.spin_for(20.0, lambda: stamp in self.received["disparity"])
         self.spin_for(self.plan.get("settle_s", 1.0))
-        return {"sent": sent, "seconds": time.monotonic() - started}
+        return {"sent": sent, "seconds": time.monotonic() - started, "parameters": self.parameters}
 
 
 def main() -> None:
@@ -150,7 +189,8 @@ def main() -> None:
     try:
         report = peer.run()
     finally:
-        arrays = {f"{name}_{stamp}": values for name, by_stamp in peer.received.items() for stamp, values in by_stamp.items()}
+        arrays = {f"{name}_{stamp}": values for name, by_stamp in peer.received.items() for stamp, values in by_stamp.items()
+                  if values is not None}
         np.savez(sys.argv[2], **arrays)
         Path(sys.argv[2]).with_suffix(".json").write_text(json.dumps({**(locals().get("report") or {}), "meta": peer.meta}))
         peer.node.destroy_node()

@@ -9,8 +9,6 @@ python with foxglove-sdk are missing.
 
 import base64
 import json
-import shutil
-import socket
 import subprocess
 from pathlib import Path
 
@@ -21,23 +19,15 @@ import pytest
 from recsm.data.synthetic import generate_clip
 from recsm_export.runtime.depth import valid_disparity
 
+from .foxglove_viewer import free_port, viewer, why_no_viewer
 from .ros2_env import ROOT, environment, foxglove_python
 
-CLIENT = ROOT / "tests" / "foxglove_client"
 SMALL_BUNDLE = ROOT / "tests" / "data" / "small-bundle"
 PYTHON, WHY = foxglove_python()
-if shutil.which("node") is None:
-    PYTHON, WHY = None, "node is not installed"
-elif not (CLIENT / "node_modules" / "@foxglove" / "ws-protocol").is_dir():
-    PYTHON, WHY = None, f"the client's npm packages are not installed: npm install --prefix {CLIENT.relative_to(ROOT)}"
+if why_no_viewer():
+    PYTHON, WHY = None, why_no_viewer()
 pytestmark = pytest.mark.skipif(PYTHON is None, reason=WHY)
 RUN = "import sys; from recsm_export.cli.run import main; main()"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def frames_folder(root: Path, frames: int) -> tuple[Path, object]:
@@ -57,17 +47,13 @@ def recsm_run(bundle: Path, frames: Path, out: Path, *options) -> dict:
     return json.loads((out / "stats.json").read_text())
 
 
-def client(port: int, out: Path, seconds: float, *flags):
-    return subprocess.Popen(["node", str(CLIENT / "client.js"), f"ws://127.0.0.1:{port}", str(out), str(seconds), *flags])
-
-
 def test_a_foxglove_client_decodes_the_left_image_the_confidence_and_the_point_cloud(tiny_bundle, tmp_path):
     frames, clip = frames_folder(tmp_path, 90)  # a viewer is sent at most 30 frames a second: enough of them to check
     port = free_port()
-    viewer = client(port, tmp_path / "seen.json", 60)
+    client = viewer(port, tmp_path / "seen.json", 60)
     recsm_run(tiny_bundle.bundle, frames, tmp_path / "out", "--calib", str(tmp_path / "calib.json"), "--npy", "--confidence",
               "--foxglove", str(port))
-    assert viewer.wait(90) == 0
+    assert client.wait(90) == 0
     seen = json.loads((tmp_path / "seen.json").read_text())
     assert {t: seen[t]["schema"] for t in seen} == {"/recsm/left": "foxglove.RawImage", "/recsm/disparity": "foxglove.RawImage",
                                                      "/recsm/confidence": "foxglove.RawImage", "/recsm/points": "foxglove.PointCloud"}
@@ -102,7 +88,7 @@ def test_a_client_that_never_reads_does_not_slow_the_run(tmp_path):
     frames, _ = frames_folder(tmp_path, 800)  # long enough that the server's start and its bounded stop are not the figure
     alone = recsm_run(SMALL_BUNDLE, frames, tmp_path / "alone", "--no-png", "--calib", str(tmp_path / "calib.json"))
     port = free_port()
-    stalled = client(port, tmp_path / "stalled.json", 120, "--stall")
+    stalled = viewer(port, tmp_path / "stalled.json", 120, "--stall")
     watched = recsm_run(SMALL_BUNDLE, frames, tmp_path / "watched", "--no-png", "--calib", str(tmp_path / "calib.json"),
                         "--foxglove", str(port))
     stalled.kill()

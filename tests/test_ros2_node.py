@@ -8,6 +8,7 @@ input, a missing right frame, a change of resolution, no camera info and a peer 
 the README says. Skipped, with the reason, where no python with rclpy is found (tests/ros2_env.py says where it looks).
 """
 
+import base64
 import json
 import re
 import signal
@@ -15,6 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -23,6 +25,7 @@ import pytest
 from recsm.data.synthetic import generate_clip
 from recsm_export.runtime.depth import valid_disparity
 
+from .foxglove_viewer import free_port, viewer, why_no_viewer
 from .ros2_env import ROOT, environment, ros_environment, ros_python
 
 SMALL_BUNDLE = ROOT / "tests" / "data" / "small-bundle"
@@ -164,6 +167,105 @@ def test_the_node_publishes_recsm_runs_disparities_with_confidence_depth_and_poi
         assert meta["frame_id"] == "left_camera" and meta["min_disparity"] == 0.0
     status = status_of(log)
     assert status["out"] == len(clip) and status["dropped"] == 0 and status["unmatched"] == (0, 0)
+
+
+@needs_ros
+def test_parameters_set_on_a_running_node_take_effect_or_are_refused_with_their_reason(graph, tiny_bundle, clip, tmp_path):
+    reference = recsm_run(tiny_bundle.bundle, clip, tmp_path / "run", "--confidence")
+    disparities = [np.load(reference / "npy" / f"{i:06d}.npy") for i in range(len(clip))]
+    confidences = [np.load(reference / "confidence" / f"{i:06d}.npy") for i in range(len(clip))]
+    threshold = float(np.median(confidences[3]))
+    graph.start_node(tiny_bundle.bundle, "providers:=cpu", "threads:=1", "qos:=reliable")
+    frames, plan = frames_and_plan(clip)
+    plan[3]["set_parameters"] = {"min_confidence": threshold}  # another rclpy process's set_parameters, while it runs
+    plan[5]["set_parameters"] = {"min_confidence": 2.0, "fit": "scale"}  # out of range; read at start only
+    plan[5]["get_parameters"] = ["min_confidence"]
+    report = graph.run_peer(frames, plan, qos="reliable")
+    log = graph.stop_node()
+    answers = report["parameters"]
+    assert answers[0] == {"frame": 3, "set": "min_confidence", "value": threshold, "successful": True, "reason": ""}
+    assert answers[1]["successful"] is False and answers[1]["reason"] == "min_confidence must be a number in 0..1, got 2.0"
+    assert answers[2]["successful"] is False and answers[2]["reason"] == ("fit is read when the node starts: restart the node "
+                                                                           "to change it")
+    assert answers[3] == {"frame": 5, "get": "min_confidence", "value": threshold}  # the old value stands
+    stamps = [s["stamp_ns"] for s in report["sent"]]
+    for i, stamp in enumerate(stamps):
+        published = received(report, "disparity", stamp)
+        assert published is not None, f"frame {i}: no disparity\n{log}"  # after the refusals too: the node runs on
+        if i < 3:  # min_confidence 0: every pixel kept
+            np.testing.assert_array_equal(published, disparities[i])
+            continue
+        kept = confidences[i] >= threshold
+        assert 0 < kept.mean() < 1
+        np.testing.assert_array_equal(published >= 0, kept)  # invalid (below min_disparity) exactly where not kept
+        np.testing.assert_array_equal(published[kept], disparities[i][kept])
+    assert log.count("parameters now: min_confidence") == 1, log
+    assert status_of(log)["out"] == len(clip)
+
+
+@needs_ros
+def test_a_stamp_gap_and_stamps_going_back_each_reset_the_state_once_and_say_so_once(graph, tiny_bundle, clip, tmp_path):
+    bundle = tiny_bundle.bundle
+    segments = ((0, 3), (3, 6), (6, 8))  # frames 3-5 stamped 3 s late (a gap); frames 6-7 on time again (back 3 s)
+    fresh = {}
+    for start, stop in segments:  # recsm-run on each segment alone: a new stream from its first frame
+        part = SimpleNamespace(left=clip.left[start:stop], right=clip.right[start:stop])
+        out = recsm_run(bundle, part, tmp_path / f"from{start}" / "run")
+        fresh.update({start + i: np.load(out / "npy" / f"{i:06d}.npy") for i in range(stop - start)})
+    whole = recsm_run(bundle, clip, tmp_path / "whole" / "run")
+    carried = np.load(whole / "npy" / "000003.npy")
+    assert not np.array_equal(carried, fresh[3])  # the state carried over is seen in the disparity: a reset shows
+    graph.start_node(bundle, "providers:=cpu", "threads:=1", "qos:=reliable")
+    frames, plan = frames_and_plan(clip)
+    for i in range(3, 6):
+        plan[i]["shift_ns"] = 3_000_000_000
+    report = graph.run_peer(frames, plan, qos="reliable")
+    log = graph.stop_node()
+    stamps = [s["stamp_ns"] for s in report["sent"]]
+    for i, stamp in enumerate(stamps):
+        np.testing.assert_array_equal(received(report, "disparity", stamp), fresh[i], err_msg=f"frame {i}\n{log}")
+    resets = [line for line in log.splitlines() if "state reset:" in line]
+    assert len(resets) == 2, log
+    assert re.search(r"state reset: 3\.\d{3} s between two stamps \(max_stamp_gap 1 s\)", resets[0]), resets
+    assert re.search(r"state reset: the stamps went back in time by 2\.\d{3} s", resets[1]), resets
+    assert status_of(log)["out"] == len(clip)
+
+
+@needs_ros
+@pytest.mark.skipif(bool(why_no_viewer()), reason=why_no_viewer() or "-")
+def test_foxgloves_own_client_decodes_the_nodes_image_and_point_cloud(graph, tiny_bundle, clip, tmp_path):
+    port = free_port()
+    client = viewer(port, tmp_path / "seen.json", 90)
+    graph.start_node(tiny_bundle.bundle, "providers:=cpu", "threads:=1", "qos:=reliable", extra=("--foxglove", str(port)))
+    frames, plan = frames_and_plan(clip)
+    report = graph.run_peer(frames, [plan[i % len(plan)] for i in range(24)], qos="reliable")
+    log = graph.stop_node()
+    assert client.wait(60) == 0, log
+    assert f"Foxglove live view on ws://127.0.0.1:{port}" in log, log
+    seen = json.loads((tmp_path / "seen.json").read_text())
+    assert {t: seen[t]["schema"] for t in seen} == {"/recsm/left": "foxglove.RawImage", "/recsm/disparity": "foxglove.RawImage",
+                                                     "/recsm/confidence": "foxglove.RawImage", "/recsm/points": "foxglove.PointCloud"}
+    sent = {s["stamp_ns"]: i % len(clip) for i, s in enumerate(report["sent"])}
+
+    def stamp(message):
+        return message["timestamp"]["seconds"] * 1_000_000_000 + message["timestamp"]["nanos"]
+
+    clouds = {stamp(m): m for m in seen["/recsm/points"]["messages"]}
+    checked = 0
+    for left in seen["/recsm/left"]["messages"]:
+        when = stamp(left)
+        pixels = np.frombuffer(base64.b64decode(left["data"]), np.uint8).reshape(left["height"], left["width"], 3)
+        np.testing.assert_array_equal(pixels, clip.left[sent[when]])  # the left image of the pair with that stamp, whole
+        if when not in clouds:
+            continue
+        cloud = clouds[when]
+        assert cloud["pointStride"] == 16 and [f["name"] for f in cloud["fields"]][:3] == ["x", "y", "z"]
+        rows = np.frombuffer(base64.b64decode(cloud["data"]), np.dtype([("xyz", "<f4", 3), ("rgba", "u1", 4)]))
+        points2 = received(report, "points2", when)  # what the node published on points2 for the same pair
+        assert len(rows) == len(points2) == int(valid_disparity(received(report, "disparity", when)).sum()) > 0
+        np.testing.assert_array_equal(rows["xyz"], np.stack([points2["x"], points2["y"], points2["z"]], axis=1))
+        checked += 1
+    assert checked >= 5, (checked, {t: seen[t]["count"] for t in seen}, log)
 
 
 @needs_ros
