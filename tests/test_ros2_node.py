@@ -235,12 +235,12 @@ def test_a_stamp_gap_and_stamps_going_back_each_reset_the_state_once_and_say_so_
 @pytest.mark.skipif(bool(why_no_viewer()), reason=why_no_viewer() or "-")
 def test_foxgloves_own_client_decodes_the_nodes_image_and_point_cloud(graph, tiny_bundle, clip, tmp_path):
     port = free_port()
-    client = viewer(port, tmp_path / "seen.json", 90)
+    client = viewer(port, tmp_path / "seen.json", 60)
     graph.start_node(tiny_bundle.bundle, "providers:=cpu", "threads:=1", "qos:=reliable", extra=("--foxglove", str(port)))
     frames, plan = frames_and_plan(clip)
     report = graph.run_peer(frames, [plan[i % len(plan)] for i in range(24)], qos="reliable")
     log = graph.stop_node()
-    assert client.wait(60) == 0, log
+    assert client.wait(75) == 0, log  # 1: it never connected
     assert f"Foxglove live view on ws://127.0.0.1:{port}" in log, log
     seen = json.loads((tmp_path / "seen.json").read_text())
     assert {t: seen[t]["schema"] for t in seen} == {"/recsm/left": "foxglove.RawImage", "/recsm/disparity": "foxglove.RawImage",
