@@ -231,6 +231,28 @@ def test_a_stamp_gap_and_stamps_going_back_each_reset_the_state_once_and_say_so_
     assert status_of(log)["out"] == len(clip)
 
 
+def test_the_stamps_of_dropped_pairs_count_so_a_slow_node_sees_one_stream():
+    """No ROS here: the continuity alone, fed as the subscriptions feed it (every pair formed) and as the loop steps
+    (every third pair: a node three times slower than the camera, 1.2 s between the pairs it steps)."""
+    from recsm_export.ros2.continuity import StampContinuity, StreamContinuity
+    from recsm_export.stream.source import FrameRecord
+
+    stamps, stepped = StampContinuity(max_gap_s=1.0), StreamContinuity()
+    frame = np.zeros((4, 6, 3), np.uint8)
+    times = [0.4 * i for i in range(12)] + [4.4 + 3.0 + 0.4 * i for i in range(6)] + [2.0 + 0.4 * i for i in range(6)]
+    resets = []
+    for i, t in enumerate(times):  # a stall of 3 s after pair 11, then stamps 7.4 s back after pair 17
+        stream = stamps.arrived(int(t * 1e9))
+        if i % 3 == 1:  # pairs 12 and 18, the first after each jump, are dropped: the next one stepped resets
+            record = FrameRecord(i, frame, frame, stream=stream)
+            reason = stepped.check(record, stamps)
+            if reason is not None:
+                resets.append((i, reason))
+    assert resets == [(13, "3.000 s between two stamps (max_stamp_gap 1 s)"), (19, "the stamps went back in time by 7.400 s")]
+    assert stepped.check(FrameRecord(24, np.zeros((5, 6, 3), np.uint8), frame, stream=stamps.stream), stamps) == (
+        "the frames changed size from 6x4 to 6x5")
+
+
 @needs_ros
 @pytest.mark.skipif(bool(why_no_viewer()), reason=why_no_viewer() or "-")
 def test_foxgloves_own_client_decodes_the_nodes_image_and_point_cloud(graph, tiny_bundle, clip, tmp_path):

@@ -155,11 +155,11 @@ def _loop(node, runner: StreamRunner, source, sinks, parameters, log) -> dict:
                 if changed is not None:
                     options = changed
                     runner.policy.every = options.runner.keyframe_every
-                    source.set_slop(options.slop)
+                    source.set_live(options)
                     log.info(f"parameters now: min_confidence {options.min_confidence:g}, keyframe_every "
                              f"{options.runner.keyframe_every or 'when needed'}, slop {options.slop:g} s, max_stamp_gap {options.max_stamp_gap:g} s, "
                              f"status_every {options.status_every}")
-                reason = continuity.check(record, options.max_stamp_gap)
+                reason = continuity.check(record, source.stamps)
                 if reason is not None:
                     runner.reset()
                     log.info(f"state reset: {reason}")

@@ -8,8 +8,9 @@ images are rectified already (image_rect): the camera info gives f, T and Q only
 The subscriptions' callbacks (the executor's thread) pair left and right by stamp (stream/stamp_pairing.py) and keep
 the newest pair alone; iterating decodes and yields it (recsm-run's reader thread, which keeps the newest record
 for the runner, as for a camera): while a frame is in inference, every pair but the newest is dropped and counted.
-Each record carries its left header as its stamp and the rig of the newest camera info on both sides (None
-without, said once).
+Each record carries its left header as its stamp, the rig of the newest camera info on both sides (None
+without, said once) and its stream's number: every pair formed, stepped or dropped, is checked for a jump in the
+stamps (continuity.py).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from recsm_export.stream.ros_images import ImageDecodeError, compressed_to_rgb, 
 from recsm_export.stream.source import NEWEST_FRAME, FrameRecord, FrameStamp, StereoSource
 from recsm_export.stream.stamp_pairing import LEFT, RIGHT, StampPairer
 
+from .continuity import StampContinuity
 from .options import NodeOptions
 
 SIDES = ("left", "right")
@@ -50,6 +52,7 @@ class Ros2StereoSource(StereoSource):
         self.say = say
         self.compressed = options.image_transport == "compressed"
         self.pairer = StampPairer(int(round(options.slop * 1e9)), options.queue_size)
+        self.stamps = StampContinuity(options.max_stamp_gap)  # every pair formed: which stream it belongs to
         self.frame_size = None  # known from the first pair
         self.fps = 0.0
         self.received = [0, 0]  # images per side
@@ -57,7 +60,7 @@ class Ros2StereoSource(StereoSource):
         self.undecodable = 0
         self.frames_read = 0
         self._lock = threading.Condition()
-        self._newest = None  # (left message, right message, perf_counter when paired)
+        self._newest = None  # (left message, right message, perf_counter when paired, its stream)
         self._closed = False
         self._infos: list[CameraInfo | None] = [None, None]
         self._rig_key, self._rig = None, None
@@ -84,7 +87,7 @@ class Ros2StereoSource(StereoSource):
             for left, right in self.pairer.add(side, stamp_ns(message.header), message):
                 if self._newest is not None:
                     self.replaced += 1
-                self._newest = (left, right, time.perf_counter())
+                self._newest = (left, right, time.perf_counter(), self.stamps.arrived(stamp_ns(left.header)))
                 self._lock.notify()
 
     def _info(self, side: int, message) -> None:
@@ -92,9 +95,11 @@ class Ros2StereoSource(StereoSource):
         with self._lock:
             self._infos[side] = info
 
-    def set_slop(self, seconds: float) -> None:
+    def set_live(self, options: NodeOptions) -> None:
+        """The live settings a running node changed: the pairing's slop, the stamps' max gap."""
         with self._lock:
-            self.pairer.tolerance_ns = int(round(seconds * 1e9))
+            self.pairer.tolerance_ns = int(round(options.slop * 1e9))
+            self.stamps.max_gap_s = options.max_stamp_gap
 
     # --- the reader's thread --------------------------------------------------------------
     def close(self) -> None:
@@ -149,7 +154,7 @@ class Ros2StereoSource(StereoSource):
             taken = self._take()
             if taken is None:
                 return
-            (left_message, right_message, paired), infos = taken
+            (left_message, right_message, paired, stream), infos = taken
             try:
                 left, right = self._rgb(left_message), self._rgb(right_message)
             except ImageDecodeError as error:
@@ -165,5 +170,6 @@ class Ros2StereoSource(StereoSource):
             header = left_message.header
             stamp = FrameStamp(int(header.stamp.sec), int(header.stamp.nanosec), str(header.frame_id), stamp_ns(header))
             self.frames_read = index + 1
-            yield FrameRecord(index, left, right, captured=paired, stamp=stamp, calibration=self.rig(infos, left.shape[:2]))
+            yield FrameRecord(index, left, right, captured=paired, stamp=stamp, calibration=self.rig(infos, left.shape[:2]),
+                              stream=stream)
             index += 1

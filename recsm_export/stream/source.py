@@ -40,6 +40,7 @@ class FrameRecord:
     captured: float | None = None  # a live source: time.perf_counter() when the pair was read
     stamp: FrameStamp | None = None  # the source's own stamp (a bag's header), None where it has none
     calibration: StereoCalibration | None = None  # a live ROS 2 pair's rig, from its CameraInfo (which can change)
+    stream: int = 0  # a live ROS 2 pair's stream: a new one where the stamps jumped (ros2/continuity.py)
 
 
 class StreamError(RunError, ValueError):
