@@ -10,7 +10,8 @@ each frame's disparity before the next, "settle_s": how long to record after the
 false to record only when each output arrived (not its pixels: a benchmark's consumer), "node": the node's name}
 
 A frame of the plan may also carry "set_parameters": {name: value} (set on the node through its set_parameters
-service before the frame is sent, atomically, the answer awaited) and "get_parameters": [name, ...] (read after):
+service before the frame is sent, the answers awaited), "describe_parameters": [name, ...] (their descriptors, after)
+and "get_parameters": [name, ...] (their values, last):
 each answer goes to the report's "parameters", with the frame it came before.
 
 Each frame is stamped as a camera stamps it, with the time it is sent (plus its shift_ns: a stream that jumps). It
@@ -28,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import rclpy
-from rcl_interfaces.srv import GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -72,6 +73,7 @@ class Peer:
         node = plan.get("node", "recsm_stereo")
         self.set_client = self.node.create_client(SetParameters, f"{node}/set_parameters")
         self.get_client = self.node.create_client(GetParameters, f"{node}/get_parameters")
+        self.describe_client = self.node.create_client(DescribeParameters, f"{node}/describe_parameters")
         self.parameters = []
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
@@ -106,6 +108,12 @@ class Peer:
         for (name, value), result in zip(values.items(), results):
             self.parameters.append({"frame": frame, "set": name, "value": value, "successful": result.successful,
                                     "reason": result.reason})
+
+    def describe_parameters(self, frame: int, names: list) -> None:
+        for d in self.call(self.describe_client, DescribeParameters.Request(names=names)).descriptors:
+            self.parameters.append({"frame": frame, "describe": d.name, "type": Parameter.Type(d.type).name,
+                                    "description": d.description, "constraints": d.additional_constraints,
+                                    "dynamic_typing": d.dynamic_typing})
 
     def get_parameters(self, frame: int, names: list) -> None:
         values = self.call(self.get_client, GetParameters.Request(names=names)).values
@@ -162,6 +170,8 @@ class Peer:
         for i, frame in enumerate(self.plan["plan"]):
             if frame.get("set_parameters"):
                 self.set_parameters(i, frame["set_parameters"])
+            if frame.get("describe_parameters"):
+                self.describe_parameters(i, frame["describe_parameters"])
             if frame.get("get_parameters"):
                 self.get_parameters(i, frame["get_parameters"])
             due = started + i * period

@@ -9,6 +9,7 @@ the README says. Skipped, with the reason, where no python with rclpy is found (
 """
 
 import base64
+import dataclasses
 import json
 import re
 import signal
@@ -24,6 +25,8 @@ import pytest
 
 from recsm.data.synthetic import generate_clip
 from recsm_export.runtime.depth import valid_disparity
+from recsm_export.runtime.runner_options import RunnerOptions
+from recsm_export.stream.output_options import OutputOptions
 
 from .foxglove_viewer import free_port, viewer, why_no_viewer
 from .ros2_env import ROOT, environment, ros_environment, ros_python
@@ -177,12 +180,23 @@ def test_parameters_set_on_a_running_node_take_effect_or_are_refused_with_their_
     threshold = float(np.median(confidences[3]))
     graph.start_node(tiny_bundle.bundle, "providers:=cpu", "threads:=1", "qos:=reliable")
     frames, plan = frames_and_plan(clip)
+    plan[0]["describe_parameters"] = ["k", "min_confidence"]
+    plan[0]["get_parameters"] = ["k", "providers", "threads"]
     plan[3]["set_parameters"] = {"min_confidence": threshold}  # another rclpy process's set_parameters, while it runs
     plan[5]["set_parameters"] = {"min_confidence": 2.0, "fit": "scale"}  # out of range; read at start only
     plan[5]["get_parameters"] = ["min_confidence"]
     report = graph.run_peer(frames, plan, qos="reliable")
     log = graph.stop_node()
-    answers = report["parameters"]
+    declared, answers = report["parameters"][:5], report["parameters"][5:]
+    # each parameter is the field that declares it: recsm-run's RunnerOptions.k, OutputOptions.min_confidence
+    help_of = {f.name: f.metadata["help"] for f in dataclasses.fields(RunnerOptions) + dataclasses.fields(OutputOptions)}
+    assert declared[:2] == [
+        {"frame": 0, "describe": "k", "type": "NOT_SET", "description": help_of["k"],
+         "constraints": "an integer, >= 1, or not set", "dynamic_typing": True},
+        {"frame": 0, "describe": "min_confidence", "type": "DOUBLE", "description": help_of["min_confidence"],
+         "constraints": "0..1", "dynamic_typing": True}]
+    assert declared[2:] == [{"frame": 0, "get": "k", "value": None},  # RunnerOptions' None: declared, not set
+                            {"frame": 0, "get": "providers", "value": "cpu"}, {"frame": 0, "get": "threads", "value": 1}]
     assert answers[0] == {"frame": 3, "set": "min_confidence", "value": threshold, "successful": True, "reason": ""}
     assert answers[1]["successful"] is False and answers[1]["reason"] == "min_confidence must be a number in 0..1, got 2.0"
     assert answers[2]["successful"] is False and answers[2]["reason"] == ("fit is read when the node starts: restart the node "

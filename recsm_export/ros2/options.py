@@ -26,6 +26,7 @@ from recsm_export.stream.output_options import OutputOptions
 
 QOS_PROFILES = ("sensor_data", "reliable")
 TRANSPORTS = ("raw", "compressed")
+KIND_NAMES = {bool: "a bool", int: "an integer", float: "a number", str: "a string"}
 _COMMAND_LINE_ONLY = ("flags", "panel", "argument", "enables")  # typer's spellings: no part of a ROS parameter
 
 
@@ -106,14 +107,21 @@ class Setting:
 
     @property
     def constraints(self) -> str:
-        """The range as the parameter's descriptor says it (`ros2 param describe`)."""
+        """The range as the parameter's descriptor says it (`ros2 param describe`); a setting that may be not set is
+        typed dynamically (ROS refuses to read a typed parameter without a value), so this names its type too."""
         if self.choices:
-            return "one of " + ", ".join(self.choices)
-        if self.low is not None and self.high is not None:
-            return f"{self.low:g}..{self.high:g}"
-        if self.low is not None:
-            return f">= {self.low:g}"
-        return ""
+            found = "one of " + ", ".join(self.choices)
+        elif self.low is not None and self.high is not None:
+            found = f"{self.low:g}..{self.high:g}"
+        elif self.low is not None:
+            found = f">= {self.low:g}"
+        else:
+            found = ""
+        if self.optional:
+            kind = KIND_NAMES[self.type]
+            found = ", ".join(part for part in (kind + (" (comma-separated)" if self.comma_list else ""), found, "or not set")
+                              if part)
+        return found
 
     def problem(self, value) -> str:
         """Why `value` is no value of this setting ('' when it is one), by its declared range and choices. The runner's

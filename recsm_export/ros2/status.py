@@ -18,12 +18,13 @@ class NodeStatus:
         self.out = 0
         self.stamp_latency_ms: deque = deque(maxlen=WINDOW)
         self.arrival_latency_ms: deque = deque(maxlen=WINDOW)
-        self.first = None  # perf_counter of the first publish: the rate is over the frames since
+        self.first = self.last = None  # perf_counter of the first and the last publish: the rate is between them
 
     def published(self, record, now_ns: int) -> None:
         self.out += 1
+        self.last = time.perf_counter()
         if self.first is None:
-            self.first = time.perf_counter()
+            self.first = self.last
         if record.stamp is not None:
             self.stamp_latency_ms.append((now_ns - record.stamp.bag_time) / 1e6)
         if record.captured is not None:
@@ -33,7 +34,7 @@ class NodeStatus:
         def percentiles(values):
             return {"p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99))} if values else None
 
-        seconds = time.perf_counter() - self.first if self.first is not None else 0.0
+        seconds = self.last - self.first if self.first is not None else 0.0  # not the idle time after the last frame
         pairs_in = self.out + dropped + counts["replaced"] + counts["undecodable"]
         return {"frames_in": pairs_in, "frames_out": self.out, "dropped": dropped + counts["replaced"],
                 "unmatched": counts["unpaired"], "undecodable": counts["undecodable"], "images": counts["received"],
