@@ -15,9 +15,10 @@ and the summary is the median over rounds beside the best rate over the best):
 - recsm-ros2: the node in a process of its own, fed by the camera peer (tests/ros2_peer.py, a separate rclpy process,
   Fast DDS on loopback in a ROS domain of the benchmark's own) with the same frames as `Image` + `CameraInfo` at
   sensor-data QoS (the node's default), OFFER times the best recsm-run rate so far: faster than inference, so the node
-  always has a pair waiting and keeps the newest, as behind a camera. The peer subscribes to all four outputs
-  (disparity, confidence, depth, points2), as a consumer on the robot would, and records when each disparity arrived;
-  the node's rate is over those arrivals. Both run with examples/fastdds_large_images.xml (--fastdds-profile): with
+  always has a pair waiting and keeps the newest, as behind a camera. The peer records when each disparity arrived,
+  and the node's rate is over those arrivals; it subscribes to the disparity alone (--consume all: to all four
+  outputs, as RViz would, whose decoding then shares the cores), while the node builds and publishes all four
+  (disparity, confidence, depth, points2) on every frame either way. Both run with examples/fastdds_large_images.xml (--fastdds-profile): with
   Fast DDS's defaults most camera-sized images are lost at sensor-data QoS.
 
 Both rates leave out the first WARM_UP frames (the sessions' first runs, discovery); recsm-run's also its last TAIL,
@@ -143,13 +144,12 @@ def node_round(args, work: Path, order: list[int], size: tuple[int, int], rate: 
                 "plan": [{"left": f"left_{order[i % len(order)]}", "right": f"right_{order[i % len(order)]}", "info": True}
                          for i in range(pairs)],
                 "transport": "raw", "encoding": "rgb8", "qos": "sensor_data", "rate": rate, "lockstep": False,
-                "settle_s": 3.0, "keep": False}
+                "settle_s": 3.0, "keep": False, "subscribe": ["disparity"] if args.consume == "disparity" else
+                ["disparity", "confidence", "depth", "points2"]}
         (work / "plan.json").write_text(json.dumps(plan))
         before = children_cpu_s()
-        # the camera and consumer at the lowest priority: what they cost is the harness's, not the node's (recsm-run's
-        # own decoding runs at the lowest priority too); whether it still offered its rate is in the table
         peer = subprocess.run([sys.executable, str(PEER), str(work / "plan.json"), str(work / "peer.npz")], env=env,
-                              capture_output=True, text=True, timeout=1200, preexec_fn=lambda: os.nice(19))
+                              capture_output=True, text=True, timeout=1200)
         peer_cpu = children_cpu_s() - before
         if peer.returncode != 0:
             raise SystemExit(f"the peer failed:\n{peer.stderr[-2000:]}\n{log_path.read_text()[-2000:]}")
@@ -229,7 +229,7 @@ def report(args, rounds: list[dict], size, distinct: int, length: int) -> tuple[
         f"profile {args.fastdds_profile}.",
         "",
         f"    .venv-ros2/bin/python benchmarks/ros2_node_throughput.py {portable(args.bundle)} --video "
-        f"{portable(args.video)} --frames {length} --rounds {len(rounds)} --offer {args.offer:g}",
+        f"{portable(args.video)} --frames {length} --rounds {len(rounds)} --offer {args.offer:g} --consume {args.consume}",
         "",
         "| | frames/s, median of rounds (range) | per frame, ms p50 / p99 | latency, ms p50 / p99 |",
         "|---|---:|---:|---:|",
@@ -266,11 +266,16 @@ def report(args, rounds: list[dict], size, distinct: int, length: int) -> tuple[
         "writer thread against messages on a graph), so the fair line is recsm-run writing nothing, and the node is "
         "charged with everything it adds to the same inference: taking the pairs off DDS and converting them, building "
         "the four messages (the disparity, confidence and depth images and the point cloud of every kept pixel, from "
-        "the peer's CameraInfo) and publishing them to a subscriber on the same machine. Both see the same frames in "
+        "the peer's CameraInfo) and publishing them, over DDS to another process on the same machine. Both see the "
+        "same frames in "
         "the same order: recsm-run decodes them from lossless PNGs on its reader thread, the node takes them raw from "
-        f"the peer, which publishes {args.offer:g}x faster than recsm-run steps and receives the node's outputs, on the "
-        "same cores at the lowest priority (its CPU is in the last column; recsm-run's decoding runs at the lowest "
-        "priority too, and the peer's publishing and receiving are the harness's work, not the node's). The node steps the newest pair (`dropped` counts the others), so its latency is the wait "
+        f"the peer, which publishes {args.offer:g}x faster than recsm-run steps, on the same cores (its CPU is in the "
+        "last column). The peer subscribes to "
+        + ("the disparity alone (its arrival times are the measure): the node builds and publishes the other three all "
+           "the same (a publish costs the node the same with or without a subscriber), and what a consumer does with "
+           "them is the consumer's work, not the node's. " if args.consume == "disparity" else
+           "all four outputs, as RViz would: their decoding shares the cores. ")
+        + "The node steps the newest pair (`dropped` counts the others), so its latency is the wait "
         "for the frame in flight, its own step and the publishing: about one and a half steps.",
     ]
     data = {"cpu": cpu_name(), "cores": os.cpu_count(), "bundle": portable(args.bundle), "video": portable(args.video),
@@ -295,6 +300,10 @@ def main() -> None:
     parser.add_argument("--fastdds-profile", default=str(FASTDDS_PROFILE.relative_to(ROOT)),
                         help="the Fast DDS profile of the node and the peer ('none': the middleware's defaults, which lose "
                              "most camera-sized images at sensor_data QoS)")
+    parser.add_argument("--consume", choices=("disparity", "all"), default="disparity",
+                        help="what the peer subscribes to: the disparity (its arrivals are the measure; the node builds "
+                             "and publishes all four outputs either way) or all four, as RViz would (the consumer's "
+                             "work then shares the cores)")
     parser.add_argument("--out", type=Path, default=ROOT / "artifacts" / "ros2-node.md")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()

@@ -7,7 +7,8 @@ PLAN.json: {"frames": "frames.npz" (left_N / right_N arrays, RGB uint8), "plan":
 "right_0" or null, "info": true, "shift_ns": 0}, ...], "rig": {"fx", "cx", "cy", "baseline"}, "transport": "raw" or
 "compressed", "encoding": "rgb8" / "bgr8" / "mono8", "qos": "sensor_data" or "reliable", "rate": fps, "lockstep": wait for
 each frame's disparity before the next, "settle_s": how long to record after the last frame, "namespace": "", "keep":
-false to record only when each output arrived (not its pixels: a benchmark's consumer), "node": the node's name}
+false to record only when each output arrived (not its pixels: a benchmark's consumer), "subscribe": the outputs to
+subscribe to (all four; the disparity always), "node": the node's name}
 
 A frame of the plan may also carry "set_parameters": {name: value} (set on the node through its set_parameters
 service before the frame is sent, the answers awaited), "describe_parameters": [name, ...] (their descriptors, after)
@@ -65,11 +66,12 @@ class Peer:
         self.received = {"disparity": {}, "confidence": {}, "depth": {}, "points2": {}}
         self.meta = {}
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        self.subscriptions = [
-            self.node.create_subscription(DisparityImage, "disparity", self.on_disparity, reliable),
-            self.node.create_subscription(Image, "confidence", lambda m: self.on_image("confidence", m), reliable),
-            self.node.create_subscription(Image, "depth", lambda m: self.on_image("depth", m), reliable),
-            self.node.create_subscription(PointCloud2, "points2", self.on_points, reliable)]
+        outputs = {"disparity": (DisparityImage, self.on_disparity),
+                   "confidence": (Image, lambda m: self.on_image("confidence", m)),
+                   "depth": (Image, lambda m: self.on_image("depth", m)), "points2": (PointCloud2, self.on_points)}
+        wanted = plan.get("subscribe", list(outputs))
+        self.subscriptions = [self.node.create_subscription(outputs[name][0], name, outputs[name][1], reliable)
+                              for name in ["disparity"] + [name for name in wanted if name != "disparity"]]
         node = plan.get("node", "recsm_stereo")
         self.set_client = self.node.create_client(SetParameters, f"{node}/set_parameters")
         self.get_client = self.node.create_client(GetParameters, f"{node}/get_parameters")
