@@ -19,7 +19,6 @@ from recsm_export.camera.rig import StereoCalibration
 from recsm_export.errors import RunError
 from recsm_export.runtime import StreamRunner
 from recsm_export.stream.job import open_runner
-from recsm_export.stream import side_threads
 from recsm_export.stream.reader import END, FrameReader
 from recsm_export.stream.signals import StopOnSignal
 from recsm_export.stream.sinks import FrameResult
@@ -112,10 +111,6 @@ def run_node(options: NodeOptions, foxglove=None, ros_args: list[str] | None = N
         executor.add_node(node)
 
         def spin() -> None:
-            # The callbacks' work (the messages' conversion, pairing, parameters) yields the cores to inference, as
-            # recsm-run's reader and writer do (side_threads.py): a core taken from ONNX Runtime's pool stalls the
-            # whole pool; what arrives meanwhile waits in the middleware, and only the newest pair is wanted.
-            side_threads.lower_this_threads_priority()
             try:
                 executor.spin()
             except ExternalShutdownException:
