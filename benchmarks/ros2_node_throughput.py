@@ -221,10 +221,12 @@ def report(args, rounds: list[dict], size, distinct: int, length: int) -> tuple[
         return f"{median(values):.3f} ({min(values):.3f}-{max(values):.3f})"
 
     h, w = size
+    shape = json.loads((args.bundle / "manifest.json").read_text())["input"]
     node_fps = median(n["fps"] for n in nodes)
     lines = [
         f"recsm-ros2 beside recsm-run: {cpu_name()}, {os.cpu_count()} cores, {runs[0]['provider']} (threads "
-        f"{args.threads or 'default'}), K={runs[0]['k']}, bundle {portable(args.bundle)}, frames of {w}x{h}: the {distinct} of "
+        f"{args.threads or 'default'}), K={runs[0]['k']}, bundle {portable(args.bundle)} ({shape['width']}x{shape['height']}), frames of {w}x{h} "
+        f"({'padded' if (w, h) != (shape['width'], shape['height']) else 'its size'}): the {distinct} of "
         f"{portable(args.video)} forward and back to {length}; {len(rounds)} rounds, the order alternating; Fast DDS "
         f"profile {args.fastdds_profile}.",
         "",
@@ -260,7 +262,7 @@ def report(args, rounds: list[dict], size, distinct: int, length: int) -> tuple[
                      f"| {r['recsm_run']['cpu_s']:.1f} / {n['cpu_s']:.1f} / {n['peer_cpu_s']:.1f} |")
     lines += [
         "",
-        f"The node: {nodes[0]['chosen']}.",
+        f"The node: {nodes[0]['chosen'].replace(str(args.bundle), portable(args.bundle))}.",
         "",
         "What is compared, and why. recsm-run runs `--no-png`: none of its outputs is the node's (files written on a "
         "writer thread against messages on a graph), so the fair line is recsm-run writing nothing, and the node is "
