@@ -239,7 +239,8 @@ def log_score(table: PixelTable, normalise: str, scales: tuple[float, float]) ->
 
 def frame_mean(values: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """Each pixel's frame's mean of `values` (over all the frame's pixels, as the graph's ReduceMean takes it)."""
-    return (np.bincount(frame, weights=values) / np.bincount(frame))[frame]
+    counts = np.maximum(np.bincount(frame), 1)  # frame numbers a table does not hold count nothing
+    return (np.bincount(frame, weights=values) / counts)[frame]
 
 
 def analytic_ause(table: PixelTable, normalise: str, scales: tuple[float, float]) -> float:
