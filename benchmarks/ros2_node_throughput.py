@@ -103,7 +103,7 @@ def recsm_run_child(bundle: str, frames: str, provider: str, threads: int, out: 
                             progress=lambda count, fps: done.append(time.perf_counter()))
     if result.problems:
         raise SystemExit(f"{frames}: {'; '.join(result.problems)}")
-    Path(out).write_text(json.dumps({"done": done, "provider": runner.stats.provider, "k": runner.k}))
+    Path(out).write_text(json_text({"done": done, "provider": runner.stats.provider, "k": runner.k}))
 
 
 def recsm_run(args, work: Path) -> dict:
@@ -146,7 +146,7 @@ def node_round(args, work: Path, order: list[int], size: tuple[int, int], rate: 
                 "transport": "raw", "encoding": "rgb8", "qos": "sensor_data", "rate": rate, "lockstep": False,
                 "settle_s": 3.0, "keep": False, "subscribe": ["disparity"] if args.consume == "disparity" else
                 ["disparity", "confidence", "depth", "points2"]}
-        (work / "plan.json").write_text(json.dumps(plan))
+        (work / "plan.json").write_text(json_text(plan))
         before = children_cpu_s()
         peer = subprocess.run([sys.executable, str(PEER), str(work / "plan.json"), str(work / "peer.npz")], env=env,
                               capture_output=True, text=True, timeout=1200)
