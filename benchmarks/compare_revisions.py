@@ -30,15 +30,17 @@ RUN = "import sys; from recsm_export.cli.run import main; sys.argv[0] = 'recsm-r
 def timed_run(tree: Path, arguments: list[str], out: Path) -> tuple[float, float]:
     """(wall seconds, peak RSS MB) of one recsm-run with `tree`'s code."""
     env = dict(os.environ, PYTHONPATH=str(tree))
-    started = time.perf_counter()
-    process = subprocess.Popen([sys.executable, "-c", RUN, *arguments, "--out", str(out)], cwd=ROOT, env=env,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(process.pid, 0)
-    wall = time.perf_counter() - started
-    process.returncode = os.waitstatus_to_exitcode(status)
-    stderr = process.stderr.read().decode(errors="replace")
+    with tempfile.TemporaryFile() as stderr:  # a file, not a pipe: a full pipe would stall the run being timed
+        started = time.perf_counter()
+        process = subprocess.Popen([sys.executable, "-c", RUN, *arguments, "--out", str(out)], cwd=ROOT, env=env,
+                                   stdout=subprocess.DEVNULL, stderr=stderr)
+        _, status, usage = os.wait4(process.pid, 0)
+        wall = time.perf_counter() - started
+        process.returncode = os.waitstatus_to_exitcode(status)
+        stderr.seek(0)
+        last = stderr.read().decode(errors="replace").strip().splitlines()[-1:]
     if process.returncode != 0:
-        raise SystemExit(f"error: recsm-run at {tree} exited {process.returncode}: {stderr.strip().splitlines()[-1:] or ''}")
+        raise SystemExit(f"error: recsm-run at {tree} exited {process.returncode}: {last[0] if last else ''}")
     return wall, usage.ru_maxrss / 1024
 
 
