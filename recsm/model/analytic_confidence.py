@@ -14,9 +14,9 @@ confidence and the floor any learned design must beat on every held-out family o
 
 Everything runs at full resolution on the graph's own inputs: a warp (two GatherElements on zero-padded views), one
 separable box filter of the scaled sum (AveragePool, border pixels averaged over the window's inside) and a few
-elementwise operations. The scales are
-either fixed (measured on generated calibration clips) or the frame's own means (`normalise="frame"`); the
-logit's scale and offset are Platt scaling, fitted on generated clips, so the probability means what it says.
+elementwise operations. The scales are either fixed (measured on generated calibration clips) or the frame's own
+means (`normalise="frame"`); the logit's scale and offset are Platt scaling, fitted on generated clips, so the
+probability means what it says.
 """
 
 from __future__ import annotations
