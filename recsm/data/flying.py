@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .dead_leaves import dead_leaves_texture
 from .synthetic import StereoClip, make_texture
 from .texture_bank import TextureBank
 
@@ -44,6 +45,8 @@ class FlyingSettings:
     textureless_probability: float = 0.08
     repetitive_probability: float = 0.08
     procedural_probability: float = 0.12
+    # Textures from data/dead_leaves.py; drawn first, and 0 leaves every other draw (and so every clip) as it was.
+    dead_leaves_probability: float = 0.0
     static_probability: float = 0.1
     object_speed_fraction: float = 0.008  # std of an object's image motion per frame, share of the width
     camera_pan_fraction: float = 0.008
@@ -138,6 +141,9 @@ class _Motion:
 def _texture(rng: np.random.Generator, bank: TextureBank | None, height: int, width: int, settings: FlyingSettings,
              allow_plain: bool = True) -> np.ndarray:
     pick = rng.random()
+    if pick < settings.dead_leaves_probability:
+        return dead_leaves_texture(rng, height, width)
+    pick -= settings.dead_leaves_probability
     if allow_plain and pick < settings.textureless_probability:
         colour = rng.uniform(10, 245, 3).astype(np.float32)
         yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)

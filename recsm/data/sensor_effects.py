@@ -5,6 +5,11 @@ a real camera is): defocus blur, vignetting about an off-centre point, exposure 
 colour balance, gamma; and per frame: shot and read noise, 8-bit quantisation and, for part of the
 sequences, JPEG compression (the block artefacts of video and of JPEG stills). Geometry is never
 touched, so the ground truth stays exact.
+
+By default the two views draw their gamma, blur and vignetting apart: training sees rigs far more
+mismatched than real ones, for robustness. `MATCHED_RIG` is a rig as stereo cameras are built: two
+cameras of one model on one exposure control, so one response curve, one lens design and one focus
+setting, the views differing by manufacturing tolerances (gain a few per cent) and by their own noise.
 """
 
 from __future__ import annotations
@@ -30,6 +35,17 @@ class CameraSettings:
     shot_noise: tuple[float, float] = (0.0, 0.6)  # sigma = shot * sqrt(level)
     jpeg_probability: float = 0.5
     jpeg_quality: tuple[int, int] = (35, 95)
+    # A matched rig draws gamma, blur and vignetting once for both views, each view departing from them by these
+    # (relative to the rig's value; the vignetting's centre by a share of the image). False keeps every draw as it was.
+    matched: bool = False
+    gamma_tolerance: float = 0.02
+    blur_tolerance: float = 0.1
+    vignetting_tolerance: float = 0.1
+    centre_tolerance: float = 0.02
+
+
+# Gain within 3 % and colour balance within 2 % per view: sensor sensitivity and filter tolerances of one model.
+MATCHED_RIG = CameraSettings(view_gain_spread=0.03, colour_balance=0.02, matched=True)
 
 
 @dataclass(frozen=True)
@@ -45,9 +61,12 @@ class ViewSensor:
 
 
 def draw_rig(rng: np.random.Generator, settings: CameraSettings = CameraSettings()) -> tuple[ViewSensor, ViewSensor]:
-    """Two sensors that share the rig's exposure and JPEG setting and differ in everything else."""
+    """Two sensors that share the rig's exposure and JPEG setting and differ in everything else (a matched rig: in
+    gamma, blur and vignetting only by its tolerances)."""
     exposure = rng.uniform(*settings.exposure)
     quality = int(rng.integers(settings.jpeg_quality[0], settings.jpeg_quality[1] + 1)) if rng.random() < settings.jpeg_probability else None
+    if settings.matched:
+        return _draw_matched_views(rng, settings, exposure, quality)
     sensors = []
     for _ in range(2):
         gain = exposure * rng.uniform(1 - settings.view_gain_spread, 1 + settings.view_gain_spread)
@@ -62,6 +81,29 @@ def draw_rig(rng: np.random.Generator, settings: CameraSettings = CameraSettings
             shot_noise=float(rng.uniform(*settings.shot_noise)),
             jpeg_quality=quality,
         ))
+    return sensors[0], sensors[1]
+
+
+def _draw_matched_views(rng: np.random.Generator, settings: CameraSettings, exposure: float,
+                        quality: int | None) -> tuple[ViewSensor, ViewSensor]:
+    gamma = rng.uniform(*settings.gamma)
+    blur = float(rng.uniform(*settings.blur_sigma)) if rng.random() < settings.blur_probability else 0.0
+    vignetting = rng.uniform(*settings.vignetting)
+    centre = rng.uniform(0.45, 0.55, 2)  # one lens design: the optical centre near the image centre
+    read_noise, shot_noise = rng.uniform(*settings.read_noise), rng.uniform(*settings.shot_noise)
+
+    def near(value: float, tolerance: float) -> float:
+        return float(value * rng.uniform(1 - tolerance, 1 + tolerance))
+
+    sensors = []
+    for _ in range(2):
+        gain = exposure * rng.uniform(1 - settings.view_gain_spread, 1 + settings.view_gain_spread)
+        balance = rng.uniform(1 - settings.colour_balance, 1 + settings.colour_balance, 3)
+        sensors.append(ViewSensor(
+            gain=(gain * balance).astype(np.float32), gamma=near(gamma, settings.gamma_tolerance),
+            blur_sigma=near(blur, settings.blur_tolerance), vignetting=near(vignetting, settings.vignetting_tolerance),
+            vignette_centre=tuple(float(c + rng.uniform(-settings.centre_tolerance, settings.centre_tolerance)) for c in centre),
+            read_noise=float(read_noise), shot_noise=float(shot_noise), jpeg_quality=quality))
     return sensors[0], sensors[1]
 
 

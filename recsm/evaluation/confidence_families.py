@@ -19,6 +19,8 @@ at a depth edge, moving, textureless) and how photometrically visible each kind 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from recsm.data.sensor_effects import CameraSettings, seen_by_rig
+from recsm.data.sensor_effects import MATCHED_RIG, CameraSettings, seen_by_rig
 from recsm.data.flying import FlyingSettings, generate_flying_clip
 from recsm.data.synthetic import DEV_FLYING_SEEDS, DEV_ROAD_SEEDS, StereoClip, generate_clip
 from recsm.data.texture_bank import TextureBank
@@ -38,15 +40,19 @@ from recsm.model.network import RecSM
 from recsm.training.synthetic_source import training_seeds
 from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
-from recsm_export.runtime.manifest import sha256_file
 from recsm_export.runtime.left_right import FLOOR as LEFT_RIGHT_FLOOR
 from recsm_export.runtime.left_right import left_right_difference
 from recsm_export.metrics.sparsification import calibration, d1_ratio, sparsification
 
-FAMILIES = ("flying-photo", "road-procedural", "road-photo", "no-camera", "view-mismatch", "crowded")
+FAMILIES = ("flying-photo", "road-procedural", "road-photo", "no-camera", "view-mismatch", "crowded",
+            "dead-leaves", "matched-rig", "dead-leaves-matched")
+# Families made of generator parts no candidate trained on (confidence-families-unseen-parts): the same scenes as
+# the family named, seen by a matched rig, share its dev seeds, so the pair differs by the rig alone.
+SAME_SCENES = {"matched-rig": "flying-photo", "dead-leaves-matched": "dead-leaves"}
 # Two cameras that differ as much as cheap real rigs do: exposure, colour balance and gamma per view.
 MISMATCHED_RIG = CameraSettings(view_gain_spread=0.35, colour_balance=0.2, gamma=(0.7, 1.4))
 CROWDED = FlyingSettings(min_objects=22, max_objects=34, max_disparity_fraction=0.34, bar_probability=0.3)
+DEAD_LEAVES = FlyingSettings(dead_leaves_probability=1.0)
 SEED_OFFSET = 500  # dev seeds from here on: the head's held-out clips use the first ones
 PIXEL_SETS = ("all", "visible")
 CATEGORIES = ("outside", "occluded", "depth-edge", "moving", "textureless", "other")
@@ -90,10 +96,17 @@ def family_clip(family: str, seed: int, cfg: FamilyStudyConfig, bank: TextureBan
         return seen_by_rig(generate_flying_clip(seed, h, w, n, bank), MISMATCHED_RIG)
     if family == "crowded":
         return seen_by_rig(generate_flying_clip(seed, h, w, n, bank, CROWDED))
+    if family == "dead-leaves":
+        return seen_by_rig(generate_flying_clip(seed, h, w, n, None, DEAD_LEAVES))
+    if family == "matched-rig":
+        return seen_by_rig(generate_flying_clip(seed, h, w, n, bank), MATCHED_RIG)
+    if family == "dead-leaves-matched":
+        return seen_by_rig(generate_flying_clip(seed, h, w, n, None, DEAD_LEAVES), MATCHED_RIG)
     raise ValueError(f"unknown family {family!r}; choose one of {', '.join(FAMILIES)}")
 
 
 def dev_seeds(family: str, count: int) -> list[int]:
+    family = SAME_SCENES.get(family, family)
     seeds = DEV_ROAD_SEEDS if family.startswith("road") else DEV_FLYING_SEEDS
     start = SEED_OFFSET + 100 * FAMILIES.index(family)
     return list(seeds[start:start + count])
@@ -127,6 +140,18 @@ class PixelTable:
     def scored(self, pixels: str) -> np.ndarray:
         """The pixels a study with this pixel set scores."""
         return self.has_truth & self.visible if pixels == "visible" else self.has_truth
+
+
+def network_digest(model: RecSM) -> str:
+    """What a pixel table depends on: every tensor and the network's configuration. The analytic map's constants are
+    left out (a table holds the map's raw terms), so a checkpoint refitted with new constants keeps its tables."""
+    digest = hashlib.sha256()
+    cfg = dataclasses.replace(model.cfg, analytic=AnalyticConfidenceConfig(), confidence_map="head")
+    digest.update(json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str).encode())
+    for name, tensor in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:12]
 
 
 def cached_table(path: Path, compute) -> PixelTable:
@@ -277,7 +302,7 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     bank = TextureBank.load(cfg.texture_bank) if cfg.texture_bank else None
     calibration_seeds = iter(training_seeds(cfg.calibration_clips * len(FAMILIES), cfg.seed))
     out = Path(cfg.out)
-    cache = out / "cache" / (f"{sha256_file(cfg.checkpoint)[:12]}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}_{cfg.height}x{cfg.width}"
+    cache = out / "cache" / (f"{network_digest(model)}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}_{cfg.height}x{cfg.width}"
                              f"_k{cfg.k}_w{cfg.window}_every-pixel")
     dev_all, held_all = {}, {}
     for family in FAMILIES:
