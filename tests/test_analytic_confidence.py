@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from recsm import RecSM, RecSMConfig
-from recsm.evaluation.confidence_families import FAMILIES, FamilyStudyConfig, right_view_occlusion, run_study
+from recsm.evaluation.confidence_families import FAMILIES, FamilyStudyConfig, network_digest, right_view_occlusion, run_study
 from recsm.model.analytic_confidence import SCORE_FLOOR, AnalyticConfidenceConfig, analytic_confidence
 from recsm.model.checkpoint import save_checkpoint
 from recsm_export.export.graphs import step_spec
@@ -112,6 +112,17 @@ def test_occlusion_is_what_a_nearer_surface_hides_in_the_right_view():
     assert occluded[0].tolist() == [False] * 3 + [True] * 3 + [False] * 6
 
 
+def test_a_refit_of_the_maps_constants_keeps_the_studys_tables_and_a_changed_weight_does_not():
+    torch.manual_seed(0)
+    model = RecSM(RecSMConfig.preset("tiny")).eval()
+    refit = RecSM(dataclasses.replace(model.cfg, confidence_map="analytic", analytic=AnalyticConfidenceConfig(photometric_scale=3.0)))
+    refit.load_state_dict(model.state_dict())
+    assert network_digest(refit) == network_digest(model)
+    with torch.no_grad():
+        next(refit.parameters()).add_(1e-3)
+    assert network_digest(refit) != network_digest(model)
+
+
 @pytest.mark.slow
 def test_the_choosing_rule_runs_on_a_tiny_configuration(tmp_path):
     torch.manual_seed(0)
@@ -178,9 +189,13 @@ def test_the_study_ranks_the_analytic_map_most_confident_where_its_score_is_lowe
 
 
 def test_the_maps_warp_gives_the_networks_warp_values():
-    from recsm.model.analytic_confidence import warp_image_horizontal
+    from recsm.model.analytic_confidence import warp_image_rows
     from recsm.model.warp import warp_horizontal
 
     torch.manual_seed(2)
     image, disparity = torch.rand(1, 3, 8, 30) * 255, torch.rand(1, 1, 8, 30) * 40 - 5  # matches off both borders too
-    assert torch.equal(warp_image_horizontal(image, disparity), warp_horizontal(image, disparity))
+    at, plus, minus = warp_image_rows(image, disparity, (0, 1, -1))
+    assert torch.equal(at, warp_horizontal(image, disparity))
+    # a whole pixel's shift reads the neighbouring columns (x - d - 1 rounds a little differently from x - (d + 1))
+    torch.testing.assert_close(plus, warp_horizontal(image, disparity + 1), atol=1e-3, rtol=0)
+    torch.testing.assert_close(minus, warp_horizontal(image, disparity - 1), atol=1e-3, rtol=0)

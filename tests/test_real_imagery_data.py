@@ -9,7 +9,8 @@ import pytest
 
 from recsm.data import texture_bank
 from recsm.data.aloe import CLIP_FRAMES, CLIP_HEIGHT, CLIP_WIDTH, aloe_clip, find_aloe, video_from_pair
-from recsm.data.sensor_effects import CameraSettings, ViewSensor, capture, draw_rig
+from recsm.data.dead_leaves import dead_leaves_texture
+from recsm.data.sensor_effects import MATCHED_RIG, CameraSettings, ViewSensor, capture, draw_rig
 from recsm.data.flying import FlyingSettings, generate_flying_clip
 from recsm.data.texture_bank import EvaluationViewError, TextureBank, build_texture_bank, check_not_evaluation_view
 from recsm.training.synthetic_source import DataMix, SyntheticSource
@@ -198,6 +199,29 @@ def test_static_clips_keep_every_frame(small_bank):
         np.testing.assert_array_equal(still.disparity[frame], still.disparity[0])
 
 
+def test_default_flying_clips_are_drawn_as_before_dead_leaves_existed():
+    # Figures from the generator before data/dead_leaves.py (92d558d): the dev clips every earlier decision used.
+    clip = generate_flying_clip(5, 48, 96, 3, None)
+    assert clip.meta["objects"] == 17
+    np.testing.assert_allclose(clip.disparity.astype(np.float64).sum(), 208742.8778128624, rtol=1e-6)
+    np.testing.assert_allclose(clip.left.astype(np.float64).mean(), 141.4354263117284, rtol=1e-6)
+
+
+def test_dead_leaves_paint_every_surface_with_edges_at_every_scale():
+    texture = dead_leaves_texture(np.random.default_rng(3), 240, 320)
+    assert texture.shape == (240, 320, 3) and texture.dtype == np.float32 and 0 <= texture.min() and texture.max() <= 255
+    np.testing.assert_array_equal(texture, dead_leaves_texture(np.random.default_rng(3), 240, 320))
+    # Scale statistics of the model: edges remain at every scale, as a photograph's do.
+    grey = texture.mean(axis=2)
+    for factor in (1, 2, 4, 8):
+        small = cv2.resize(grey, (320 // factor, 240 // factor), interpolation=cv2.INTER_AREA)
+        assert np.abs(np.diff(small, axis=1)).mean() > 5.0, factor
+    clip = generate_flying_clip(5, 64, 128, 2, None, FlyingSettings(dead_leaves_probability=1.0))
+    assert not np.array_equal(clip.left, generate_flying_clip(5, 64, 128, 2, None).left)
+    with pytest.raises(ValueError, match="positive"):
+        dead_leaves_texture(np.random.default_rng(0), 0, 10)
+
+
 def test_flying_generator_refuses_tiny_sizes(small_bank):
     with pytest.raises(ValueError, match="at least 16x16"):
         generate_flying_clip(1, 8, 128, 2, small_bank)
@@ -217,6 +241,28 @@ def test_camera_effects_off_are_the_identity_and_on_differ_per_view():
     left, right = capture(image, left_sensor, rng), capture(image, right_sensor, rng)
     assert left.shape == image.shape and left.dtype == np.uint8
     assert np.abs(left.astype(int) - right.astype(int)).mean() > 1.0
+
+
+def test_the_training_rig_is_drawn_as_before_the_matched_rig_existed():
+    left, right = draw_rig(np.random.default_rng(1))  # figures from 92d558d, before CameraSettings.matched
+    np.testing.assert_allclose(left.gain, [0.98836344, 0.8944031, 0.9108538], rtol=1e-6)
+    np.testing.assert_allclose([left.gamma, right.gamma, right.blur_sigma, right.vignetting, right.read_noise],
+                               [1.1724661672191987, 0.8915548583042674, 0.9753282053670473, 0.09814306529511396, 3.38497158099136])
+
+
+def test_a_matched_rig_records_both_views_alike_but_for_its_tolerances_and_noise():
+    image = _photo(np.random.default_rng(0), 64, 96)
+    matched_gap, training_gap = [], []
+    for seed in range(20):
+        left, right = draw_rig(np.random.default_rng(seed), MATCHED_RIG)
+        assert abs(left.gamma / right.gamma - 1) <= 0.041 and abs(left.vignetting - right.vignetting) <= 0.2 * max(left.vignetting, 1e-9)
+        assert max(abs(a - b) for a, b in zip(left.vignette_centre, right.vignette_centre)) <= 0.04
+        assert np.all(np.abs(left.gain / right.gain - 1) < 0.11) and left.jpeg_quality == right.jpeg_quality
+        rng = np.random.default_rng(seed)
+        matched_gap.append(np.abs(capture(image, left, rng).astype(int) - capture(image, right, rng).astype(int)).mean())
+        left, right = draw_rig(np.random.default_rng(seed))
+        training_gap.append(np.abs(capture(image, left, rng).astype(int) - capture(image, right, rng).astype(int)).mean())
+    assert np.median(matched_gap) < 0.5 * np.median(training_gap)
 
 
 # --- Aloe clip protocol ------------------------------------------------------------------------

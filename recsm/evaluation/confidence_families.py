@@ -399,9 +399,9 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
 def render_report(report: dict) -> str:
     names = ("analytic-fixed", "analytic-frame", "analytic", "head", "head+analytic", "left-right")
     lines = ["# Confidence by held-out family of generated clips", "",
-             f"Rule: docs/experiments.md, confidence-families(-all-pixels). Pixels scored: {report['config']['pixels']}. "
+             f"Rule: docs/experiments.md, confidence-families (-all-pixels, -unseen-parts). Pixels scored: {report['config']['pixels']}. "
              f"Choice: **{report['choice']}**; the analytic map normalised {report['analytic']['chosen']['normalise']!r}, "
-             f"calibrated by {report['analytic']['calibration']!r} (analytic: the map as it ships, with that calibration).", "",
+             f"calibrated by {report['analytic']['calibration']!r} (analytic: the map with the scales and the calibration this study fits).", "",
              "| family | pixels | D1 % | " + " | ".join(f"AUSE {n}" for n in names) + " | ECE platt | ECE platt+frame | ECE left-right |",
              "|---|---:|---:|" + "---:|" * len(names) + "---:|---:|---:|"]
     for family, row in report["families"].items():
