@@ -60,17 +60,9 @@ def main() -> None:
     if shipped.confidence_head is None:
         raise SystemExit(f"error: {args.checkpoint} has no confidence head")
     network = {k: v for k, v in shipped.state_dict().items() if not k.startswith("confidence_head.")}
-    # Both forms of the analytic map (their cost does not depend on the weights' values; a checkpoint of the other form
-    # lends its scales).
-    analytic = shipped.cfg.analytic
-    cue_weights = analytic.cue_weights or (-1.0, -1.0, 1.0, -1.0)
-    forms = {"analytic": dataclasses.replace(analytic, form="sum", cue_weights=None)}
-    for views in ("colour", "grey"):
-        forms[f"analytic-cues-{views}"] = dataclasses.replace(analytic, form="cues", cue_weights=cue_weights, cue_views=views,
-                                                              normalise="fixed", frame_logit_scale=0.0)
     models = {}
     for name, overrides in (("without", dict(confidence_channels=0, confidence_map="head")), ("head", dict(confidence_map="head")),
-                            *((form, dict(confidence_channels=0, confidence_map="analytic", analytic=cfg)) for form, cfg in forms.items())):
+                            ("analytic", dict(confidence_channels=0, confidence_map="analytic"))):
         models[name] = RecSM(dataclasses.replace(shipped.cfg, **overrides)).eval()
         models[name].load_state_dict(shipped.state_dict() if name == "head" else network)
     spec = step_spec(args.k)
@@ -92,9 +84,7 @@ def main() -> None:
     ratios = {name: [r[name][0] / r["without"][0] for r in rows] for name in sessions}
     ms = {name: statistics.median(r[name][0] for r in rows) for name in sessions}
     best = {name: min(r[name][1] for r in rows) for name in sessions}
-    labels = {"without": "without a confidence", "head": "the learned head (c3)", "analytic": "the analytic map, sum form (full resolution)",
-              "analytic-cues-colour": "the analytic map, cues form on the colour views",
-              "analytic-cues-grey": "the analytic map, cues form on the grey level"}
+    labels = {"without": "without a confidence", "head": "the learned head (c3)", "analytic": "the analytic map (full resolution)"}
     torch_threads = torch.get_num_threads()
     table = "\n".join([
         f"# What a confidence costs: K={args.k} step at {args.height}x{args.width}",

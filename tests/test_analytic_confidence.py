@@ -189,13 +189,9 @@ def test_the_study_ranks_the_analytic_map_most_confident_where_its_score_is_lowe
 
 
 def test_the_maps_warp_gives_the_networks_warp_values():
-    from recsm.model.analytic_confidence import warp_image_rows
+    from recsm.model.analytic_confidence import warp_image_horizontal
     from recsm.model.warp import warp_horizontal
 
     torch.manual_seed(2)
     image, disparity = torch.rand(1, 3, 8, 30) * 255, torch.rand(1, 1, 8, 30) * 40 - 5  # matches off both borders too
-    at, plus, minus = warp_image_rows(image, disparity, (0, 1, -1))
-    assert torch.equal(at, warp_horizontal(image, disparity))
-    # a whole pixel's shift reads the neighbouring columns (x - d - 1 rounds a little differently from x - (d + 1))
-    torch.testing.assert_close(plus, warp_horizontal(image, disparity + 1), atol=1e-3, rtol=0)
-    torch.testing.assert_close(minus, warp_horizontal(image, disparity - 1), atol=1e-3, rtol=0)
+    assert torch.equal(warp_image_horizontal(image, disparity), warp_horizontal(image, disparity))

@@ -13,7 +13,7 @@ real ones worse than this map (docs/experiments.md, confidence-families), so thi
 confidence and the floor any learned design must beat on every held-out family of generated clips.
 
 Everything runs at full resolution on the graph's own inputs: a warp (two GatherElements on zero-padded views), one
-separable box filter of the scaled sum (AveragePool, border pixels averaged over the window's inside) and a few
+box filter of the scaled sum (an AveragePool, border pixels averaged over the window's inside) and a few
 elementwise operations. The scales are either fixed (measured on generated calibration clips) or the frame's own
 means (`normalise="frame"`); the logit's scale and offset are Platt scaling, fitted on generated clips, so the
 probability means what it says.
@@ -48,15 +48,6 @@ class AnalyticConfidenceConfig:
     # The keyframe policy's confidence drop for this map (runtime/keyframe_policy.py), derived on generated dev clips
     # by the lost-track-signal rule (docs/experiments.md, confidence-drop); the runtime reads it from the manifest.
     lost_track_drop: float = 1.009
-    # The logit's form. "sum": Platt scaling of log(SCORE_FLOOR + score), above. "cues": a logistic over four cues
-    # (docs/experiments.md, confidence-cues), weighted by `cue_weights` with `logit_offset` beside them:
-    # log(SCORE_FLOOR + e / photometric_scale), log(SCORE_FLOOR + g / gradient_scale), log(1 + the left view's grey
-    # standard deviation over the window: texture, where a wrong match shows) and the log of the first term's ratio to the
-    # same at the shown disparity -1 and +1 px, the lower (distinctiveness: a true match is a minimum of the error).
-    # `cue_views` "grey" takes e, e-1 and e+1 of the views' channel means (one channel warped, not three).
-    form: str = "sum"
-    cue_weights: tuple[float, float, float, float] | None = None
-    cue_views: str = "colour"
 
     def __post_init__(self) -> None:
         if not isinstance(self.window, int) or self.window < 1 or self.window % 2 == 0:
@@ -69,14 +60,6 @@ class AnalyticConfidenceConfig:
             raise ValueError(f"analytic confidence logit_scale must be < 0 (a larger score is less confident), got {self.logit_scale}")
         if not self.lost_track_drop >= 1:
             raise ValueError(f"analytic confidence lost_track_drop must be >= 1 (a fall of the mean confidence), got {self.lost_track_drop}")
-        if self.cue_views not in ("colour", "grey"):
-            raise ValueError(f"analytic confidence cue_views must be 'colour' or 'grey', got {self.cue_views!r}")
-        if self.form not in ("sum", "cues"):
-            raise ValueError(f"analytic confidence form must be 'sum' or 'cues', got {self.form!r}")
-        if self.form == "cues":
-            if self.cue_weights is None or len(self.cue_weights) != 4 or self.normalise != "fixed" or self.frame_logit_scale:
-                raise ValueError("analytic confidence form 'cues' needs four cue_weights, normalise 'fixed' and no frame_logit_scale")
-            object.__setattr__(self, "cue_weights", tuple(float(v) for v in self.cue_weights))  # JSON gives a list
         if self.left_right is not None:
             object.__setattr__(self, "left_right", tuple(float(v) for v in self.left_right))  # JSON gives a list
             if len(self.left_right) != 3:
@@ -85,45 +68,39 @@ class AnalyticConfidenceConfig:
 
 def box_filter(x: torch.Tensor, window: int) -> torch.Tensor:
     """Mean over a window x window box, border pixels over the part inside the image: one AveragePool, which ONNX Runtime
-    runs in about 0.6x the time of the two 1-D pools of the same values (0.4x on six channels at once)."""
+    runs in about 0.6x the time of two 1-D pools of the same values (docs/experiments.md, confidence-cues-grey)."""
     if window == 1:
         return x
     return F.avg_pool2d(x, window, stride=1, padding=window // 2, count_include_pad=False)
 
 
-def warp_image_rows(image: torch.Tensor, disparity: torch.Tensor, shifts: tuple[int, ...] = (0,)) -> list[torch.Tensor]:
-    """warp.warp_horizontal's values (linear along the row, outside reads 0) of a few-channel image at disparity + s for
-    each s in `shifts` (-1, 0 or 1), by GatherElements along the width: at full resolution on 3 channels it runs in
-    about 0.6x the time of the network's row gather, which is laid out for feature maps of many channels.
+def warp_image_horizontal(image: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """warp.warp_horizontal's values (linear along the row, outside reads 0) for a few-channel image, by GatherElements
+    along the width: at full resolution on 3 channels it runs in about 0.6x the time of the network's row gather, which
+    is laid out for feature maps of many channels (and needs two transposes of the image here).
 
-    A shift by a whole pixel keeps the interpolation weight and moves the two columns read, so every warp reads the
-    same index into a copy of the view padded with zero columns (copy k holds column f + k at index f + 3, f the
-    left neighbour's column clamped onto the zeros): no masks, one channel-expanded index for all of them.
+    The image is padded with zero columns so that one index serves both neighbours and nothing outside the view needs
+    a mask: column c of the first padding is image column c - 2, of the second c - 1, and every match beyond the view
+    is clamped onto the zeros. The same values as masking, bit for bit, with one index tensor expanded instead of two.
     """
-    if not set(shifts) <= {-1, 0, 1}:
-        raise ValueError(f"warp shifts must be -1, 0 or 1 pixel, got {shifts}")
     b, c, h, w = image.shape
     position = match_positions(disparity)
     left_column = torch.floor(position)
     weight = position - left_column
-    index = (left_column.clamp(-3, w + 1) + 3).to(torch.int64).expand(b, c, h, w)
-    # disparity + s matches at position - s: columns f - s and f - s + 1
-    copies = {k: torch.gather(F.pad(image, (3 - k, 2 + k)), 3, index) for k in sorted({k - s for s in shifts for k in (0, 1)})}
-    return [copies[-s] * (1 - weight) + copies[1 - s] * weight for s in shifts]
-
-
-def channel_mean(x: torch.Tensor) -> torch.Tensor:
-    """The mean over the channels [B, 1, H, W], summed by slices: ONNX Runtime runs that in about a third of the time of
-    a ReduceMean over a 3-channel axis."""
-    total = x[:, :1]
-    for channel in range(1, x.shape[1]):
-        total = total + x[:, channel:channel + 1]
-    return total * (1.0 / x.shape[1])
+    index = (left_column.clamp(-2, w) + 2).to(torch.int64).expand(b, c, h, w)
+    left_sample = torch.gather(F.pad(image, (2, 1)), 3, index)
+    right_sample = torch.gather(F.pad(image, (1, 2)), 3, index)
+    return left_sample * (1 - weight) + right_sample * weight
 
 
 def photometric_error(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
-    """mean_c |left - right warped by disparity| [B, 1, H, W]."""
-    return channel_mean((left - warp_image_rows(right, disparity)[0]).abs())
+    """mean_c |left - right warped by disparity| [B, 1, H, W]; the channels summed by slices, which ONNX Runtime runs
+    in about a third of the time of a ReduceMean over a 3-channel axis."""
+    difference = (left - warp_image_horizontal(right, disparity)).abs()
+    total = difference[:, :1]
+    for channel in range(1, difference.shape[1]):
+        total = total + difference[:, channel:channel + 1]
+    return total * (1.0 / difference.shape[1])
 
 
 def disparity_gradient(disparity: torch.Tensor) -> torch.Tensor:
@@ -155,33 +132,6 @@ def score_logit(score: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Ten
     return logit
 
 
-def cue_logit(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
-    """The "cues" form's logit [B, 1, H, W]. The maps the cues are made of go through one box filter; a cue weighted 0
-    costs nothing (no shifted warps without distinctiveness)."""
-    w_photometric, w_gradient, w_texture, w_distinct = cfg.cue_weights
-    grey = channel_mean(left)
-    views = (grey, channel_mean(right)) if cfg.cue_views == "grey" else (left, right)
-    shifts = (0, 1, -1) if w_distinct else (0,)
-    maps = [channel_mean((views[0] - warped).abs()) for warped in warp_image_rows(views[1], disparity, shifts)]
-    maps += [disparity_gradient(disparity)] + ([grey, grey * grey] if w_texture else [])
-    boxed = box_filter(torch.cat(maps, 1), cfg.window)
-    cue = iter(boxed[:, i:i + 1] for i in range(boxed.shape[1]))
-    e = next(cue)
-    e_plus, e_minus = (next(cue), next(cue)) if w_distinct else (None, None)
-    g = next(cue)
-    photometric = torch.log(SCORE_FLOOR + e * (1.0 / cfg.photometric_scale))
-    logit = cfg.logit_offset + w_photometric * photometric + w_gradient * torch.log(SCORE_FLOOR + g * (1.0 / cfg.gradient_scale))
-    if w_texture:
-        mean, mean_square = next(cue), next(cue)
-        logit = logit + w_texture * torch.log1p((mean_square - mean * mean).clamp_min(0).sqrt())
-    if w_distinct:
-        neighbours = torch.log(SCORE_FLOOR + torch.minimum(e_plus, e_minus) * (1.0 / cfg.photometric_scale))
-        logit = logit + w_distinct * (photometric - neighbours)
-    return logit
-
-
 def analytic_confidence(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, cfg: AnalyticConfidenceConfig) -> torch.Tensor:
     """[B, 1, H, W] in 0..1: the probability that `disparity` is within KITTI's rule, by the map above."""
-    if cfg.form == "cues":
-        return torch.sigmoid(cue_logit(left, right, disparity, cfg))
     return torch.sigmoid(score_logit(analytic_score(left, right, disparity, cfg), cfg))
