@@ -90,7 +90,7 @@ def main() -> None:
         f"# What a confidence costs: K={args.k} step at {args.height}x{args.width}",
         "",
         f"{cpu_name()}, ONNX Runtime CPU provider, fp32, {args.threads} threads; {args.rounds} interleaved rounds of "
-        f"{args.repeats} runs each (median per round), the ratio taken within each round. `python benchmarks/confidence_cost.py`.",
+        f"{args.repeats} runs each (median per round), the ratio taken within each round. `python benchmarks/confidence_cost.py --rounds {args.rounds}`.",
         "",
         "| graph | median ms | ratio to without (median, min-max over rounds) | best ms | best / best without |",
         "|---|---:|---:|---:|---:|",

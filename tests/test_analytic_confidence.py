@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from recsm import RecSM, RecSMConfig
-from recsm.evaluation.confidence_families import FAMILIES, FamilyStudyConfig, network_digest, right_view_occlusion, run_study
+from recsm.evaluation.confidence_families import (FAMILIES, FamilyStudyConfig, dev_seeds, fit_families, network_digest,
+                                                  right_view_occlusion, run_study)
 from recsm.model.analytic_confidence import SCORE_FLOOR, AnalyticConfidenceConfig, analytic_confidence
 from recsm.model.checkpoint import save_checkpoint
 from recsm_export.export.graphs import step_spec
@@ -121,25 +122,37 @@ def test_a_refit_of_the_maps_constants_keeps_the_studys_tables_and_a_changed_wei
     with torch.no_grad():
         next(refit.parameters()).add_(1e-3)
     assert network_digest(refit) != network_digest(model)
+    other = RecSM(dataclasses.replace(model.cfg, max_disparity=model.cfg.max_disparity + 16)).eval()
+    other.load_state_dict(model.state_dict())
+    assert network_digest(other) != network_digest(model)  # the network's own configuration counts
+
+
+def test_a_family_is_judged_by_fits_that_never_saw_its_scenes():
+    # matched-rig shows flying-photo's scenes through another rig: neither is fitted on the other
+    assert dev_seeds("matched-rig", 3) == dev_seeds("flying-photo", 3)
+    assert "flying-photo" not in fit_families("matched-rig") and "matched-rig" not in fit_families("flying-photo")
+    assert "dead-leaves" not in fit_families("dead-leaves-matched")
+    assert set(fit_families("crowded")) == set(FAMILIES) - {"crowded"}
+    assert len({s for f in FAMILIES if f not in ("matched-rig", "dead-leaves-matched") for s in dev_seeds(f, 10)}) == 70
 
 
 @pytest.mark.slow
 def test_the_choosing_rule_runs_on_a_tiny_configuration(tmp_path):
     torch.manual_seed(0)
     checkpoint = tmp_path / "tiny.safetensors"
-    save_checkpoint(RecSM(RecSMConfig.preset("tiny")).eval(), checkpoint, {})
+    save_checkpoint(RecSM(RecSMConfig.preset("tiny", confidence_map="analytic")).eval(), checkpoint, {})  # ships the map, keeps a head
     cfg = FamilyStudyConfig(out=str(tmp_path / "study"), checkpoint=str(checkpoint), texture_bank=None, clips=1, calibration_clips=1,
                             frames=2, height=32, width=64, max_fit_pixels=5000)
     report = run_study(cfg, log=lambda m: None)
     stored = json.loads((tmp_path / "study" / "report.json").read_text())
     assert set(stored["families"]) == set(FAMILIES) and stored["choice"] == report["choice"]
-    # the rule as written: a learned design only where it beats the analytic map on every family
-    chosen = stored["analytic"]["chosen"]["normalise"]
+    # the rule as written: a learned design only where it beats the analytic map (as the study calibrates it) on every family
     for name in ("head", "head+analytic"):
-        beats = all(row["ause"][name] < row["ause"][f"analytic-{chosen}"] for row in stored["families"].values())
+        beats = all(row["ause"][name] < row["ause"]["analytic"] for row in stored["families"].values())
         assert stored["learned_beats_analytic_on_every_family"][name] == beats
     assert (stored["choice"] == "analytic") == (not any(stored["learned_beats_analytic_on_every_family"].values()))
     AnalyticConfidenceConfig(**stored["analytic"]["chosen"])  # what it chose is a valid configuration
+    assert all(0 <= row["ece_shipped"] <= 1 for row in stored["families"].values())  # the checkpoint's own map, family by family
     # Real ground truth scores occluded pixels and those outside the right view; the default set does too, from the
     # same cached tables as the set of pixels seen in both views
     visible = run_study(dataclasses.replace(cfg, pixels="visible", out=str(tmp_path / "visible")), log=lambda m: None)

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from recsm.data import texture_bank
+from recsm.data import flying, texture_bank
 from recsm.data.aloe import CLIP_FRAMES, CLIP_HEIGHT, CLIP_WIDTH, aloe_clip, find_aloe, video_from_pair
 from recsm.data.dead_leaves import dead_leaves_texture
 from recsm.data.sensor_effects import MATCHED_RIG, CameraSettings, ViewSensor, capture, draw_rig
@@ -207,7 +207,7 @@ def test_default_flying_clips_are_drawn_as_before_dead_leaves_existed():
     np.testing.assert_allclose(clip.left.astype(np.float64).mean(), 141.4354263117284, rtol=1e-6)
 
 
-def test_dead_leaves_paint_every_surface_with_edges_at_every_scale():
+def test_dead_leaves_paint_every_surface_with_edges_at_every_scale(monkeypatch):
     texture = dead_leaves_texture(np.random.default_rng(3), 240, 320)
     assert texture.shape == (240, 320, 3) and texture.dtype == np.float32 and 0 <= texture.min() and texture.max() <= 255
     np.testing.assert_array_equal(texture, dead_leaves_texture(np.random.default_rng(3), 240, 320))
@@ -216,8 +216,11 @@ def test_dead_leaves_paint_every_surface_with_edges_at_every_scale():
     for factor in (1, 2, 4, 8):
         small = cv2.resize(grey, (320 // factor, 240 // factor), interpolation=cv2.INTER_AREA)
         assert np.abs(np.diff(small, axis=1)).mean() > 5.0, factor
+    # With probability 1 every surface, the background planes included, is painted with them
+    painted = []
+    monkeypatch.setattr(flying, "dead_leaves_texture", lambda rng, h, w: painted.append((h, w)) or dead_leaves_texture(rng, h, w))
     clip = generate_flying_clip(5, 64, 128, 2, None, FlyingSettings(dead_leaves_probability=1.0))
-    assert not np.array_equal(clip.left, generate_flying_clip(5, 64, 128, 2, None).left)
+    assert len(painted) == clip.meta["objects"] and clip.left.shape == (2, 64, 128, 3)
     with pytest.raises(ValueError, match="positive"):
         dead_leaves_texture(np.random.default_rng(0), 0, 10)
 
@@ -256,6 +259,7 @@ def test_a_matched_rig_records_both_views_alike_but_for_its_tolerances_and_noise
     for seed in range(20):
         left, right = draw_rig(np.random.default_rng(seed), MATCHED_RIG)
         assert abs(left.gamma / right.gamma - 1) <= 0.041 and abs(left.vignetting - right.vignetting) <= 0.2 * max(left.vignetting, 1e-9)
+        assert abs(left.blur_sigma - right.blur_sigma) <= 0.2 * max(left.blur_sigma, 1e-9)  # one focus setting
         assert max(abs(a - b) for a, b in zip(left.vignette_centre, right.vignette_centre)) <= 0.04
         assert np.all(np.abs(left.gain / right.gain - 1) < 0.11) and left.jpeg_quality == right.jpeg_quality
         rng = np.random.default_rng(seed)

@@ -3,7 +3,8 @@
 A design that ranks one kind of generated clip well can rank real video badly: the learned head did (issue 53).
 So the candidates are judged family by family, each family a different way of making clips, and a learned
 design is adopted only where it beats the analytic map (model/analytic_confidence.py) on every one of them,
-fitted without the family it is judged on. Real clips never enter here: they accept or refuse the choice after.
+fitted without the family it is judged on (and the family of the same scenes). Real clips never enter here: they
+accept or refuse the choice after.
 
 Per family the shipped network runs its clips closed loop at K; for every pixel of frames 1..N-1 are kept whether
 the shown disparity is wrong (KITTI's rule), the head's logit and the analytic map's two terms, and whether it has
@@ -105,6 +106,13 @@ def family_clip(family: str, seed: int, cfg: FamilyStudyConfig, bank: TextureBan
     raise ValueError(f"unknown family {family!r}; choose one of {', '.join(FAMILIES)}")
 
 
+def fit_families(family: str) -> list[str]:
+    """The families a learned design judged on `family` is fitted on: every other, less the one of the same scenes
+    (SAME_SCENES), whose pixels differ from the family's only by the rig."""
+    scenes = SAME_SCENES.get(family, family)
+    return [f for f in FAMILIES if SAME_SCENES.get(f, f) != scenes]
+
+
 def dev_seeds(family: str, count: int) -> list[int]:
     family = SAME_SCENES.get(family, family)
     seeds = DEV_ROAD_SEEDS if family.startswith("road") else DEV_FLYING_SEEDS
@@ -152,6 +160,15 @@ def network_digest(model: RecSM) -> str:
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     return digest.hexdigest()[:12]
+
+
+def clips_digest(cfg: FamilyStudyConfig) -> str:
+    """What the families' clips depend on besides their sizes: the seed of the calibration split, the texture bank (its
+    manifest names every photograph by hash) and the families' own settings."""
+    digest = hashlib.sha256(json.dumps([cfg.seed, FAMILIES, SAME_SCENES, repr((MISMATCHED_RIG, MATCHED_RIG, CROWDED, DEAD_LEAVES))]).encode())
+    manifest = Path(cfg.texture_bank) / "bank.json" if cfg.texture_bank else None
+    digest.update(manifest.read_bytes() if manifest is not None and manifest.is_file() else str(cfg.texture_bank).encode())
+    return digest.hexdigest()[:8]
 
 
 def cached_table(path: Path, compute) -> PixelTable:
@@ -302,8 +319,8 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     bank = TextureBank.load(cfg.texture_bank) if cfg.texture_bank else None
     calibration_seeds = iter(training_seeds(cfg.calibration_clips * len(FAMILIES), cfg.seed))
     out = Path(cfg.out)
-    cache = out / "cache" / (f"{network_digest(model)}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}_{cfg.height}x{cfg.width}"
-                             f"_k{cfg.k}_w{cfg.window}_every-pixel")
+    cache = out / "cache" / (f"{network_digest(model)}_{clips_digest(cfg)}_{cfg.clips}x{cfg.calibration_clips}x{cfg.frames}"
+                             f"_{cfg.height}x{cfg.width}_k{cfg.k}_w{cfg.window}_every-pixel")
     dev_all, held_all = {}, {}
     for family in FAMILIES:
         seeds = [next(calibration_seeds) for _ in range(cfg.calibration_clips)]
@@ -366,18 +383,29 @@ def run_study(cfg: FamilyStudyConfig, log=print) -> dict:
     left_right_weights = fit_logistic(left_right_features(calib, calib_rate)[sub], ~calib.wrong[sub])
     analytic_cfg = dataclasses.replace(analytic_cfg, left_right=tuple(float(v) for v in left_right_weights))
 
+    # The map the checkpoint ships, with its own constants: how its probability holds family by family (reported only)
+    shipped = network.cfg.analytic if network.cfg.confidence_map == "analytic" else None
+
+    def shipped_ece(table_all: PixelTable) -> float | None:
+        if shipped is None:
+            return None
+        score = log_score(table_all, shipped.normalise, (shipped.photometric_scale, shipped.gradient_scale))
+        logit = shipped.logit_offset + shipped.logit_scale * score + shipped.frame_logit_scale * frame_mean(score, table_all.frame)
+        keep = table_all.scored(cfg.pixels)
+        return calibration(1 / (1 + np.exp(-logit[keep])), ~table_all.wrong[keep]).ece
+
     learned = {"head": {}, "head+analytic": {}}
     for family in FAMILIES:
         table = dev[family]
         learned["head"][family] = _ause(table.head_logit, table.wrong)
-        others = PixelTable.concatenate([dev[f] for f in FAMILIES if f != family])
+        others = PixelTable.concatenate([dev[f] for f in fit_families(family)])
         fit = _subsample(others.wrong.size, cfg.max_fit_pixels, cfg.seed)
         w = fit_logistic(learned_features(others, scales)[fit], ~others.wrong[fit])
         learned["head+analytic"][family] = _ause(learned_features(table, scales) @ w[:-1], table.wrong)
         left_right_logit = left_right_features(table, rates[family]) @ left_right_weights[:-1] + left_right_weights[-1]
         report["families"][family] = {
             "pixels": int(table.wrong.size), "d1": float(table.wrong.mean()), "ece": chosen["ece"][family],
-            "ece_platt": platt["ece"][family], "ece_platt_frame": with_frame["ece"][family],
+            "ece_platt": platt["ece"][family], "ece_platt_frame": with_frame["ece"][family], "ece_shipped": shipped_ece(dev_all[family]),
             "ece_left_right": calibration(1 / (1 + np.exp(-left_right_logit)), ~table.wrong).ece,
             "ause": {"analytic-fixed": analytic["fixed"]["ause"][family], "analytic-frame": analytic["frame"]["ause"][family],
                      "analytic": chosen["ause"][family], "head": learned["head"][family], "head+analytic": learned["head+analytic"][family],
@@ -402,11 +430,13 @@ def render_report(report: dict) -> str:
              f"Rule: docs/experiments.md, confidence-families (-all-pixels, -unseen-parts). Pixels scored: {report['config']['pixels']}. "
              f"Choice: **{report['choice']}**; the analytic map normalised {report['analytic']['chosen']['normalise']!r}, "
              f"calibrated by {report['analytic']['calibration']!r} (analytic: the map with the scales and the calibration this study fits).", "",
-             "| family | pixels | D1 % | " + " | ".join(f"AUSE {n}" for n in names) + " | ECE platt | ECE platt+frame | ECE left-right |",
-             "|---|---:|---:|" + "---:|" * len(names) + "---:|---:|---:|"]
+             "| family | pixels | D1 % | " + " | ".join(f"AUSE {n}" for n in names)
+             + " | ECE platt | ECE platt+frame | ECE left-right | ECE of the checkpoint's map |",
+             "|---|---:|---:|" + "---:|" * len(names) + "---:|---:|---:|---:|"]
     for family, row in report["families"].items():
+        shipped = "-" if row.get("ece_shipped") is None else f"{row['ece_shipped']:.4f}"
         lines.append(f"| {family} | {row['pixels']} | {100 * row['d1']:.2f} | " + " | ".join(f"{row['ause'][n]:.4f}" for n in names)
-                     + f" | {row['ece_platt']:.4f} | {row['ece_platt_frame']:.4f} | {row['ece_left_right']:.4f} |")
+                     + f" | {row['ece_platt']:.4f} | {row['ece_platt_frame']:.4f} | {row['ece_left_right']:.4f} | {shipped} |")
     lines += ["", "## Why the wrong pixels are wrong (share of the wrong pixels; their mean photometric error e, 8-bit levels)", "",
               "| family | " + " | ".join(CATEGORIES) + " | e of wrong / e of correct |", "|---|" + "---:|" * (len(CATEGORIES) + 1)]
     for family, row in report["families"].items():

@@ -8,9 +8,10 @@
 
 On real video the wrong pixels of a recursive estimate are where the right view disagrees (a wrong match,
 an occlusion, a match outside the view: the warp reads 0 there) or where the disparity jumps (depth edges,
-where the upsampler and the recursion lag). The learned head (confidence.py) ranked generated clips well and
-real ones worse than this map (docs/experiments.md, confidence-families), so this map is both the shipped
-confidence and the floor any learned design must beat on every held-out family of generated clips.
+where the upsampler and the recursion lag). The learned head (confidence.py) ranked generated clips made of
+what it trained on well, but real ones and clips painted with textures it never saw worse than this map
+(docs/experiments.md, confidence-families, -unseen-parts), so this map is both the shipped confidence and the
+floor any learned design must beat on every held-out family of generated clips.
 
 Everything runs at full resolution on the graph's own inputs: a warp (two GatherElements on zero-padded views), one
 box filter of the scaled sum (an AveragePool, border pixels averaged over the window's inside) and a few
@@ -67,8 +68,8 @@ class AnalyticConfidenceConfig:
 
 
 def box_filter(x: torch.Tensor, window: int) -> torch.Tensor:
-    """Mean over a window x window box, border pixels over the part inside the image: one AveragePool, which ONNX Runtime
-    runs in about 0.6x the time of two 1-D pools of the same values (docs/experiments.md, confidence-cues-grey)."""
+    """Mean over a window x window box, border pixels over the part inside the image: one AveragePool, the same values as
+    two 1-D pools, which ONNX Runtime ran in 1.0 ms against their 1.6 ms on one 384x1248 map (CPU, 2 threads)."""
     if window == 1:
         return x
     return F.avg_pool2d(x, window, stride=1, padding=window // 2, count_include_pad=False)
