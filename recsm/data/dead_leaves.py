@@ -16,7 +16,7 @@ import numpy as np
 def dead_leaves_texture(rng: np.random.Generator, height: int, width: int, min_radius: float = 1.0,
                         max_radius_fraction: float = 0.3, leaves_per_pixel: float = 0.15) -> np.ndarray:
     """HxWx3 float32 in 0..255: flat-coloured discs painted in random order (the last painted is the nearest) on a
-    flat first coat. At the default density a pixel is covered about four times over, so ~1 % of it stays first coat."""
+    flat first coat. At the default density a pixel is covered about four times over, so 1-2 % stays first coat."""
     if height < 1 or width < 1:
         raise ValueError(f"texture size must be positive, got {height}x{width}")
     max_radius = max(min_radius * 2.0, max_radius_fraction * max(height, width))
@@ -30,6 +30,8 @@ def dead_leaves_texture(rng: np.random.Generator, height: int, width: int, min_r
     colours = np.clip(rng.uniform(15, 240, (count + 1, 1)) * rng.normal(1.0, 0.15, (count + 1, 3)), 0, 255)
     canvas = np.empty((height, width, 3), np.float32)
     canvas[:] = colours[-1]
-    for (x, y), r, colour in zip(np.rint(centres).astype(int).tolist(), np.maximum(1, np.rint(radii)).astype(int).tolist(), colours.tolist()):
+    centres = np.rint(centres).astype(int).tolist()
+    radii = np.maximum(1, np.rint(radii)).astype(int).tolist()
+    for (x, y), r, colour in zip(centres, radii, colours.tolist()):
         cv2.circle(canvas, (x, y), r, colour, -1, cv2.LINE_8)
     return canvas

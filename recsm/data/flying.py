@@ -7,7 +7,7 @@ polygons, rings (holes), rectangles and thin bars, each a slanted and curved sur
     d(x, y) = d0 + b (x - x0) + c (y - y0) + q ((x - x0)^2 + (y - y0)^2)      (left view, pixels)
 
 textured with a crop of a photograph (`texture_bank.py`), a flat colour (textureless), a tiled
-small crop (repetitive) or a procedural texture. Per frame every object translates, rotates in
+small crop (repetitive), a procedural texture or, when asked for, dead leaves (`dead_leaves.py`). Per frame every object translates, rotates in
 the image plane, tilts and moves in depth (its size follows its disparity), and the camera pans
 and moves forward (every disparity, position and size scales about the image centre). Clips
 drawn as static (10 % by default) keep everything still: a parked car, a robot standing.

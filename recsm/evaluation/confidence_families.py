@@ -165,7 +165,8 @@ def network_digest(model: RecSM) -> str:
 def clips_digest(cfg: FamilyStudyConfig) -> str:
     """What the families' clips depend on besides their sizes: the seed of the calibration split, the texture bank (its
     manifest names every photograph by hash) and the families' own settings."""
-    digest = hashlib.sha256(json.dumps([cfg.seed, FAMILIES, SAME_SCENES, repr((MISMATCHED_RIG, MATCHED_RIG, CROWDED, DEAD_LEAVES))]).encode())
+    settings = repr((MISMATCHED_RIG, MATCHED_RIG, CROWDED, DEAD_LEAVES))
+    digest = hashlib.sha256(json.dumps([cfg.seed, FAMILIES, SAME_SCENES, settings]).encode())
     manifest = Path(cfg.texture_bank) / "bank.json" if cfg.texture_bank else None
     digest.update(manifest.read_bytes() if manifest is not None and manifest.is_file() else str(cfg.texture_bank).encode())
     return digest.hexdigest()[:8]
