@@ -51,26 +51,13 @@ import numpy as np
 from machine import cpu_name  # benchmarks/machine.py (the script's folder is on sys.path)
 from recsm_export.files.json_text import json_text
 from recsm_export.files.staging import write_file_atomically
+from stream_throughput import TAIL, WARM_UP, portable, read_all, steady_fps  # recsm-run's rate, measured as there
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = ROOT / "tests" / "ros2_peer.py"
 FASTDDS_PROFILE = ROOT / "examples" / "fastdds_large_images.xml"
-WARM_UP = 8
-TAIL = 9  # recsm-run's reader lead: RunOptions.queue_size + 1 (checked in recsm_run_child)
 BUDGET = 0.05  # the node's overhead the issue allows
 RIG = {"fx": 721.5, "baseline": 0.54}  # KITTI's, for the peer's CameraInfo: the node makes and sends depth and points2
-
-
-def portable(path) -> str:
-    path = Path(path).resolve()
-    return str(path.relative_to(ROOT)) if ROOT in path.parents else path.name
-
-
-def steady_fps(done: list[float], tail: int) -> float:
-    last = len(done) - tail
-    if last - WARM_UP < 4:
-        raise SystemExit(f"{len(done)} frames: too few for a rate over frames {WARM_UP + 1}..{last}")
-    return (last - WARM_UP) / (done[last - 1] - done[WARM_UP - 1])
 
 
 def percentiles(values) -> dict:
@@ -95,7 +82,6 @@ def recsm_run_child(bundle: str, frames: str, provider: str, threads: int, out: 
     from recsm_export.stream.job import RunOptions, open_runner, run_stream
     from recsm_export.stream.source_spec import SourceSpec, open_source
 
-    assert RunOptions.queue_size + 1 == TAIL, RunOptions.queue_size
     runner = open_runner(Path(bundle), RunnerOptions(providers=(provider,), threads=threads))
     done = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -184,13 +170,6 @@ def node_round(args, work: Path, order: list[int], size: tuple[int, int], rate: 
 
 
 # --- the frames -----------------------------------------------------------------------------------------------------
-def read_frames(video: Path) -> list:
-    from recsm_export.stream.source_spec import SourceSpec, open_source
-
-    with open_source(SourceSpec(video=str(video))) as source:
-        return [(record.left, record.right) for record in source]
-
-
 def forward_and_back(count: int, length: int) -> list[int]:
     cycle = list(range(count)) + list(range(count - 2, 0, -1))
     return [cycle[i % len(cycle)] for i in range(length)]
@@ -323,7 +302,7 @@ def main() -> None:
         raise SystemExit(f"error: --fastdds-profile {args.fastdds_profile}: no such file")
     if not (args.bundle / "manifest.json").is_file():
         raise SystemExit(f"error: {args.bundle} is no bundle (no manifest.json)")
-    frames = read_frames(args.video)
+    frames = [(record.left, record.right) for record in read_all(args.video)]
     size, distinct = frames[0][0].shape[:2], len(frames)
     order = forward_and_back(distinct, args.frames)
     rounds = []

@@ -111,12 +111,15 @@ def check_length(video: Path, frames: int) -> None:
         raise SystemExit(f"{video}: {frames} frames; the benchmark needs at least {MIN_FRAMES}")
 
 
-def steady_fps(done: list[float]) -> float:
-    """Frames per second with start-up and the end cancelled: the frames between WARM_UP and len - TAIL over their
+def steady_fps(done: list[float], tail: int = TAIL) -> float:
+    """Frames per second with start-up and the end cancelled: the frames between WARM_UP and len - tail over their
     time (one run read at two lengths), where the reader decodes one frame for each frame stepped. The times are when
     frames were stepped: the writer's work on them may finish up to a queue later (on a GPU, where a step can be
-    faster than the writer, its queue then fills and the steps wait for it, which the times show)."""
-    last = len(done) - TAIL
+    faster than the writer, its queue then fills and the steps wait for it, which the times show). A stream with no
+    reader ahead of it (a live node's arrivals) has no tail to cancel: tail=0."""
+    last = len(done) - tail
+    if last - WARM_UP < 4:
+        raise SystemExit(f"{len(done)} frames: too few for a rate over frames {WARM_UP + 1}..{last}")
     return (last - WARM_UP) / (done[last - 1] - done[WARM_UP - 1])
 
 
